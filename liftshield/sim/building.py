@@ -1,0 +1,253 @@
+"""The building and its step. The phases run in the order of docs/model.md (contract):
+
+1. arrivals      -> `_arrive`
+2. targets       -> `_apply_targets`
+3. movement      -> `_move` (en-route stops decided in `_should_stop`)
+4. exchange      -> `_exchange` (alight first, then board in arrival order, car's way only)
+5. accounting    -> StepResult (reward parts) and the passenger ledger for metrics
+
+Positions are kept in integer ticks (ticks_per_floor per floor) so a car lands on floors exactly.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+from .config import BuildingConfig
+from .state import DOWN, IDLE, UP, BuildingState, CarState
+from .traffic import Traffic
+
+# Reward of the source chapter, per step.
+WAIT_PENALTY, LONG_WAIT_PENALTY, LONG_WAIT_S = -1.0, -6.0, 60.0
+DELIVERY_REWARD, MOVE_PENALTY_PER_FLOOR = 10.0, -0.1
+
+
+@dataclass(frozen=True, slots=True)
+class StepResult:
+    reward: float
+    delivered: int  # passengers who alighted at their destination this step
+    boarded: int
+    floors_moved: float  # summed over cars, this step only
+    waiting: int  # passengers waiting after the step
+    long_waiting: int  # of those, waited over 60 s
+
+
+class Passenger:
+    __slots__ = ("pid", "origin", "dest", "arrival", "board", "alight")
+
+    def __init__(self, pid: int, origin: int, dest: int, arrival: int):
+        self.pid, self.origin, self.dest, self.arrival = pid, origin, dest, arrival
+        self.board = -1  # step of boarding, -1 while waiting
+        self.alight = -1  # step of alighting, -1 until delivered
+
+
+class Car:
+    __slots__ = ("tick", "target", "direction", "dwell", "doors", "riders", "moved_steps", "load_moving")
+
+    def __init__(self, tick: int):
+        self.tick = tick
+        self.target = tick
+        self.direction = IDLE
+        self.dwell = 0
+        self.doors = False
+        self.riders: list[Passenger] = []
+        self.moved_steps = 0  # steps in which the car moved (for utilisation)
+        self.load_moving = 0  # sum of load over those steps
+
+
+class Building:
+    """One simulated building. `reset(seed)` then `step(targets)` once per 2 s step."""
+
+    def __init__(self, config: BuildingConfig | None = None, traffic: str = "morning_rush",
+                 log: dict | None = None):
+        self.config = config or BuildingConfig()
+        self.traffic_name = traffic
+        self._log = log
+        self.reset(0)
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def reset(self, seed: int) -> BuildingState:
+        c = self.config
+        self.seed = seed
+        self.traffic = Traffic(c, self.traffic_name, seed, self._log)
+        self.t = 0
+        self.tpf = c.ticks_per_floor
+        self.cars = [Car(c.start_floor * self.tpf) for _ in range(c.n_elevators)]
+        self.queues: list[dict[int, deque[Passenger]]] = [
+            {UP: deque(), DOWN: deque()} for _ in range(c.n_floors)]
+        self.registered = {UP: [0] * c.n_floors, DOWN: [0] * c.n_floors}
+        self.passengers: list[Passenger] = []
+        self.energy_floors = 0.0
+        return self.state()
+
+    @property
+    def done(self) -> bool:
+        return self.t >= self.config.episode_steps
+
+    # -- the step -----------------------------------------------------------------------------
+    def step(self, targets) -> StepResult:
+        self._arrive()
+        self._apply_targets(targets)
+        delivered = boarded = 0
+        moved_ticks = 0
+        for car in self.cars:
+            moved, stop = self._move(car)
+            moved_ticks += moved
+            if stop:
+                d, b = self._exchange(car)
+                delivered += d
+                boarded += b
+        floors_moved = moved_ticks / self.tpf
+        self.energy_floors += floors_moved
+        self.t += 1
+        return self._account(delivered, boarded, floors_moved)
+
+    def _arrive(self) -> None:
+        for origin, dest in self.traffic.arrivals(self.t):
+            p = Passenger(len(self.passengers), origin, dest, self.t)
+            self.passengers.append(p)
+            d = UP if dest > origin else DOWN
+            self.queues[origin][d].append(p)
+            self.registered[d][origin] += 1
+
+    def _apply_targets(self, targets) -> None:
+        n, nf = len(self.cars), self.config.n_floors
+        try:
+            seq = list(targets)
+        except TypeError:
+            raise ValueError(f"targets must be a sequence of {n} floors, got {targets!r}") from None
+        if len(seq) != n:
+            raise ValueError(f"targets must hold one floor per car ({n}), got {len(seq)}")
+        for i, (car, f) in enumerate(zip(self.cars, seq)):
+            if not _is_integral(f):
+                raise ValueError(f"target of car {i} must be an integer floor, got {f!r}")
+            f = int(f)
+            if not 0 <= f < nf:
+                raise ValueError(f"target of car {i} is floor {f}, outside 0..{nf - 1}")
+            car.target = f * self.tpf
+
+    def _move(self, car: Car) -> tuple[int, bool]:
+        """Advance one car; return (ticks moved, whether it is stopped at a floor to exchange)."""
+        if car.dwell > 0:  # doors still open from a stop: stay and keep exchanging
+            car.dwell -= 1
+            return 0, True
+        if car.tick == car.target:  # parked at its target floor: doors open to anyone there
+            return 0, True
+        car.direction = UP if car.target > car.tick else DOWN
+        car.tick += car.direction
+        car.moved_steps += 1
+        car.load_moving += len(car.riders)
+        if car.tick % self.tpf == 0 and self._should_stop(car):
+            car.dwell = self.config.dwell_steps
+            return 1, True
+        car.doors = False
+        return 1, False
+
+    def _should_stop(self, car: Car) -> bool:
+        f = car.tick // self.tpf
+        if car.tick == car.target:
+            return True
+        if any(p.dest == f for p in car.riders):
+            return True
+        return len(car.riders) < self.config.capacity and bool(self.queues[f][car.direction])
+
+    def _service_direction(self, car: Car, f: int) -> int:
+        """The way this stopped car serves: riders' way, else toward its target, else the oldest call's."""
+        if car.riders:
+            if car.direction != IDLE and any((p.dest - f) * car.direction > 0 for p in car.riders):
+                return car.direction
+            return UP if car.riders[0].dest > f else DOWN
+        tf = car.target // self.tpf
+        if tf != f:
+            return UP if tf > f else DOWN
+        q = self.queues[f]
+        if car.direction != IDLE and q[car.direction]:
+            return car.direction
+        if q[UP] and q[DOWN]:
+            return UP if q[UP][0].pid < q[DOWN][0].pid else DOWN
+        return UP if q[UP] else DOWN if q[DOWN] else IDLE
+
+    def _exchange(self, car: Car) -> tuple[int, int]:
+        f = car.tick // self.tpf
+        t = self.t
+        stay = [p for p in car.riders if p.dest != f]
+        delivered = len(car.riders) - len(stay)
+        for p in car.riders:
+            if p.dest == f:
+                p.alight = t
+        car.riders = stay
+        d = self._service_direction(car, f)
+        boarded = 0
+        if d != IDLE:
+            q = self.queues[f][d]
+            room = self.config.capacity - len(stay)
+            while q and room > 0:
+                p = q.popleft()
+                p.board = t
+                stay.append(p)
+                room -= 1
+                boarded += 1
+        car.direction = d if (stay or car.target != car.tick) else IDLE
+        car.doors = True
+        return delivered, boarded
+
+    def _account(self, delivered: int, boarded: int, floors_moved: float) -> StepResult:
+        waiting = long_waiting = 0
+        limit = self.t - LONG_WAIT_S / self.config.step_s  # arrival before this step = over 60 s
+        for floor in self.queues:
+            for q in floor.values():
+                waiting += len(q)
+                for p in q:
+                    if p.arrival >= limit:
+                        break  # queues are in arrival order
+                    long_waiting += 1
+        reward = (WAIT_PENALTY * (waiting - long_waiting) + LONG_WAIT_PENALTY * long_waiting
+                  + DELIVERY_REWARD * delivered + MOVE_PENALTY_PER_FLOOR * floors_moved)
+        return StepResult(reward, delivered, boarded, floors_moved, waiting, long_waiting)
+
+    # -- the snapshot -------------------------------------------------------------------------
+    def state(self) -> BuildingState:
+        c, t, step_s, tpf = self.config, self.t, self.config.step_s, self.tpf
+        nf = c.n_floors
+        cars = []
+        for car in self.cars:
+            calls = [False] * nf
+            for p in car.riders:
+                calls[p.dest] = True
+            cars.append(CarState(car.tick / tpf, car.direction, car.doors or car.dwell > 0,
+                                 len(car.riders), tuple(calls)))
+        hall_up, hall_down, wait_up, wait_down, waiting = [], [], [], [], []
+        for floor in self.queues:
+            qu, qd = floor[UP], floor[DOWN]
+            hall_up.append(bool(qu))
+            hall_down.append(bool(qd))
+            wait_up.append((t - qu[0].arrival) * step_s if qu else 0.0)
+            wait_down.append((t - qd[0].arrival) * step_s if qd else 0.0)
+            waiting.append(len(qu) + len(qd))
+        return BuildingState(t, t * step_s, step_s, nf, c.capacity, tuple(cars), tuple(hall_up),
+                             tuple(hall_down), tuple(wait_up), tuple(wait_down), tuple(waiting),
+                             tuple(self.registered[UP]), tuple(self.registered[DOWN]))
+
+    # -- ledger views (for metrics and tests; never shown to dispatchers) ---------------------
+    def counts(self) -> dict[str, int]:
+        waiting = sum(len(q) for floor in self.queues for q in floor.values())
+        riding = sum(len(car.riders) for car in self.cars)
+        delivered = sum(1 for p in self.passengers if p.alight >= 0)
+        return {"spawned": len(self.passengers), "waiting": waiting, "riding": riding,
+                "delivered": delivered}
+
+    def utilisation(self) -> float:
+        moved = sum(car.moved_steps for car in self.cars)
+        load = sum(car.load_moving for car in self.cars)
+        return load / (moved * self.config.capacity) if moved else 0.0
+
+
+def _is_integral(x) -> bool:
+    """An int, or a float/numpy scalar holding a whole number; never a bool, NaN or string."""
+    if isinstance(x, (bool, str, bytes)):
+        return False
+    try:
+        return float(x).is_integer()
+    except (TypeError, ValueError, OverflowError):
+        return False

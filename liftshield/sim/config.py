@@ -1,0 +1,113 @@
+"""Building and episode configuration: validated at construction, loadable from TOML."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+PATTERNS = ("morning_rush", "evening_rush", "lunch_time", "quiet")
+TrafficName = Literal["morning_rush", "evening_rush", "lunch_time", "quiet", "day"]
+
+
+class ConfigError(ValueError):
+    """A configuration problem, phrased as one line naming the field."""
+
+
+class DayPhase(BaseModel):
+    """One phase of a day profile: a pattern held for a number of steps."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    pattern: Literal["morning_rush", "evening_rush", "lunch_time", "quiet"]
+    steps: int = Field(gt=0)
+
+
+# A compressed working day: the default `--scenario day` chains these phases.
+DEFAULT_DAY = (
+    DayPhase(pattern="quiet", steps=60),
+    DayPhase(pattern="morning_rush", steps=120),
+    DayPhase(pattern="lunch_time", steps=90),
+    DayPhase(pattern="evening_rush", steps=120),
+    DayPhase(pattern="quiet", steps=60),
+)
+
+
+class TrafficConfig(BaseModel):
+    """Per-step Poisson arrival rates of each named pattern (passengers per step)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    morning_rush: float = Field(0.45, ge=0)
+    evening_rush: float = Field(0.45, ge=0)
+    lunch_time: float = Field(0.30, ge=0)
+    quiet: float = Field(0.15, ge=0)
+    day: tuple[DayPhase, ...] = DEFAULT_DAY
+
+    def rate(self, pattern: str) -> float:
+        return float(getattr(self, pattern))
+
+
+class BuildingConfig(BaseModel):
+    """The building. Defaults are the source chapter's: 10 floors, 3 cars, capacity 8."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    n_floors: int = Field(10, ge=2, le=200)
+    n_elevators: int = Field(3, ge=1, le=64)
+    capacity: int = Field(8, ge=1)
+    step_s: float = Field(2.0, gt=0)
+    speed_floors_per_step: float = Field(0.5, gt=0, le=1)
+    episode_steps: int = Field(300, gt=0)
+    dwell_steps: int = Field(1, ge=0)
+    start_floor: int = Field(0, ge=0)
+    traffic: TrafficConfig = TrafficConfig()
+
+    @model_validator(mode="after")
+    def _check(self) -> "BuildingConfig":
+        ticks = 1.0 / self.speed_floors_per_step
+        if abs(ticks - round(ticks)) > 1e-9:
+            raise ValueError("speed_floors_per_step must be 1/k for a whole k (cars land on floors)")
+        if self.start_floor >= self.n_floors:
+            raise ValueError(f"start_floor {self.start_floor} is not below n_floors {self.n_floors}")
+        return self
+
+    @property
+    def ticks_per_floor(self) -> int:
+        return round(1.0 / self.speed_floors_per_step)
+
+    def with_shape(self, n_floors: int | None = None, n_elevators: int | None = None) -> "BuildingConfig":
+        data = self.model_dump()
+        if n_floors is not None:
+            data["n_floors"] = n_floors
+        if n_elevators is not None:
+            data["n_elevators"] = n_elevators
+        return make_config(data)
+
+
+def _one_line(err: ValidationError) -> str:
+    first = err.errors()[0]
+    where = ".".join(str(p) for p in first["loc"]) or "config"
+    return f"{where}: {first['msg']}"
+
+
+def make_config(data: dict) -> BuildingConfig:
+    """Build a config from a plain dict; raise ConfigError naming the first bad field."""
+    try:
+        return BuildingConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_one_line(err)) from None
+
+
+def load_config(path: str | Path) -> BuildingConfig:
+    """Read a TOML file with the fields of BuildingConfig at top level, `[traffic]` as a table."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except OSError as err:
+        raise ConfigError(f"{p}: cannot read config ({err.strerror})") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{p}: malformed TOML ({err})") from None
+    try:
+        return BuildingConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(f"{p}: {_one_line(err)}") from None

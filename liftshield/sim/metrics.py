@@ -1,0 +1,89 @@
+"""Episode metrics (contract: seconds, and every passenger counts) and their aggregation.
+
+One source of truth: `episode_metrics` defines each figure, `aggregate` turns a list of episodes
+into means with 95% confidence intervals. docs/model.md quotes these definitions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .building import Building
+
+STARVATION_S = 60.0
+VIOLATION_S = 120.0
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    avg_wait_s: float  # arrival -> boarding; still waiting at the end: wait so far
+    p50_wait_s: float
+    p95_wait_s: float
+    max_wait_s: float
+    time_to_destination_s: float  # arrival -> alighting, delivered passengers only
+    served: int  # delivered to their destination
+    spawned: int
+    energy_floors: float  # floors travelled by all cars
+    utilisation: float  # mean load fraction of cars over the steps they moved
+    starvation: int  # passengers whose wait exceeded 60 s
+    violations: int  # passengers whose wait exceeded 120 s
+    interventions: int = 0  # shield interventions
+    fallback_steps: int = 0  # steps the shield spent in nearest-car fallback mode
+
+
+def passenger_waits(building: Building) -> np.ndarray:
+    """Wait of every passenger in seconds; those still waiting count with their wait so far."""
+    now, step_s = building.t, building.config.step_s
+    return np.array([((p.board if p.board >= 0 else now) - p.arrival) * step_s
+                     for p in building.passengers], dtype=float)
+
+
+def episode_metrics(building: Building, interventions: int = 0, fallback_steps: int = 0) -> EpisodeMetrics:
+    waits = passenger_waits(building)
+    step_s = building.config.step_s
+    trips = [(p.alight - p.arrival) * step_s for p in building.passengers if p.alight >= 0]
+    has = waits.size > 0
+    return EpisodeMetrics(
+        avg_wait_s=float(waits.mean()) if has else 0.0,
+        p50_wait_s=float(np.percentile(waits, 50)) if has else 0.0,
+        p95_wait_s=float(np.percentile(waits, 95)) if has else 0.0,
+        max_wait_s=float(waits.max()) if has else 0.0,
+        time_to_destination_s=float(np.mean(trips)) if trips else 0.0,
+        served=len(trips),
+        spawned=len(building.passengers),
+        energy_floors=building.energy_floors,
+        utilisation=building.utilisation(),
+        starvation=int((waits > STARVATION_S).sum()),
+        violations=int((waits > VIOLATION_S).sum()),
+        interventions=interventions,
+        fallback_steps=fallback_steps,
+    )
+
+
+def ci95(values: list[float]) -> float:
+    """Half-width of the 95% confidence interval of the mean (normal approximation, t for small n)."""
+    n = len(values)
+    if n < 2:
+        return 0.0
+    # Two-sided 97.5% t quantiles for small samples; 1.96 beyond 30.
+    t = {2: 12.71, 3: 4.30, 4: 3.18, 5: 2.78, 6: 2.57, 7: 2.45, 8: 2.36, 9: 2.31, 10: 2.26,
+         15: 2.14, 20: 2.09, 30: 2.04}
+    q = next((t[k] for k in sorted(t) if n <= k), 1.96)
+    return float(q * np.std(values, ddof=1) / math.sqrt(n))
+
+
+def aggregate(episodes: list[EpisodeMetrics]) -> dict:
+    """Means over episodes; counts are per-episode means too, except max_wait_s (the worst)."""
+    rows = [asdict(e) for e in episodes]
+    out: dict = {"episodes": len(rows)}
+    for key in rows[0]:
+        vals = [r[key] for r in rows]
+        out[key] = float(max(vals)) if key == "max_wait_s" else float(np.mean(vals))
+    out["avg_wait_ci95_s"] = ci95([r["avg_wait_s"] for r in rows])
+    # Totals over all episodes: a violation anywhere must show, not average away.
+    for key in ("served", "spawned", "starvation", "violations", "interventions", "fallback_steps"):
+        out[key + "_total"] = int(sum(r[key] for r in rows))
+    return out

@@ -1,0 +1,55 @@
+"""The snapshot every dispatcher, the shield and the wire see (contract: never the passenger list)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+UP, IDLE, DOWN = 1, 0, -1
+
+
+@dataclass(frozen=True, slots=True)
+class CarState:
+    position: float  # floors, a multiple of the car's speed
+    direction: int  # UP, DOWN or IDLE
+    doors_open: bool  # stopped at a floor this step (exchanging or dwelling)
+    load: int  # riders aboard
+    car_calls: tuple[bool, ...]  # per floor: a rider aboard wants off there
+
+    @property
+    def floor(self) -> int:
+        """Nearest floor (the floor the car is at, when it is at one)."""
+        return int(self.position + 0.5)
+
+    @property
+    def at_floor(self) -> bool:
+        return self.position == int(self.position)
+
+
+@dataclass(frozen=True, slots=True)
+class BuildingState:
+    step: int  # decisions made so far; the next step's index
+    time_s: float  # building clock, seconds since the episode began
+    step_s: float
+    n_floors: int
+    capacity: int
+    cars: tuple[CarState, ...]
+    hall_up: tuple[bool, ...]  # per floor: the up button is lit
+    hall_down: tuple[bool, ...]
+    wait_up: tuple[float, ...]  # per floor: seconds the oldest up-going passenger has waited (0 if none)
+    wait_down: tuple[float, ...]
+    waiting: tuple[int, ...]  # per floor: passengers waiting (cameras / destination kiosks)
+    # Cumulative hall registrations per floor and direction, as destination kiosks count them.
+    # Lets a controller estimate the traffic pattern from the snapshot stream alone.
+    registered_up: tuple[int, ...]
+    registered_down: tuple[int, ...]
+
+    @property
+    def n_elevators(self) -> int:
+        return len(self.cars)
+
+    def hall_calls(self) -> list[tuple[int, int, float]]:
+        """Every lit hall call as (floor, direction, oldest wait s), oldest first."""
+        calls = [(f, UP, self.wait_up[f]) for f in range(self.n_floors) if self.hall_up[f]]
+        calls += [(f, DOWN, self.wait_down[f]) for f in range(self.n_floors) if self.hall_down[f]]
+        calls.sort(key=lambda c: (-c[2], c[0], -c[1]))
+        return calls
