@@ -1,0 +1,39 @@
+# Two commands matter: `make demo` and `make test`. Each creates .venv and installs what it needs.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+RUNTIME := $(VENV)/.installed-runtime
+FULL := $(VENV)/.installed-full
+
+.PHONY: demo test test-thorough bench install results clean
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+
+# The runtime install: what a deployed controller needs (no torch).
+$(RUNTIME): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q -e .
+	touch $@
+
+# Everything: training (torch==2.13.0, CPU build) and the test tools.
+$(FULL): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q -e '.[train,dev]'
+	touch $@ $(RUNTIME)
+
+install: $(FULL)
+
+demo: $(RUNTIME)
+	$(BIN)/liftshield demo
+
+test: $(FULL)
+	$(BIN)/python -m pytest
+
+test-thorough: $(FULL)
+	$(BIN)/python -m pytest --hypothesis-profile=thorough
+
+bench: $(RUNTIME)
+	$(BIN)/liftshield bench sim
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

@@ -1,0 +1,5 @@
+"""Commands of this package (filled in by its issue)."""
+
+
+def register(sub) -> None:
+    pass
