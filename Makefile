@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 RUNTIME := $(VENV)/.installed-runtime
 FULL := $(VENV)/.installed-full
 
-.PHONY: demo test test-thorough bench install results clean
+.PHONY: demo test test-thorough bench install model results clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -34,6 +34,14 @@ test-thorough: $(FULL)
 
 bench: $(RUNTIME)
 	$(BIN)/liftshield bench sim
+
+# The shipped policy and its results page (docs/training.md explains each step).
+model: $(FULL)
+	$(BIN)/liftshield train --out runs/default
+	$(BIN)/liftshield export runs/default/checkpoint.pt --out models/default.onnx
+
+results: $(FULL)
+	$(BIN)/liftshield results --model models/default.onnx --out docs/results.md
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis
