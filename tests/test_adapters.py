@@ -1,0 +1,63 @@
+"""The env adapters pass their frameworks' own API checkers; bad actions raise ValueError."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import parallel_api_test
+
+from liftshield.sim.adapters import LiftGymEnv, LiftParallelEnv
+from liftshield.sim.config import BuildingConfig
+from liftshield.sim.env import LiftEnv
+from liftshield.sim.observation import obs_dim
+
+SMALL = BuildingConfig(episode_steps=40)
+
+
+def test_pettingzoo_parallel_api():
+    parallel_api_test(LiftParallelEnv(SMALL), num_cycles=60)
+
+
+def test_gymnasium_env_checker():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(LiftGymEnv(SMALL), skip_render_check=True)
+
+
+def test_observation_shape_formula():
+    assert obs_dim(10, 3) == 46
+    env = LiftEnv(BuildingConfig(n_floors=20, n_elevators=5))
+    obs = env.reset(1)
+    assert obs.shape == (5, obs_dim(20, 5)) == (5, 4 + 20 + 40 + 16 + 4)
+    low, high = LiftGymEnv(BuildingConfig(n_floors=20, n_elevators=5)).observation_space.low.min(), 3.0
+    for _ in range(300):
+        obs, *_ = env.step([9, 19, 0, 5, 12])
+        assert low <= obs.min() and obs.max() <= high
+
+
+@pytest.mark.parametrize("bad", [[10, 0, 0], [-1, 0, 0], [0, 0], [0.5, 0, 0], ["a", 0, 0],
+                                 [float("nan"), 0, 0]])
+def test_core_env_rejects_bad_targets(bad):
+    env = LiftEnv()
+    env.reset(0)
+    with pytest.raises(ValueError, match="car|floor|targets"):
+        env.step(bad)
+
+
+def test_parallel_env_rejects_out_of_range_action():
+    env = LiftParallelEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="elevator_1.*outside"):
+        env.step({"elevator_0": 0, "elevator_1": 10, "elevator_2": 0})
+    with pytest.raises(ValueError, match="no action"):
+        env.step({"elevator_0": 0})
+
+
+def test_gym_env_rejects_out_of_range_action():
+    env = LiftGymEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="outside"):
+        env.step(np.array([0, 0, 12]))
