@@ -1,0 +1,89 @@
+"""The ONNX policy runner: onnxruntime on one CPU thread, no torch (a deployed controller installs
+without it). The file's metadata must match the building and this build's observation layout;
+a mismatch is refused with one line, never guessed."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import UsageError
+from ..sim.config import BuildingConfig
+from ..sim.context import ContextEstimator
+from ..sim.observation import OBS_VERSION, encode, obs_dim
+from ..sim.state import BuildingState
+
+INPUT, OUTPUT = "obs", "q_values"
+META_PREFIX = "liftshield."
+REQUIRED = ("obs_version", "n_floors", "n_elevators", "obs_dim")
+
+
+def _session(data: bytes, path: Path):
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.log_severity_level = 3  # errors only: a bad file is reported by us, in one line
+    try:
+        return ort.InferenceSession(data, sess_options=opts, providers=["CPUExecutionProvider"])
+    except Exception as err:  # onnxruntime raises its own Fail/InvalidGraph/... kinds
+        first = str(err).strip().splitlines()[0][:160] if str(err).strip() else type(err).__name__
+        raise UsageError(f"{path}: not a loadable ONNX model ({first})") from None
+
+
+class OnnxPolicy:
+    """A dispatcher backed by an exported Q-network: each car goes to its argmax floor."""
+
+    def __init__(self, path: str | Path, config: BuildingConfig):
+        self.path = Path(path)
+        try:
+            data = self.path.read_bytes()
+        except OSError as err:
+            raise UsageError(f"{self.path}: cannot read ONNX file ({err.strerror})") from None
+        self.model_id = hashlib.sha256(data).hexdigest()[:12]
+        self.session = _session(data, self.path)
+        raw = self.session.get_modelmeta().custom_metadata_map
+        self.metadata = {k[len(META_PREFIX):]: v for k, v in raw.items() if k.startswith(META_PREFIX)}
+        self._check(config)
+        self.config = config
+        self.context = ContextEstimator(config)
+
+    def _check(self, config: BuildingConfig) -> None:
+        missing = [k for k in REQUIRED if k not in self.metadata]
+        if missing:
+            raise UsageError(f"{self.path}: not a liftshield policy (metadata lacks {', '.join(missing)})")
+        try:
+            have = {k: int(self.metadata[k]) for k in REQUIRED}
+        except ValueError:
+            raise UsageError(f"{self.path}: malformed liftshield metadata") from None
+        want = {"obs_version": OBS_VERSION, "n_floors": config.n_floors,
+                "n_elevators": config.n_elevators, "obs_dim": obs_dim(config.n_floors, config.n_elevators)}
+        bad = [f"{k} {have[k]} (building/build: {want[k]})" for k in REQUIRED if have[k] != want[k]]
+        if bad:
+            raise UsageError(f"{self.path}: model does not match the building: {'; '.join(bad)}")
+        inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
+        if [i.name for i in inputs] != [INPUT] or [o.name for o in outputs] != [OUTPUT]:
+            raise UsageError(f"{self.path}: expected one input {INPUT!r} and one output {OUTPUT!r}")
+
+    def reset(self, seed: int = 0) -> None:
+        self.context.reset()
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """Q-values for (batch, n_elevators, obs_dim) or one (n_elevators, obs_dim) observation."""
+        x = np.asarray(obs, dtype=np.float32)
+        single = x.ndim == 2
+        if single:
+            x = x[None]
+        n, d = self.config.n_elevators, obs_dim(self.config.n_floors, self.config.n_elevators)
+        if x.ndim != 3 or x.shape[1:] != (n, d):
+            raise UsageError(f"q_values: expected observations of shape (batch, {n}, {d}), got {obs.shape}")
+        q = self.session.run([OUTPUT], {INPUT: np.ascontiguousarray(x)})[0]
+        return q[0] if single else q
+
+    def decide(self, state: BuildingState) -> list[int]:
+        obs = encode(state, self.context.update(state))
+        return [int(a) for a in self.q_values(obs).argmax(axis=1)]
