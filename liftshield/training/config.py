@@ -33,6 +33,7 @@ class TrainConfig:
     reward_scale: float = 1.0
     grad_clip: float = 0.0  # 0 = off
     update_every: int = 1  # environment steps per gradient step
+    learn_starts: int = 1000  # transitions stored before the first gradient step
     target_update_steps: int = 100  # gradient steps between target-network copies
     eps_start: float = 1.0
     eps_end: float = 0.01

@@ -31,7 +31,6 @@ from .qnet import CarsQNet
 from .replay import NStep, Replay
 
 DEMO_SEEDS, PREFILL_SEEDS, VALIDATION_SEEDS = 500_000, 600_000, 900_000
-LEARN_STARTS = 1_000  # transitions stored before the first gradient step (without demonstrations)
 
 
 def make_net(cfg: TrainConfig, building: BuildingConfig) -> CarsQNet:
@@ -152,7 +151,7 @@ class Trainer:
             obs = next_obs
             if learn:
                 self.env_steps += 1
-                if self.replay.size >= LEARN_STARTS and self.env_steps % self.cfg.update_every == 0:
+                if self.replay.size >= self.cfg.learn_starts and self.env_steps % self.cfg.update_every == 0:
                     losses.append(self.update())
         return total, losses
 
