@@ -64,10 +64,19 @@ def test_etd_assigns_one_car_per_call():
     s = snapshot([car(0), car(1), car(2)], up=[7], down=[3])
     etd = ETDDispatcher(CFG)
     etd.decide(s)
-    assert set(etd.assigned) == {(7, UP), (3, DOWN)}
-    assert len(set(etd.assigned.values())) == 2  # two calls, two different cars
+    calls = etd.assigned_calls()
+    assert set(calls) == {(7, UP), (3, DOWN)}
+    assert all(len(cars) == 1 for cars in calls.values())  # one car per call...
+    assert calls[(7, UP)] != calls[(3, DOWN)]  # ...and here two different cars
     targets = etd.decide(s)
-    assert sorted(targets[i] for i in set(etd.assigned.values())) == [3, 7]
+    assert sorted(targets[cars[0]] for cars in calls.values()) == [3, 7]
+
+
+def test_etd_sends_a_car_per_carload_to_a_crowd():
+    s = snapshot([car(5), car(6), car(7)], up=[0])
+    s = BuildingState(**{**{k: getattr(s, k) for k in s.__slots__}, "waiting": (20,) + (0,) * (NF - 1)})
+    etd = ETDDispatcher(CFG)
+    assert etd.decide(s) == [0, 0, 0]  # 20 people, 8 a car: all three go down
 
 
 def test_etd_prefers_the_car_already_passing_the_floor():
@@ -76,7 +85,7 @@ def test_etd_prefers_the_car_already_passing_the_floor():
     s = snapshot([car(5.5, UP, calls=(9,)), car(0), car(0)], up=[6])
     etd = ETDDispatcher(CFG)
     etd.decide(s)
-    assert etd.assigned[(6, UP)] == 0
+    assert etd.assigned_calls()[(6, UP)] == [0]
 
 
 def test_etd_beats_nearest_and_scan_on_the_rushes():

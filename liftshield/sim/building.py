@@ -76,6 +76,7 @@ class Building:
         self.cars = [Car(c.start_floor * self.tpf) for _ in range(c.n_elevators)]
         self.queues: list[dict[int, deque[Passenger]]] = [
             {UP: deque(), DOWN: deque()} for _ in range(c.n_floors)]
+        self._all_queues = [q for floor in self.queues for q in (floor[UP], floor[DOWN])]
         self.registered = {UP: [0] * c.n_floors, DOWN: [0] * c.n_floors}
         self.passengers: list[Passenger] = []
         self.energy_floors = 0.0
@@ -133,7 +134,9 @@ class Building:
             car.dwell -= 1
             return 0, True
         if car.tick == car.target:  # parked at its target floor: doors open to anyone there
-            return 0, True
+            q = self.queues[car.tick // self.tpf]
+            car.doors = bool(q[UP] or q[DOWN] or car.riders)
+            return 0, car.doors
         car.direction = UP if car.target > car.tick else DOWN
         car.tick += car.direction
         car.moved_steps += 1
@@ -194,14 +197,15 @@ class Building:
 
     def _account(self, delivered: int, boarded: int, floors_moved: float) -> StepResult:
         waiting = long_waiting = 0
-        limit = self.t - LONG_WAIT_S / self.config.step_s  # arrival before this step = over 60 s
-        for floor in self.queues:
-            for q in floor.values():
+        limit = self.t - LONG_WAIT_S / self.config.step_s  # arrival before this = over 60 s
+        for q in self._all_queues:
+            if q:
                 waiting += len(q)
-                for p in q:
-                    if p.arrival >= limit:
-                        break  # queues are in arrival order
-                    long_waiting += 1
+                if q[0].arrival < limit:
+                    for p in q:
+                        if p.arrival >= limit:
+                            break  # queues are in arrival order
+                        long_waiting += 1
         reward = (WAIT_PENALTY * (waiting - long_waiting) + LONG_WAIT_PENALTY * long_waiting
                   + DELIVERY_REWARD * delivered + MOVE_PENALTY_PER_FLOOR * floors_moved)
         return StepResult(reward, delivered, boarded, floors_moved, waiting, long_waiting)
@@ -217,17 +221,16 @@ class Building:
                 calls[p.dest] = True
             cars.append(CarState(car.tick / tpf, car.direction, car.doors or car.dwell > 0,
                                  len(car.riders), tuple(calls)))
-        hall_up, hall_down, wait_up, wait_down, waiting = [], [], [], [], []
-        for floor in self.queues:
-            qu, qd = floor[UP], floor[DOWN]
-            hall_up.append(bool(qu))
-            hall_down.append(bool(qd))
-            wait_up.append((t - qu[0].arrival) * step_s if qu else 0.0)
-            wait_down.append((t - qd[0].arrival) * step_s if qd else 0.0)
-            waiting.append(len(qu) + len(qd))
-        return BuildingState(t, t * step_s, step_s, nf, c.capacity, tuple(cars), tuple(hall_up),
-                             tuple(hall_down), tuple(wait_up), tuple(wait_down), tuple(waiting),
-                             tuple(self.registered[UP]), tuple(self.registered[DOWN]))
+
+        ups = [floor[UP] for floor in self.queues]
+        downs = [floor[DOWN] for floor in self.queues]
+        return BuildingState(
+            t, t * step_s, step_s, nf, c.capacity, tuple(cars),
+            tuple([bool(q) for q in ups]), tuple([bool(q) for q in downs]),
+            tuple([(t - q[0].arrival) * step_s if q else 0.0 for q in ups]),
+            tuple([(t - q[0].arrival) * step_s if q else 0.0 for q in downs]),
+            tuple([len(a) + len(b) for a, b in zip(ups, downs)]),
+            tuple(self.registered[UP]), tuple(self.registered[DOWN]))
 
     # -- ledger views (for metrics and tests; never shown to dispatchers) ---------------------
     def counts(self) -> dict[str, int]:

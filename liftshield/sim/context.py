@@ -31,7 +31,8 @@ class ContextEstimator:
 
     def reset(self) -> None:
         self._last: tuple[int, int, int] | None = None  # cumulative (lobby, down, all) registrations
-        self._window: deque[tuple[int, int, int]] = deque(maxlen=WINDOW_STEPS)  # per step (all, lobby, down)
+        self._window: deque[tuple[int, int, int]] = deque()  # per step (all, lobby, down)
+        self._sums = [0, 0, 0]  # running sums over the window, kept in step with it
         self._last_step = -1
 
     def update(self, state: BuildingState) -> np.ndarray:
@@ -41,7 +42,10 @@ class ContextEstimator:
         down = sum(state.registered_down)
         total = sum(state.registered_up) + down
         if self._last is not None:
-            self._window.append((total - self._last[2], lobby - self._last[0], down - self._last[1]))
+            new = (total - self._last[2], lobby - self._last[0], down - self._last[1])
+            self._window.append(new)
+            old = self._window.popleft() if len(self._window) > WINDOW_STEPS else (0, 0, 0)
+            self._sums = [s + a - b for s, a, b in zip(self._sums, new, old)]
         self._last = (lobby, down, total)
         self._last_step = state.step
         return self.onehot()
@@ -49,12 +53,11 @@ class ContextEstimator:
     def pattern_index(self) -> int:
         if not self._window:
             return QUIET
-        n = sum(w[0] for w in self._window)
+        n, lobby_n, down_n = self._sums
         rate = n / len(self._window)
         if n == 0 or rate < self.quiet_rate:
             return QUIET
-        lobby = sum(w[1] for w in self._window) / n
-        down = sum(w[2] for w in self._window) / n
+        lobby, down = lobby_n / n, down_n / n
         if lobby > 0.58:
             return MORNING
         if down > 0.65 and lobby < 0.25:

@@ -12,6 +12,8 @@ Per car, for F floors and N cars, D = (4 + F) + 2F + 4(N - 1) + 4 values (46 on 
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .config import PATTERNS
@@ -25,33 +27,34 @@ def obs_dim(n_floors: int, n_elevators: int) -> int:
     return (4 + n_floors) + 2 * n_floors + 4 * (n_elevators - 1) + len(PATTERNS)
 
 
+@functools.lru_cache(maxsize=64)
+def _others_index(n: int) -> np.ndarray:
+    """others[i, j] = car (i + 1 + j) % n: each car sees the rest in a fixed cyclic order."""
+    return (np.arange(n)[:, None] + np.arange(1, n)[None, :]) % n
+
+
 def encode(state: BuildingState, context: np.ndarray) -> np.ndarray:
     """Observation of every car, shape (n_elevators, obs_dim), float32."""
     nf, n = state.n_floors, len(state.cars)
-    span = max(nf - 1, 1)
+    span = float(max(nf - 1, 1))
     cars = state.cars
-    pos = np.array([c.position for c in cars], dtype=np.float32) / span
-    dirs = np.array([c.direction for c in cars], dtype=np.float32)
-    load = np.array([c.load for c in cars], dtype=np.float32) / state.capacity
-    buttons = np.array([c.car_calls for c in cars], dtype=np.float32)
-
-    wait = np.minimum(np.array(state.wait_up + state.wait_down, dtype=np.float32), WAIT_CLIP_S)
-    lit = np.array(state.hall_up + state.hall_down, dtype=np.float32)
-    hall = lit * (1.0 + wait / WAIT_SCALE_S)
+    feat = np.array([(c.position / span, c.direction, c.load / state.capacity, c.position / span)
+                     for c in cars], dtype=np.float32)  # the 4 features others see, see below
+    hall = [1.0 + min(w, WAIT_CLIP_S) / WAIT_SCALE_S if lit else 0.0
+            for lit, w in zip(state.hall_up + state.hall_down, state.wait_up + state.wait_down)]
 
     out = np.empty((n, obs_dim(nf, n)), dtype=np.float32)
-    out[:, 0] = pos
-    out[:, 1] = dirs == UP
-    out[:, 2] = dirs == DOWN
-    out[:, 3] = load
-    out[:, 4:4 + nf] = buttons
+    out[:, 0] = feat[:, 0]
+    out[:, 1] = feat[:, 1] == UP
+    out[:, 2] = feat[:, 1] == DOWN
+    out[:, 3] = feat[:, 2]
+    out[:, 4:4 + nf] = [c.car_calls for c in cars]
     k = 4 + nf
     out[:, k:k + 2 * nf] = hall
     k += 2 * nf
     if n > 1:
-        # others[i, j] = car (i + 1 + j) % n
-        idx = (np.arange(n)[:, None] + np.arange(1, n)[None, :]) % n
-        other = np.stack([pos[idx], dirs[idx], load[idx], pos[idx] - pos[:, None]], axis=2)
+        other = feat[_others_index(n)]  # (n, n-1, 4)
+        other[:, :, 3] -= feat[:, 3, None]  # relative position
         out[:, k:k + 4 * (n - 1)] = other.reshape(n, -1)
         k += 4 * (n - 1)
     out[:, k:] = context

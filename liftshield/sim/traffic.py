@@ -84,14 +84,12 @@ class Traffic:
     def _make_chunk(self, k: int) -> list[list[Arrival]]:
         rng = np.random.default_rng([self.seed, k])
         n_floors = self.config.n_floors
-        steps = range(k * CHUNK, (k + 1) * CHUNK)
-        pats = [self.pattern_at(s) for s in steps]
-        rates = np.array([self.config.traffic.rate(p) for p in pats])
-        counts = rng.poisson(rates)
-        out: list[list[Arrival]] = []
-        for pat, n in zip(pats, counts.tolist()):
-            out.append(_pairs(rng, pat, n, n_floors) if n else [])
-        return out
+        pats = [self.pattern_at(s) for s in range(k * CHUNK, (k + 1) * CHUNK)]
+        counts = rng.poisson([self.config.traffic.rate(p) for p in pats]).tolist()
+        # One draw per pattern for the whole chunk, dealt out to the steps in order.
+        pools = {p: iter(_pairs(rng, p, sum(n for q, n in zip(pats, counts) if q == p), n_floors))
+                 for p in dict.fromkeys(pats)}
+        return [[next(pools[p]) for _ in range(n)] for p, n in zip(pats, counts)]
 
 
 def load_arrival_log(path: str | Path, config: BuildingConfig) -> dict[int, list[Arrival]]:

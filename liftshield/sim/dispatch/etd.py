@@ -1,50 +1,73 @@
 """ETD (estimated time to destination) group control.
 
-Each hall call is assigned to one car: the car minimising
-    ETA of that car to the call along its collective sweep
-  + the delay the extra stop imposes on its riders and on the calls it already holds,
-  + a penalty when the car is (nearly) full.
-Assignments persist until the call is served (the button goes dark), and a call moves to another
-car only when that car is better by a clear margin (no thrash). Each car's target is the first stop
-of its sweep; cars with nothing to do park by the estimated traffic context (lobby in the morning,
-spread over the shaft otherwise).
+Each hall call is assigned to one car: the car whose route cost rises least when the call joins
+it. A route is the car's collective sweep over its stops (riders' destinations and the calls it
+holds); its cost is the sum over those stops of the squared waiting time each would reach
+(seconds so far + estimated time to arrival), riders' remaining ride counted at RIDER_WEIGHT.
+So the cost of a call is its own estimated wait plus the delay it imposes on riders aboard and
+on calls already assigned, and squaring makes an old call expensive to delay: the oldest calls
+get direct service, which keeps the maximum wait down as well as the mean.
+
+Assignments persist until the call is served (its button goes dark); a call moves to another car
+only when that car is better by a clear margin (no thrash). An empty car may sweep either way
+first, whichever costs less. Each car's target is the first stop of its route; cars with nothing
+to do park by the estimated traffic context (lobby in the morning, spread otherwise).
 """
 
 from __future__ import annotations
 
+import math
+
 from ..config import BuildingConfig
 from ..context import EVENING, LUNCH, MORNING, ContextEstimator
-from ..state import DOWN, IDLE, UP, BuildingState, CarState
-from .base import car_call_floors, hold_floor
+from ..state import DOWN, IDLE, UP, BuildingState
+from .base import car_call_floors
 
-Call = tuple[int, int]  # (floor, direction)
-REASSIGN_MARGIN_STEPS = 6.0  # a call changes car only if the new one is this much sooner (12 s)
-FULL_PENALTY_STEPS = 60.0
+# A stop: (floor, direction, slot). Car calls carry direction IDLE. A hall call with more people
+# behind it than a car holds gets one slot per carload, each assignable to its own car.
+Call = tuple[int, int, int]
+RIDER_WEIGHT = 0.5  # a minute of riding counts half a minute of waiting
+REASSIGN_RATIO, REASSIGN_MARGIN = 1.25, 400.0  # move a call only if clearly cheaper (s^2)
+FULL_PENALTY_S = 120.0  # treat a (nearly) full car as two minutes later for new calls
 
 
-def sweep(position: float, direction: int, stops: list[Call]) -> list[Call]:
+VIRTUAL = 2  # direction tag of an implied stop: where boarders of a call are expected to ride to
+RIDE_SHARE = 0.75  # boarders are assumed to ride this share of the way to the end of the shaft
+
+
+def implied_destination(floor: int, direction: int, n_floors: int) -> int:
+    reach = (n_floors - 1 - floor) if direction == UP else floor
+    return floor + direction * max(1, round(RIDE_SHARE * reach))
+
+
+def sweep(position: float, direction: int, stops: list[Call], n_floors: int) -> list[Call]:
     """Order stops the way a collective car serves them: ahead in its direction (riders'
     destinations and same-direction calls), then the opposite-direction calls on the way back,
-    then same-direction calls behind it. Car calls carry direction IDLE."""
+    then same-direction calls behind it. Each hall call implies a VIRTUAL stop where its boarders
+    ride to, so the car is not assumed to turn back the moment it has picked them up."""
     if not stops:
         return []
     d = direction
     if d == IDLE:  # idle: head for the nearest stop first
         f0 = min(stops, key=lambda s: (abs(s[0] - position), s[0]))[0]
-        d = UP if f0 > position else DOWN if f0 < position else UP
-    ahead = sorted((s for s in stops if (s[0] - position) * d >= 0 and s[1] in (d, IDLE)),
-                   key=lambda s: s[0] * d)
-    back = sorted((s for s in stops if s[1] == -d or (s[1] == IDLE and (s[0] - position) * d < 0)),
-                  key=lambda s: -s[0] * d)
-    behind = sorted((s for s in stops if s[1] == d and (s[0] - position) * d < 0),
-                    key=lambda s: s[0] * d)
+        d = UP if f0 >= position else DOWN
+
+    def group(members: list[Call], sign: int) -> list[Call]:
+        real = {s[0] for s in members}
+        implied = {implied_destination(s[0], s[1], n_floors) for s in members if s[1] in (UP, DOWN)}
+        members = members + [(f, VIRTUAL, 0) for f in implied - real]
+        return sorted(members, key=lambda s: s[0] * sign)
+
+    ahead = group([s for s in stops if (s[0] - position) * d >= 0 and s[1] in (d, IDLE)], d)
+    back = group([s for s in stops if s[1] == -d or (s[1] == IDLE and (s[0] - position) * d < 0)], -d)
+    behind = group([s for s in stops if s[1] == d and (s[0] - position) * d < 0], d)
     return ahead + back + behind
 
 
 def etas(position: float, stops: list[Call], tpf: int, stop_cost: float) -> list[float]:
     """Steps until each stop of an ordered route is reached (travel plus earlier stops' doors)."""
     out, p, t = [], position, 0.0
-    for i, (f, _d) in enumerate(stops):
+    for i, (f, *_rest) in enumerate(stops):
         t += abs(f - p) * tpf + (stop_cost if i else 0.0)
         out.append(t)
         p = f
@@ -62,63 +85,88 @@ class ETDDispatcher:
         self.context = ContextEstimator(self.config)
 
     # -- cost model -------------------------------------------------------------------------
-    def _stops(self, state: BuildingState, car_index: int, extra: Call | None = None) -> list[Call]:
-        car = state.cars[car_index]
-        stops: list[Call] = [(f, IDLE) for f in car_call_floors(car)]
-        stops += [c for c, i in self.assigned.items() if i == car_index]
-        if extra is not None:
-            stops.append(extra)
-        return stops
+    def _route(self, state: BuildingState, i: int, stops: list[Call], waits: dict[Call, float],
+               crowd: dict[Call, float]) -> tuple[float, list[Call]]:
+        """Cheapest sweep of car i over stops, and its cost (s^2)."""
+        car = state.cars[i]
+        if not stops:
+            return 0.0, []
+        dirs = (UP, DOWN) if car.load == 0 else (car.direction,)
+        best: tuple[float, list[Call]] | None = None
+        step_s, tpf = self.config.step_s, self.config.ticks_per_floor
+        rider_w = RIDER_WEIGHT * car.load / max(1, sum(car.car_calls))
+        full = car.load >= self.config.capacity - 1
+        for d in dirs:
+            route = sweep(car.position, d, stops, state.n_floors)
+            cost = 0.0
+            for stop, eta in zip(route, etas(car.position, route, tpf, self.stop_cost)):
+                t = eta * step_s
+                if stop[1] == VIRTUAL:
+                    continue
+                if stop[1] == IDLE:
+                    cost += rider_w * t * t
+                else:
+                    t += waits[stop[:2]] + (FULL_PENALTY_S if full else 0.0)
+                    cost += crowd[stop] * t * t
+            if best is None or cost < best[0]:
+                best = (cost, route)
+        return best  # type: ignore[return-value]
 
-    def _cost(self, state: BuildingState, car_index: int, call: Call) -> float:
-        car = state.cars[car_index]
-        tpf = self.config.ticks_per_floor
-        base = self._stops(state, car_index)
-        with_call = sweep(car.position, car.direction, base + [call])
-        t_with = dict(zip(with_call, etas(car.position, with_call, tpf, self.stop_cost)))
-        base_route = sweep(car.position, car.direction, base)
-        t_base = dict(zip(base_route, etas(car.position, base_route, tpf, self.stop_cost)))
-        riders_per_call = car.load / max(1, sum(car.car_calls))
-        delay = 0.0
-        for stop, t0 in t_base.items():
-            extra = t_with[stop] - t0
-            if extra > 0:
-                weight = riders_per_call if stop[1] == IDLE else max(1, state.waiting[stop[0]])
-                delay += extra * weight
-        cost = t_with[call] + delay
-        expected = car.load + sum(state.waiting[f] for f, d in base if d != IDLE)
-        if expected >= self.config.capacity:
-            cost += FULL_PENALTY_STEPS
-        return cost
+    def _stops(self, state: BuildingState, i: int) -> list[Call]:
+        stops: list[Call] = [(f, IDLE, 0) for f in car_call_floors(state.cars[i])]
+        return stops + [c for c, k in self.assigned.items() if k == i]
 
     # -- decision ---------------------------------------------------------------------------
     def decide(self, state: BuildingState) -> list[int]:
         self.context.update(state)
-        lit = {(f, UP) for f in range(state.n_floors) if state.hall_up[f]}
-        lit |= {(f, DOWN) for f in range(state.n_floors) if state.hall_down[f]}
-        self.assigned = {c: i for c, i in self.assigned.items() if c in lit}
-        waits = {(f, UP): state.wait_up[f] for f in range(state.n_floors)}
-        waits.update({(f, DOWN): state.wait_down[f] for f in range(state.n_floors)})
-        n = len(state.cars)
-        for call in sorted(lit, key=lambda c: (-waits[c], c)):  # oldest first
+        nf, n = state.n_floors, len(state.cars)
+        waits = {(f, UP): state.wait_up[f] for f in range(nf) if state.hall_up[f]}
+        waits.update({(f, DOWN): state.wait_down[f] for f in range(nf) if state.hall_down[f]})
+        # Passengers behind each call (a floor's count split over its lit buttons), dealt into
+        # carload slots: a crowd at the lobby weighs more than one person upstairs.
+        cap = self.config.capacity
+        crowd: dict[Call, float] = {}
+        for f, dd in waits:
+            count = max(1.0, state.waiting[f] / (state.hall_up[f] + state.hall_down[f]))
+            for j in range(math.ceil(count / cap)):
+                crowd[(f, dd, j)] = min(cap, count - j * cap)
+        self.assigned = {c: i for c, i in self.assigned.items() if c in crowd}
+        base = [self._route(state, i, self._stops(state, i), waits, crowd)[0] for i in range(n)]
+        for call in sorted(crowd, key=lambda c: (-waits[c[:2]], c)):  # oldest first
             current = self.assigned.pop(call, None)
-            costs = [self._cost(state, i, call) for i in range(n)]
+            if current is not None:
+                base[current] = self._route(state, current, self._stops(state, current), waits, crowd)[0]
+            # A car takes one carload of a call: slots of the same call go to different cars.
+            holding = {k for c, k in self.assigned.items() if c[:2] == call[:2]}
+            costs = [math.inf if i in holding else
+                     self._route(state, i, self._stops(state, i) + [call], waits, crowd)[0] - base[i]
+                     for i in range(n)]
             best = min(range(n), key=lambda i: (costs[i], i))
-            if current is not None and costs[current] <= costs[best] + REASSIGN_MARGIN_STEPS:
+            if math.isinf(costs[best]):
+                continue  # more carloads than cars: the next free car takes it next step
+            if current is not None and costs[current] <= costs[best] * REASSIGN_RATIO + REASSIGN_MARGIN:
                 best = current
             self.assigned[call] = best
+            base[best] += costs[best]
         targets: list[int | None] = []
-        for i, car in enumerate(state.cars):
-            route = sweep(car.position, car.direction, self._stops(state, i))
-            targets.append(route[0][0] if route else None)
+        for i in range(n):
+            route = self._route(state, i, self._stops(state, i), waits, crowd)[1]
+            real = [s[0] for s in route if s[1] != VIRTUAL]
+            targets.append(real[0] if real else None)
         return self._park(state, targets)
+
+    def assigned_calls(self) -> dict[tuple[int, int], list[int]]:
+        """Each hall call (floor, direction) and the cars holding its slots."""
+        out: dict[tuple[int, int], list[int]] = {}
+        for (f, d, _slot), i in sorted(self.assigned.items()):
+            out.setdefault((f, d), []).append(i)
+        return out
 
     def _park(self, state: BuildingState, targets: list[int | None]) -> list[int]:
         idle = [i for i, t in enumerate(targets) if t is None]
         if not idle:
             return targets  # type: ignore[return-value]
         nf, k = state.n_floors, self.context.pattern_index()
-        busy_at = {t for t in targets if t is not None}
         if k == MORNING:
             homes = [0] * len(idle)  # every idle car back to the lobby
         else:
@@ -126,12 +174,10 @@ class ETDDispatcher:
             # spread covers the upper floors, where the calls come from.
             lo = 1 if k == EVENING else 0
             m = len(idle)
-            homes = [lo + round((j + 0.5) * (nf - lo) / m - 0.5) for j in range(m)]
+            homes = [min(nf - 1, lo + round((j + 0.5) * (nf - lo) / m - 0.5)) for j in range(m)]
             if k == LUNCH:
                 homes[0] = 0
-            homes = [min(nf - 1, max(0, h)) for h in homes]
         order = sorted(idle, key=lambda i: state.cars[i].position)
         for i, home in zip(order, sorted(homes)):
-            car: CarState = state.cars[i]
-            targets[i] = home if home not in busy_at or home == 0 else hold_floor(car)
+            targets[i] = home
         return targets  # type: ignore[return-value]

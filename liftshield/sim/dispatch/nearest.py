@@ -3,16 +3,21 @@ their nearest destination ahead. The shield's trusted fallback, so kept simple e
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 from ..state import BuildingState
 from .base import NeedsConfig, hold_floor, next_car_call
 
 
-def nearest_car_targets(state: BuildingState) -> list[int]:
+def nearest_car_targets(state: BuildingState, reserved: Mapping[int, int] | None = None) -> list[int]:
+    """`reserved` maps car -> floor for cars someone else (the shield's commitments) already drives:
+    those cars are not free and their floors count as claimed."""
+    reserved = reserved or {}
     targets: list[int | None] = []
-    for car in state.cars:
-        targets.append(next_car_call(car))
+    for i, car in enumerate(state.cars):
+        targets.append(reserved[i] if i in reserved else next_car_call(car))
     free = {i for i, t in enumerate(targets) if t is None}
-    claimed: set[int] = set()
+    claimed: set[int] = set(reserved.values())
     for floor, _direction, _wait in state.hall_calls():
         if floor in claimed:
             continue  # one car per floor: it opens for whichever way it serves first
