@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from operator import add
 
 from .config import BuildingConfig
 from .state import DOWN, IDLE, UP, BuildingState, CarState
@@ -76,7 +77,9 @@ class Building:
         self.cars = [Car(c.start_floor * self.tpf) for _ in range(c.n_elevators)]
         self.queues: list[dict[int, deque[Passenger]]] = [
             {UP: deque(), DOWN: deque()} for _ in range(c.n_floors)]
-        self._all_queues = [q for floor in self.queues for q in (floor[UP], floor[DOWN])]
+        self._ups = [floor[UP] for floor in self.queues]
+        self._downs = [floor[DOWN] for floor in self.queues]
+        self._all_queues = self._ups + self._downs
         self.registered = {UP: [0] * c.n_floors, DOWN: [0] * c.n_floors}
         self.passengers: list[Passenger] = []
         self.energy_floors = 0.0
@@ -221,15 +224,13 @@ class Building:
                 calls[p.dest] = True
             cars.append(CarState(car.tick / tpf, car.direction, car.doors or car.dwell > 0,
                                  len(car.riders), tuple(calls)))
-
-        ups = [floor[UP] for floor in self.queues]
-        downs = [floor[DOWN] for floor in self.queues]
+        ups, downs = self._ups, self._downs
         return BuildingState(
             t, t * step_s, step_s, nf, c.capacity, tuple(cars),
-            tuple([bool(q) for q in ups]), tuple([bool(q) for q in downs]),
+            tuple(map(bool, ups)), tuple(map(bool, downs)),
             tuple([(t - q[0].arrival) * step_s if q else 0.0 for q in ups]),
             tuple([(t - q[0].arrival) * step_s if q else 0.0 for q in downs]),
-            tuple([len(a) + len(b) for a, b in zip(ups, downs)]),
+            tuple(map(add, map(len, ups), map(len, downs))),
             tuple(self.registered[UP]), tuple(self.registered[DOWN]))
 
     # -- ledger views (for metrics and tests; never shown to dispatchers) ---------------------

@@ -12,8 +12,6 @@ Per car, for F floors and N cars, D = (4 + F) + 2F + 4(N - 1) + 4 values (46 on 
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
 from .config import PATTERNS
@@ -27,35 +25,24 @@ def obs_dim(n_floors: int, n_elevators: int) -> int:
     return (4 + n_floors) + 2 * n_floors + 4 * (n_elevators - 1) + len(PATTERNS)
 
 
-@functools.lru_cache(maxsize=64)
-def _others_index(n: int) -> np.ndarray:
-    """others[i, j] = car (i + 1 + j) % n: each car sees the rest in a fixed cyclic order."""
-    return (np.arange(n)[:, None] + np.arange(1, n)[None, :]) % n
-
-
 def encode(state: BuildingState, context: np.ndarray) -> np.ndarray:
-    """Observation of every car, shape (n_elevators, obs_dim), float32."""
+    """Observation of every car, shape (n_elevators, obs_dim), float32.
+
+    Built as plain lists and converted once: at this size that is faster than numpy slicing.
+    """
     nf, n = state.n_floors, len(state.cars)
-    span = float(max(nf - 1, 1))
-    cars = state.cars
-    feat = np.array([(c.position / span, c.direction, c.load / state.capacity, c.position / span)
-                     for c in cars], dtype=np.float32)  # the 4 features others see, see below
+    span, cap = float(max(nf - 1, 1)), state.capacity
     hall = [1.0 + min(w, WAIT_CLIP_S) / WAIT_SCALE_S if lit else 0.0
             for lit, w in zip(state.hall_up + state.hall_down, state.wait_up + state.wait_down)]
-
-    out = np.empty((n, obs_dim(nf, n)), dtype=np.float32)
-    out[:, 0] = feat[:, 0]
-    out[:, 1] = feat[:, 1] == UP
-    out[:, 2] = feat[:, 1] == DOWN
-    out[:, 3] = feat[:, 2]
-    out[:, 4:4 + nf] = [c.car_calls for c in cars]
-    k = 4 + nf
-    out[:, k:k + 2 * nf] = hall
-    k += 2 * nf
-    if n > 1:
-        other = feat[_others_index(n)]  # (n, n-1, 4)
-        other[:, :, 3] -= feat[:, 3, None]  # relative position
-        out[:, k:k + 4 * (n - 1)] = other.reshape(n, -1)
-        k += 4 * (n - 1)
-    out[:, k:] = context
-    return out
+    feats = [(c.position / span, float(c.direction), c.load / cap) for c in state.cars]
+    ctx = [float(v) for v in context]
+    rows = []
+    for i, car in enumerate(state.cars):
+        pos, direction, load = feats[i]
+        row = [pos, float(direction == UP), float(direction == DOWN), load, *car.car_calls, *hall]
+        for j in range(1, n):  # the other cars in cyclic order i+1, i+2, ...
+            q = feats[(i + j) % n]
+            row += (q[0], q[1], q[2], q[0] - pos)
+        row += ctx
+        rows.append(row)
+    return np.array(rows, dtype=np.float32)
