@@ -1,0 +1,85 @@
+"""Rules 2 and 3: commit a car to a hall call (or a floor) early enough to keep the promise.
+
+A commitment names one car and holds until served: a call commitment until the passenger who was
+oldest when it was made has boarded (the call goes dark or its oldest wait restarts), a floor
+commitment until a car stands at the floor with doors open and room. It moves to another car only
+when the held car could no longer make it in time and another is clearly sooner (no thrash).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..sim.config import BuildingConfig
+from ..sim.dispatch.base import car_call_floors, next_car_call
+from ..sim.state import IDLE, BuildingState, CarState
+
+REASSIGN_GAIN_STEPS = 10  # a commitment changes car only if the new one is this much sooner
+
+
+@dataclass(slots=True)
+class Commitment:
+    floor: int
+    direction: int  # UP/DOWN for a call commitment, IDLE for a floor (service) commitment
+    car: int
+    arrival_step: int  # the oldest passenger's arrival when committed (calls only)
+    since_s: float
+    reason: str
+
+
+def _between(g: float, a: float, b: float) -> bool:
+    lo, hi = (a, b) if a <= b else (b, a)
+    return lo <= g <= hi
+
+
+def can_board(car: CarState, floor: int, direction: int, capacity: int) -> bool:
+    """Whether the car, driven straight to `floor`, arrives able to board `direction` passengers
+    (IDLE: any): every rider not dropped on the way is bound beyond the floor in that direction,
+    and there is room (each car call dropped on the way frees at least one place)."""
+    calls = car_call_floors(car)
+    dropped = sum(1 for g in calls if _between(g, car.position, floor))
+    if car.load - dropped >= capacity:
+        return False
+    return direction == IDLE or all(_between(g, car.position, floor) or (g - floor) * direction > 0
+                                    for g in calls)
+
+
+def eta_steps(state: BuildingState, config: BuildingConfig, i: int, floor: int, direction: int) -> float:
+    """Estimated steps until car i can board at `floor` going `direction` (IDLE: just stop there
+    with room): travel, a dwell per stop on the way, the car's own dwell; a car that must first
+    deliver riders the other way sweeps them out before heading over."""
+    car = state.cars[i]
+    tpf, dw = config.ticks_per_floor, config.dwell_steps
+    t = float(dw if car.doors_open else 0)
+    calls = car_call_floors(car)
+    if can_board(car, floor, direction, state.capacity):
+        between = sum(1 for g in calls if _between(g, car.position, floor) and g != floor)
+        m = 1 if floor > car.position else -1 if floor < car.position else IDLE
+        opposite = state.hall_down if direction > 0 else state.hall_up
+        if direction != IDLE and car.load == 0 and m == -direction and opposite[floor]:
+            t += (state.n_floors // 2) * tpf  # it may take the other queue first (see docs)
+        return t + abs(floor - car.position) * tpf + between * dw
+    # Deliver first: sweep the riders' floors from the car's side, then go to the call.
+    p, route = car.position, _sweep(car, calls)
+    for g in route:
+        t += abs(g - p) * tpf + dw
+        p = g
+    return t + abs(floor - p) * tpf
+
+
+def _sweep(car: CarState, calls: list[int]) -> list[int]:
+    p = car.position
+    d = car.direction if car.direction != IDLE else (1 if min(calls, key=lambda g: abs(g - p)) >= p else -1)
+    ahead = sorted((g for g in calls if (g - p) * d >= 0), key=lambda g: (g - p) * d)
+    behind = sorted((g for g in calls if (g - p) * d < 0), key=lambda g: (p - g) * d)
+    return ahead + behind
+
+
+def drive_target(state: BuildingState, c: Commitment) -> int:
+    """Where the committed car is sent this step: the floor, or, while riders bound the other way
+    are aboard, their next floor (delivered first, never held hostage)."""
+    car = state.cars[c.car]
+    if can_board(car, c.floor, c.direction, state.capacity):
+        return c.floor
+    nxt = next_car_call(car)
+    return c.floor if nxt is None else nxt

@@ -1,0 +1,56 @@
+"""Shield settings and the thresholds derived from them and the building (docs/shield.md)."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from ..sim.config import BuildingConfig, ConfigError
+
+
+class ShieldConfig(BaseModel):
+    """Promises (max wait, service interval, ride guard) and the decision module's tuning."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    max_wait_s: float = Field(120.0, gt=0)  # rule 2: no passenger waits longer
+    service_interval_s: float = Field(90.0, gt=0)  # rule 3: a floor with demand gets a stop with room
+    guard_margin_s: float = Field(8.0, ge=0)  # slack on top of a commitment's ETA estimate
+    ride_guard_s: float = Field(100.0, gt=0)  # rule 4: a car call this old forces the car to it
+    # Rule 5: the backup window (implicit Simplex). In policy mode the proposal is checked by
+    # simulating nearest-car forward from the state it leads to; every waiting passenger must
+    # board by max_wait_s - backup_margin_s, else the building switches to the fallback now.
+    backup_margin_s: float = Field(26.0, ge=0)
+    exit_margin_s: float = Field(40.0, ge=0)  # stricter check before handing control back
+    check_wait_s: float = Field(16.0, ge=0)  # run the forward check once the oldest call is this old
+    fallback_dwell_steps: int = Field(15, ge=1)  # minimum stay in fallback mode
+    invalid_limit: int = Field(3, ge=1)  # this many bad proposals ...
+    invalid_window: int = Field(10, ge=1)  # ... within this many steps: fallback mode
+    red_flag_window: int = Field(30, ge=1)  # steps of the rolling monitors
+    red_flag_wait_s: float = Field(70.0, gt=0)  # rolling mean of the oldest wait above this
+    red_flag_intervention_rate: float = Field(0.5, gt=0, le=1)  # share of steps with repairs
+    # Switches for the teeth tests (a disabled rule must make the suite fail).
+    enable_max_wait: bool = True
+    enable_service_interval: bool = True
+    enable_ride_guard: bool = True
+    enable_fallback: bool = True
+
+
+def make_shield_config(data: dict) -> ShieldConfig:
+    try:
+        return ShieldConfig.model_validate(data)
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "shield"
+        raise ConfigError(f"shield.{where}: {first['msg']}") from None
+
+
+def drive_bound_steps(config: BuildingConfig) -> int:
+    """Worst-case steps for a car to reach any floor once sent there: the full shaft, a stop with
+    dwell at every floor in between, its current dwell, and the step in which the shield sees it."""
+    c = config
+    return (c.n_floors - 1) * c.ticks_per_floor + max(0, c.n_floors - 2) * c.dwell_steps + c.dwell_steps + 1
+
+
+def ride_bound_s(config: BuildingConfig, shield: ShieldConfig) -> float:
+    """Rule 4's stated bound on a rider's time aboard: the guard, then at most two forced sweeps
+    (riders of one car can be bound both ways when a policy turned it round)."""
+    return shield.ride_guard_s + 2 * drive_bound_steps(config) * config.step_s

@@ -1,0 +1,43 @@
+"""A dispatcher wrapped in the shield: the form evaluation, training and the controller use."""
+
+from __future__ import annotations
+
+from ..sim.config import BuildingConfig
+from ..sim.state import BuildingState
+from .config import ShieldConfig
+from .records import Decision
+from .shield import Shield
+
+
+class ShieldedDispatcher:
+    def __init__(self, dispatcher, config: BuildingConfig, shield_config: ShieldConfig | None = None):
+        self.dispatcher = dispatcher
+        self.shield = Shield(config, shield_config)
+        self.last_decision: Decision | None = None
+        self.last_error: str = ""
+        self.interventions = 0
+
+    def reset(self, seed: int = 0) -> None:
+        self.dispatcher.reset(seed)
+        self.shield.reset()
+        self.last_decision = None
+        self.last_error = ""
+        self.interventions = 0
+
+    def decide(self, state: BuildingState) -> list[int]:
+        try:
+            proposed = self.dispatcher.decide(state)
+        except Exception as err:  # noqa: BLE001 - a crashing policy counts as a missing proposal
+            self.last_error = f"{type(err).__name__}: {err}"
+            proposed = None
+        return self.decide_with(state, proposed)
+
+    def decide_with(self, state: BuildingState, proposed) -> list[int]:
+        """Filter a proposal obtained elsewhere (None when it was missing or late)."""
+        decision = self.shield.filter(state, proposed)
+        self.last_decision = decision
+        self.interventions += sum(1 for r in decision.interventions if r.car >= 0)
+        return list(decision.targets)
+
+    def stats(self) -> dict[str, int]:
+        return {"interventions": self.interventions, "fallback_steps": self.shield.fallback_steps}

@@ -1,0 +1,112 @@
+"""The backup window: simulate the nearest-car fallback forward from a snapshot (implicit Simplex).
+
+The snapshot holds no passenger list, so the model rebuilds one from what the snapshot does hold,
+under these stated assumptions (docs/shield.md):
+- a floor's waiting count is split between its lit directions (half each, odd one up);
+- behind each queue's oldest passenger (whose wait is known) the others arrived evenly spaced
+  up to now, and their destinations spread evenly over the floors beyond in their direction;
+- each lit car call has one rider and the rest of the load rides to the farthest call;
+- a car with doors open still has its dwell ahead of it;
+- no one else arrives during the window (the margin absorbs what new arrivals cost).
+The simulation itself is the real step (`Building`), so stops, boarding and capacity follow the
+building's rules exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..sim.building import Building, Car, Passenger
+from ..sim.config import BuildingConfig
+from ..sim.dispatch.base import car_call_floors
+from ..sim.dispatch.nearest import nearest_car_targets
+from ..sim.state import DOWN, UP, BuildingState
+
+
+class _NoArrivals:
+    def arrivals(self, step: int) -> list:
+        return []
+
+
+@dataclass(frozen=True, slots=True)
+class ForwardResult:
+    ok: bool  # every known waiting passenger boards within the limit
+    worst_wait_s: float  # the longest predicted wait (so far, when it failed early)
+    steps: int  # steps simulated
+
+
+class ForwardModel:
+    def __init__(self, config: BuildingConfig):
+        self.config = config
+        self.sim = Building(config, "quiet")
+        self.sim.traffic = _NoArrivals()
+
+    def _load(self, state: BuildingState) -> None:
+        c, b = self.config, self.sim
+        tpf, now = c.ticks_per_floor, state.step
+        b.t = now
+        b.passengers = []
+        b.energy_floors = 0.0
+        b.registered = {UP: list(state.registered_up), DOWN: list(state.registered_down)}
+        b.cars = []
+        for cs in state.cars:
+            car = Car(round(cs.position * tpf))
+            car.direction = cs.direction
+            car.dwell = c.dwell_steps if cs.doors_open else 0
+            car.doors = cs.doors_open
+            calls = car_call_floors(cs)
+            if calls:
+                far = max(calls, key=lambda f: (abs(f - cs.position), f))
+                dests = calls + [far] * max(0, cs.load - len(calls))
+                car.riders = [Passenger(-1, far, f, now) for f in dests]
+                for p in car.riders:
+                    p.board = now
+            b.cars.append(car)
+        pending = []  # (arrival, floor, direction, destination)
+        top = state.n_floors - 1
+        for f in range(state.n_floors):
+            lit = [d for d, on in ((UP, state.hall_up[f]), (DOWN, state.hall_down[f])) if on]
+            if not lit:
+                continue
+            n = max(state.waiting[f], len(lit))
+            shares = [n] if len(lit) == 1 else [(n + 1) // 2, n // 2 or 1]
+            for d, k in zip(lit, shares):
+                wait = state.wait_up[f] if d == UP else state.wait_down[f]
+                first = now - round(wait / state.step_s)
+                span = (top - f) if d == UP else f
+                for j in range(k):
+                    arrival = first + (j * (now - first)) // k
+                    dest = f + d * (1 + (j * span) // k) if span else f
+                    pending.append((arrival, f, d, min(top, max(0, dest))))
+        pending.sort()
+        for floor in b.queues:  # cleared in place: the building keeps views of these deques
+            floor[UP].clear()
+            floor[DOWN].clear()
+        for pid, (arrival, f, d, dest) in enumerate(pending):
+            p = Passenger(pid, f, dest, arrival)
+            b.passengers.append(p)
+            b.queues[f][d].append(p)
+
+    def check(self, state: BuildingState, first: list[int], limit_s: float,
+              hold_steps: int = 1) -> ForwardResult:
+        """Apply `first` for hold_steps, then nearest-car, until every known waiting passenger
+        has boarded; fail as soon as one would wait beyond limit_s."""
+        self._load(state)
+        b, step_s = self.sim, state.step_s
+        limit_steps = limit_s / step_s
+        worst = 0.0
+        steps = 0
+        while True:
+            heads = [q[0].arrival for floor in b.queues for q in floor.values() if q]
+            if heads:
+                worst = max(worst, (b.t - min(heads)) * step_s)
+            if not heads:
+                break
+            if b.t - min(heads) > limit_steps:
+                return ForwardResult(False, worst, steps)
+            targets = first if steps < hold_steps else nearest_car_targets(b.state())
+            b.step(targets)
+            steps += 1
+        for p in b.passengers:
+            worst = max(worst, (p.board - p.arrival) * step_s)
+        return ForwardResult(True, worst, steps)

@@ -1,0 +1,254 @@
+"""The shield: a filter from (snapshot, proposed targets) to safe targets, Simplex style.
+
+Rules, in priority order (docs/shield.md):
+1. validity        - a bad or missing target becomes the nearest-car target for that car;
+2. fallback mode   - the whole building runs nearest-car (entered on red flags or when the backup
+                     window fails, left after a minimum dwell once healthy again);
+3. ride bound      - a car whose oldest car call is ride_guard_s old is sent to it;
+4. max wait        - calls committed to a car early enough to board by max_wait_s;
+5. service interval- floors with demand get a stop with room within service_interval_s;
+6. otherwise the proposal passes unchanged.
+Rules 3-5 hold in both modes (in fallback mode nearest-car works around the cars they drive).
+All memory is in the instance and cleared by `reset()`; `observe` is idempotent per snapshot, so
+`safe_actions` and `filter` can both read the same step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from ..sim.config import BuildingConfig
+from ..sim.dispatch.nearest import nearest_car_targets
+from ..sim.state import DOWN, IDLE, UP, BuildingState
+from .commitments import REASSIGN_GAIN_STEPS, Commitment, drive_target, eta_steps
+from .config import ShieldConfig, drive_bound_steps, ride_bound_s
+from .forward import ForwardModel
+from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, MODE, POLICY_MODE, RIDE, SERVICE,
+                      VALIDITY, Decision, Intervention)
+from .validity import check_proposal
+
+
+class Shield:
+    def __init__(self, config: BuildingConfig, shield_config: ShieldConfig | None = None):
+        self.config = config
+        self.settings = shield_config or ShieldConfig()
+        s = self.settings
+        self.forward = ForwardModel(config)
+        # Rule 2's static guard: a call this old is committed whatever the cars' positions, since
+        # even the worst drive (full shaft, a stop at every floor) then still arrives in time.
+        self.guard_s = max(0.0, s.max_wait_s - drive_bound_steps(config) * config.step_s - s.guard_margin_s)
+        self.ride_bound_s = ride_bound_s(config, s)
+        self.reset()
+
+    # -- memory -------------------------------------------------------------------------------
+    def reset(self) -> None:
+        c, s = self.config, self.settings
+        self.mode = POLICY_MODE
+        self._mode_since = 0
+        self._seen: tuple[int, float] | None = None
+        self.calls: dict[tuple[int, int], Commitment] = {}
+        self.floors: dict[int, Commitment] = {}
+        self._call_since = [[None] * c.n_floors for _ in range(c.n_elevators)]
+        self._last_service = [-math.inf] * c.n_floors
+        self._bad: deque[bool] = deque(maxlen=s.invalid_window)
+        self._waits: deque[float] = deque(maxlen=s.red_flag_window)
+        self._repairs: deque[bool] = deque(maxlen=s.red_flag_window)
+        self.fallback_steps = 0
+        self.switches = 0
+        self.forward_checks = 0
+
+    def observe(self, state: BuildingState) -> None:
+        """Update memory from a snapshot (once per snapshot; a step going back means a new episode)."""
+        key = (state.step, state.time_s)
+        if key == self._seen:
+            return
+        if self._seen is not None and state.step < self._seen[0]:
+            self.reset()
+        self._seen = key
+        now = state.time_s
+        for i, car in enumerate(state.cars):
+            since = self._call_since[i]
+            for f, on in enumerate(car.car_calls):
+                if not on:
+                    since[f] = None
+                elif since[f] is None:
+                    since[f] = now
+            if car.at_floor and car.doors_open and car.load < state.capacity:
+                self._last_service[int(car.position)] = now
+        self._waits.append(max(max(state.wait_up), max(state.wait_down)))
+        self._release(state)
+        self._plan(state)
+
+    def commitments(self) -> list[Commitment]:
+        return [*self.calls.values(), *self.floors.values()]
+
+    # -- rules 2 and 3: commitments ----------------------------------------------------------
+    @staticmethod
+    def _oldest_arrival(state: BuildingState, f: int, d: int) -> int:
+        wait = state.wait_up[f] if d == UP else state.wait_down[f]
+        return state.step - round(wait / state.step_s)
+
+    def _release(self, state: BuildingState) -> None:
+        for (f, d), c in list(self.calls.items()):
+            lit = state.hall_up[f] if d == UP else state.hall_down[f]
+            if not lit or self._oldest_arrival(state, f, d) != c.arrival_step:
+                del self.calls[(f, d)]
+        for f, c in list(self.floors.items()):
+            if state.waiting[f] == 0 or self._last_service[f] > c.since_s:
+                del self.floors[f]
+
+    def _floor_gap(self, state: BuildingState, f: int) -> float:
+        """Seconds floor f has had waiting demand without a stop with room (0 without demand)."""
+        if state.waiting[f] == 0:
+            return 0.0
+        demand_since = state.time_s - max(state.wait_up[f], state.wait_down[f])
+        return state.time_s - max(self._last_service[f], demand_since)
+
+    def _plan(self, state: BuildingState) -> None:
+        s, c = self.settings, self.config
+        step_s, n = state.step_s, len(state.cars)
+        busy = {k.car for k in self.commitments()}
+        if s.enable_max_wait:
+            for (f, d), k in self.calls.items():  # a held car that would now be late may move
+                w = state.wait_up[f] if d == UP else state.wait_down[f]
+                e = eta_steps(state, c, k.car, f, d)
+                if w + e * step_s + s.guard_margin_s <= s.max_wait_s:
+                    continue
+                free = [i for i in range(n) if i not in busy]
+                if free:
+                    e2, j = min((eta_steps(state, c, i, f, d), i) for i in free)
+                    if e2 + REASSIGN_GAIN_STEPS <= e:
+                        busy.discard(k.car)
+                        busy.add(j)
+                        k.reason = f"moved from car {k.car} (ETA {e * step_s:.0f} s) to car {j} " \
+                                   f"(ETA {e2 * step_s:.0f} s); " + k.reason.split("; ")[-1]
+                        k.car = j
+            for f, d, w in state.hall_calls():  # oldest first
+                if (f, d) in self.calls:
+                    continue
+                free = [i for i in range(n) if i not in busy]
+                if not free:
+                    break
+                e, best = min((eta_steps(state, c, i, f, d), i) for i in free)
+                predicted = w + e * step_s
+                if w >= self.guard_s or predicted + s.guard_margin_s >= s.max_wait_s:
+                    way = "up" if d == UP else "down"
+                    self.calls[(f, d)] = Commitment(
+                        f, d, best, self._oldest_arrival(state, f, d), state.time_s,
+                        f"call {f} {way} waited {w:.0f} s, car {best} boards it in ~{predicted:.0f} s")
+                    busy.add(best)
+        if s.enable_service_interval:
+            covered = {f for f, _d in self.calls} | set(self.floors)
+            gaps = sorted(((self._floor_gap(state, f), f) for f in range(state.n_floors)
+                           if f not in covered and state.waiting[f] > 0), reverse=True)
+            for gap, f in gaps:
+                free = [i for i in range(n) if i not in busy]
+                if not free:
+                    break
+                e, best = min((eta_steps(state, c, i, f, IDLE), i) for i in free)
+                if gap + e * step_s + s.guard_margin_s >= s.service_interval_s:
+                    self.floors[f] = Commitment(
+                        f, IDLE, best, state.step, state.time_s,
+                        f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s")
+                    busy.add(best)
+
+    def forced(self, state: BuildingState) -> dict[int, tuple[int, str, str]]:
+        """Cars rules 3-5 drive this step: car -> (floor, rule, reason)."""
+        out: dict[int, tuple[int, str, str]] = {}
+        now = state.time_s
+        if self.settings.enable_ride_guard:
+            for i, since in enumerate(self._call_since):
+                ages = [(t, f) for f, t in enumerate(since) if t is not None]
+                if ages:
+                    t, f = min(ages)
+                    if now - t >= self.settings.ride_guard_s:
+                        out[i] = (f, RIDE, f"rider for floor {f} aboard for {now - t:.0f} s")
+        for k in self.commitments():
+            if k.car not in out:
+                out[k.car] = (drive_target(state, k), MAX_WAIT if k.direction != IDLE else SERVICE,
+                              k.reason)
+        return out
+
+    # -- rule 5: the decision module ---------------------------------------------------------
+    def _red_flag(self, strict: bool = False) -> str:
+        s = self.settings
+        bad = sum(self._bad)
+        if bad >= (1 if strict else s.invalid_limit):
+            return f"{bad} invalid or missing proposals in the last {len(self._bad)} steps"
+        if len(self._waits) == s.red_flag_window:
+            mean = sum(self._waits) / len(self._waits)
+            if mean > s.red_flag_wait_s * (0.75 if strict else 1.0):
+                return f"rolling oldest wait {mean:.0f} s over {len(self._waits)} steps"
+        if len(self._repairs) == s.red_flag_window:
+            rate = sum(self._repairs) / len(self._repairs)
+            if rate > s.red_flag_intervention_rate:
+                return f"interventions on {rate:.0%} of the last {len(self._repairs)} steps"
+        return ""
+
+    def _backup_fails(self, state: BuildingState, cand: list[int], fallback: list[int],
+                      margin_s: float) -> str:
+        if max(self._waits[-1], 0.0) < self.settings.check_wait_s or cand == fallback:
+            return ""
+        self.forward_checks += 1
+        limit = self.settings.max_wait_s - margin_s
+        res = self.forward.check(state, cand, limit)
+        if res.ok:
+            return ""
+        return f"backup window: nearest-car from here would leave a passenger waiting over {limit:.0f} s"
+
+    def _switch(self, mode: str, reason: str, state: BuildingState, events: list[Intervention]) -> None:
+        events.append(Intervention(MODE, -1, None, -1, f"{self.mode} -> {mode}: {reason}", state.time_s))
+        self.mode = mode
+        self._mode_since = state.step
+        self._repairs.clear()
+        self.switches += 1
+
+    # -- the filter ---------------------------------------------------------------------------
+    def filter(self, state: BuildingState, proposed) -> Decision:
+        self.observe(state)
+        s, n = self.settings, len(state.cars)
+        raw, problems = check_proposal(proposed, n, state.n_floors)
+        forced = self.forced(state)
+        fallback = nearest_car_targets(state, {i: f for i, (f, _r, _w) in forced.items()})
+        self._bad.append(bool(problems))
+
+        why: dict[int, tuple[str, str]] = {i: (VALIDITY, r) for i, _x, r in problems}
+        cand = [fallback[i] if f is None else f for i, f in enumerate(raw)]
+        for i, (f, rule, reason) in forced.items():
+            if cand[i] != f:
+                cand[i] = f
+                why[i] = (rule, reason if i not in why else f"{why[i][1]}; {reason}")
+
+        events: list[Intervention] = []
+        if s.enable_fallback:
+            if self.mode == POLICY_MODE:
+                flag = self._red_flag() or self._backup_fails(state, cand, fallback, s.backup_margin_s)
+                if flag:
+                    self._switch(FALLBACK_MODE, flag, state, events)
+            elif state.step - self._mode_since >= s.fallback_dwell_steps:
+                oldest = self._waits[-1]
+                if (not self._red_flag(strict=True) and oldest < s.max_wait_s - s.exit_margin_s
+                        and not self._backup_fails(state, cand, fallback, s.exit_margin_s)):
+                    self._switch(POLICY_MODE, "healthy again", state, events)
+
+        if self.mode == FALLBACK_MODE:
+            targets = fallback
+            for i in range(n):
+                if targets[i] != raw[i] and not (i in why and targets[i] == cand[i]):
+                    why[i] = (FALLBACK, "nearest-car fallback mode")
+            self.fallback_steps += 1
+        else:
+            targets = cand
+            self._repairs.append(any(targets[i] != raw[i] for i in why))
+
+        records = [Intervention(rule, i, _proposed(proposed, i), targets[i], reason, state.time_s)
+                   for i, (rule, reason) in sorted(why.items()) if targets[i] != raw[i]]
+        return Decision(list(targets), events + records, self.mode)
+
+
+def _proposed(proposed, i: int):
+    try:
+        return proposed[i]
+    except Exception:  # noqa: BLE001 - whatever it was, the record says None
+        return None
