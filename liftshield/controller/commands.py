@@ -1,5 +1,227 @@
-"""Commands of this package (filled in by its issue)."""
+"""`liftshield building`, `liftshield controller` and `liftshield demo`."""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import time
+from pathlib import Path
+
+from ..errors import UsageError
+from ..sim.config import PATTERNS, BuildingConfig, load_config
+from ..sim.evaluate import eval_seeds
+from ..sim.traffic import load_arrival_log
+from .protocol import check_building_id
+
+# zenoh, prometheus-client and onnxruntime load only when a command of this module runs.
 
 
 def register(sub) -> None:
-    pass
+    b = sub.add_parser("building", help="run the simulated building as a zenoh peer")
+    b.add_argument("--building-id", default="b1")
+    b.add_argument("--traffic", default="morning_rush",
+                   help=f"all, or a comma list of {', '.join(PATTERNS)}, day")
+    b.add_argument("--scenario", choices=["day"], help="the day profile (same as --traffic day)")
+    b.add_argument("--seed", type=int, default=0, help="first seed (episodes use seed..seed+N-1)")
+    b.add_argument("--episodes", type=int, default=1, help="episodes per traffic pattern")
+    b.add_argument("--steps", type=int, help="steps per episode (default: the config's, 300)")
+    b.add_argument("--speed", default="1", help="times real time (2 s a step at 1), or 'max' (lockstep)")
+    b.add_argument("--deadline-ms", type=float,
+                   help="wait this long for each command (default 500, or 80%% of the step period)")
+    b.add_argument("--wait-controller", type=float, default=10.0, metavar="S",
+                   help="the first state waits this long for a controller (0: do not wait)")
+    b.add_argument("--config", help="building config TOML")
+    b.add_argument("--arrivals", help="replay an arrival log CSV (time_s,origin,destination)")
+    b.add_argument("--progress-every", type=int, default=50, metavar="STEPS")
+    b.add_argument("--quiet", action="store_true", help="no progress lines on stdout")
+    b.add_argument("--no-table", action="store_true", help="no metrics table at the end")
+    b.add_argument("--json", help="write the per-pattern records (as `eval --json`) to FILE")
+    _common(b)
+    b.set_defaults(run=run_building)
+
+    c = sub.add_parser("controller", help="serve buildings over zenoh: policy + shield")
+    c.add_argument("--policy", help="PATH.onnx (default models/default.onnx), or etd, nearest, scan")
+    c.add_argument("--shield", default="on", choices=["on", "off"])
+    c.add_argument("--buildings", default="*",
+                   help="comma list of building ids to serve, or '*' for any that appears")
+    c.add_argument("--config", help="building config TOML the model is checked against at start")
+    c.add_argument("--max-buildings", type=int, default=256)
+    c.add_argument("--run-for", type=float, metavar="S", help="exit after S seconds (tests)")
+    _common(c)
+    c.set_defaults(run=run_controller)
+
+    d = sub.add_parser("demo", help="building + controller as two processes over zenoh, then "
+                                    "the comparison table")
+    d.add_argument("--policy", help="what the controller runs (default models/default.onnx)")
+    d.add_argument("--traffic", default="all", help=f"all, or a comma list of {', '.join(PATTERNS)}")
+    d.add_argument("--scenario", choices=["day"], help="run the day profile instead")
+    d.add_argument("--episodes", type=int, default=5, help="episodes per pattern")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--speed", default="max")
+    d.set_defaults(run=run_demo)
+
+
+def _common(p) -> None:
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--zenoh-config", metavar="FILE",
+                   help="zenoh JSON5 config, e.g. liftshield/deploy/zenoh/site-client.json5")
+    p.add_argument("--metrics-port", type=int, help="serve Prometheus metrics on 127.0.0.1:PORT")
+    p.add_argument("--log-format", default="text", choices=["text", "json"])
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+
+
+def parse_speed(value: str) -> float | None:
+    if value == "max":
+        return None
+    try:
+        speed = float(value)
+    except ValueError:
+        raise UsageError(f"--speed: expected a number or 'max', got {value!r}") from None
+    if not speed > 0 or speed == float("inf"):
+        raise UsageError(f"--speed must be a positive number or 'max', got {value!r}")
+    return speed
+
+
+def parse_traffic(value: str, scenario: str | None) -> list[str]:
+    if scenario:
+        return [scenario]
+    names = list(PATTERNS) if value == "all" else [v.strip() for v in value.split(",") if v.strip()]
+    for n in names:
+        if n not in PATTERNS and n != "day":
+            raise UsageError(f"--traffic: unknown pattern {n!r} (known: all, day, {', '.join(PATTERNS)})")
+    if not names:
+        raise UsageError("--traffic: no pattern given")
+    return names
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def sigterm_as_interrupt() -> None:
+    """SIGTERM stops like Ctrl-C: sessions close, tokens vanish at once, not at lease expiry."""
+    signal.signal(signal.SIGTERM, _interrupt)
+
+
+def run_building(args) -> int:
+    from . import session as zs
+    from .building_node import BuildingNode, BuildingOptions
+    from .telemetry import BuildingMetrics, log, make_logger, serve
+
+    config = load_config(args.config) if args.config else BuildingConfig()
+    if args.episodes < 1:
+        raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
+    if args.steps is not None and args.steps < 1:
+        raise UsageError(f"--steps must be at least 1, got {args.steps}")
+    if args.deadline_ms is not None and not args.deadline_ms > 0:
+        raise UsageError(f"--deadline-ms must be positive, got {args.deadline_ms}")
+    if args.wait_controller < 0:
+        raise UsageError(f"--wait-controller must be 0 or more, got {args.wait_controller}")
+    if args.progress_every < 1:
+        raise UsageError(f"--progress-every must be at least 1, got {args.progress_every}")
+    try:
+        seeds = eval_seeds(args.seed, args.episodes)
+        building_id = check_building_id(args.building_id)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    arrivals = load_arrival_log(args.arrivals, config) if args.arrivals else None
+    traffic = ["morning_rush"] if arrivals else parse_traffic(args.traffic, args.scenario)
+    opts = BuildingOptions(building_id=building_id, traffic=traffic, seeds=seeds, steps=args.steps,
+                           speed=parse_speed(args.speed),
+                           deadline_s=None if args.deadline_ms is None else args.deadline_ms / 1e3,
+                           wait_controller_s=args.wait_controller,
+                           progress_every=args.progress_every, log=arrivals)
+    logger = make_logger("building", args.log_format, args.log_level)
+    metrics = BuildingMetrics()
+    conf = zs.from_args(args)
+    serve(metrics.registry, args.metrics_port)
+    progress = None if args.quiet else _print_progress
+    sigterm_as_interrupt()
+    with zs.open_session(conf) as session:
+        node = BuildingNode(session, config, opts, metrics, logger, progress)
+        try:
+            records = node.run()
+        finally:
+            summary = node.summary()
+            log(logger, logging.INFO, "building done", **summary)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"records": records, "summary": summary}, indent=2) + "\n")
+    if not (args.quiet or args.no_table):
+        from ..evaluation import format_table
+
+        for pattern in traffic:
+            print(format_table(records, pattern), end="\n\n", flush=True)
+    return 0
+
+
+def _print_progress(msg, steps: int) -> None:
+    f = msg.figures
+    if msg.final:
+        e = f["episode"]
+        print(f"[{msg.building_id}] {msg.traffic:<12} seed {msg.seed:<3} done: avg wait "
+              f"{e['avg_wait_s']:5.1f} s  max {e['max_wait_s']:5.1f} s  served {e['served']}/"
+              f"{e['spawned']}  interventions {e['interventions']}  commands {f['commands_applied']}"
+              f"  local steps {f['local_fallback_steps']}", flush=True)
+    else:
+        print(f"[{msg.building_id}] {msg.traffic:<12} seed {msg.seed:<3} step {msg.step:>4}/{steps}"
+              f"  waiting {f['waiting']:>3}  served {f['served']:>4}/{f['spawned']:<4} wait avg "
+              f"{f['avg_wait_s']:5.1f} p95 {f['p95_wait_s']:5.1f} max {f['max_wait_s']:5.1f} s",
+              flush=True)
+
+
+def resolve_policy(spec: str | None) -> str:
+    from .policy_source import default_model
+
+    if spec:
+        return spec
+    model = default_model()
+    if model is None:
+        raise UsageError("no model at models/default.onnx: pass --policy PATH.onnx "
+                         "(or etd, nearest, scan)")
+    return str(model)
+
+
+def run_controller(args) -> int:
+    from . import session as zs
+    from .controller_node import ControllerNode
+    from .policy_source import PolicySource
+    from .telemetry import ControllerMetrics, log, make_logger, serve
+
+    config = load_config(args.config) if args.config else BuildingConfig()
+    source = PolicySource(resolve_policy(args.policy), shield=args.shield == "on")
+    source.check(config)  # a missing, corrupt or mismatched model: refuse now, in one line
+    ids = None if args.buildings.strip() == "*" else [b.strip() for b in args.buildings.split(",")
+                                                       if b.strip()]
+    try:
+        for b in ids or []:
+            check_building_id(b)
+    except ValueError as err:
+        raise UsageError(f"--buildings: {err}") from None
+    if args.max_buildings < 1:
+        raise UsageError(f"--max-buildings must be at least 1, got {args.max_buildings}")
+    logger = make_logger("controller", args.log_format, args.log_level)
+    metrics = ControllerMetrics()
+    conf = zs.from_args(args)
+    serve(metrics.registry, args.metrics_port)
+    sigterm_as_interrupt()
+    with zs.open_session(conf) as session:
+        node = ControllerNode(session, source, ids, metrics, logger, args.max_buildings)
+        log(logger, logging.INFO, "controller ready", model_id=source.model_id, policy=source.spec,
+            shield=source.shield, buildings=args.buildings)
+        try:
+            node.serve(None if args.run_for is None else time.monotonic() + args.run_for)
+        except KeyboardInterrupt:
+            pass
+        log(logger, logging.INFO, "controller stopping", buildings=len(node.buildings),
+            rejected=dict(node.rejected), dropped=node.dropped)
+    return 0
+
+
+def run_demo(args) -> int:
+    from .demo import run
+
+    return run(args)

@@ -1,0 +1,307 @@
+"""The simulated building as a zenoh peer: publish the state, wait for the command that answers it
+until the deadline, apply it, step. Its own safety net: a missing, late, stale, duplicate or invalid
+command, or a vanished controller, and the building serves that step with local collective control,
+counts it and says so on `events`. Control returns with the next good command.
+
+Zenoh callbacks only hand payloads to a queue; this class's own thread does everything else.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import time
+import uuid
+from collections import Counter, deque
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import zenoh
+
+from ..sim.building import Building
+from ..sim.config import BuildingConfig
+from ..sim.dispatch.collective import collective_targets
+from ..sim.metrics import STARVATION_S, VIOLATION_S, aggregate, episode_metrics, passenger_waits
+from . import protocol as P
+from .telemetry import BuildingMetrics, log
+
+ROLLING_PASSENGERS = 200  # rolling wait figures cover the most recent passengers
+RECENT_SEQS = 256  # remembered applied / fallen-back seqs, to name a stray command's fault
+
+
+@dataclass
+class BuildingOptions:
+    building_id: str = "b1"
+    traffic: list[str] = field(default_factory=lambda: ["morning_rush"])
+    seeds: list[int] = field(default_factory=lambda: [0])
+    steps: int | None = None  # per episode; default the config's episode_steps
+    speed: float | None = 1.0  # times real time; None = lockstep, as fast as commands come
+    deadline_s: float | None = None  # default: 0.5 s, or 80% of the step period when shorter
+    wait_controller_s: float = 10.0  # the first state of a run waits this long for a controller
+    progress_every: int = 50
+    log: dict | None = None  # a replayed arrival log
+
+    def deadline(self, step_s: float) -> float:
+        if self.deadline_s is not None:
+            return self.deadline_s
+        if self.speed is None:
+            return 0.5
+        return min(0.5, 0.8 * step_s / self.speed)
+
+
+class BuildingNode:
+    def __init__(self, session: zenoh.Session, config: BuildingConfig, options: BuildingOptions,
+                 metrics: BuildingMetrics | None = None, logger: logging.Logger | None = None,
+                 progress=None):
+        self.config, self.opt = config, options
+        self.id = P.check_building_id(options.building_id)
+        self.metrics = metrics or BuildingMetrics()
+        self.logger = logger or logging.getLogger("liftshield.building")
+        self.progress = progress
+        self.run_id = uuid.uuid4().hex[:12]
+        self.seq = 0
+        self.episode = 0
+        self._config_dump = config.model_dump(mode="json")
+        self._inbox: queue.Queue = queue.Queue(maxsize=4096)
+        self.controller_alive = False
+        self.controller_seen = False
+        # Counters: the one source for the summary, the events and the Prometheus mirror.
+        self.rejected: Counter[str] = Counter()
+        self.fallback: Counter[str] = Counter()
+        self.applied = 0
+        self.dropped = 0
+        self.round_trips: list[float] = []
+        self._applied_seqs: deque[int] = deque(maxlen=RECENT_SEQS)
+        self._fallback_seqs: deque[int] = deque(maxlen=RECENT_SEQS)
+        self._local = False  # serving itself right now (for mode-change events)
+        self.last_model_id = ""
+        self.last_shielded = True
+        self._state_pub = session.declare_publisher(P.key(self.id, P.STATE))
+        self.subscribed = False  # some controller subscribes to our state key
+        self._matching = self._state_pub.declare_matching_listener(self._on_matching)
+        self.subscribed = self._state_pub.matching_status.matching
+        self._events_pub = session.declare_publisher(P.key(self.id, P.EVENTS))
+        self._metrics_pub = session.declare_publisher(P.key(self.id, P.METRICS))
+        self._cmd_sub = session.declare_subscriber(P.key(self.id, P.COMMAND), self._on_command)
+        self._token_sub = session.liveliness().declare_subscriber(
+            P.key(self.id, P.TOKEN), self._on_token, history=True)
+
+    # -- zenoh callbacks: no zenoh calls, no blocking ------------------------------------------
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        try:
+            self._inbox.put_nowait(sample.payload.to_bytes())
+        except queue.Full:
+            self.dropped += 1
+
+    def _on_matching(self, status: zenoh.MatchingStatus) -> None:
+        self.subscribed = status.matching
+        try:
+            self._inbox.put_nowait(None)
+        except queue.Full:
+            pass
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        alive = sample.kind == zenoh.SampleKind.PUT
+        self.controller_alive = alive
+        self.controller_seen = self.controller_seen or alive
+        try:
+            self._inbox.put_nowait(None)  # wake a waiting step so a lost token acts at once
+        except queue.Full:
+            pass
+
+    # -- the run --------------------------------------------------------------------------------
+    def wait_for_controller(self) -> bool:
+        """Block until a subscriber matches our state key (up to wait_controller_s)."""
+        until = time.monotonic() + self.opt.wait_controller_s
+        while not self.subscribed:
+            if time.monotonic() >= until:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def run(self) -> list[dict]:
+        """Every traffic pattern on every seed; one record per pattern, shaped like `eval`'s."""
+        found = self.wait_for_controller()
+        log(self.logger, logging.INFO if found else logging.WARNING,
+            "controller found" if found else "no controller yet: serving with local control",
+            building=self.id, run_id=self.run_id)
+        records = []
+        for pattern in self.opt.traffic:
+            episodes, extra = [], Counter()
+            for seed in self.opt.seeds:
+                m, info = self.run_episode(pattern, seed)
+                episodes.append(m)
+                extra.update(info)
+            agg = aggregate(episodes)
+            records.append({"policy": f"zenoh:{self.last_model_id or 'none'}", "traffic": pattern,
+                            "shield": "on" if self.last_shielded else "off", "seed": self.opt.seeds[0], **agg,
+                            "local_fallback_steps": extra["local_fallback_steps"],
+                            "commands_applied": extra["commands_applied"],
+                            "conserved": extra["conserved"] == len(self.opt.seeds)})
+        return records
+
+    def run_episode(self, pattern: str, seed: int):
+        c, opt = self.config, self.opt
+        building = Building(c, pattern, opt.log)
+        state = building.reset(seed)
+        steps = opt.steps or c.episode_steps
+        deadline = opt.deadline(c.step_s)
+        period = None if opt.speed is None else c.step_s / opt.speed
+        interventions = shield_fallback = applied = local = 0
+        next_at = time.monotonic()
+        for _ in range(steps):
+            self.seq += 1
+            first = self.seq == 1
+            wait = max(deadline, opt.wait_controller_s) if first else deadline
+            sent = time.perf_counter()
+            self._state_pub.put(self._state_payload(state, seed))
+            cmd, why = self._await(self.seq, sent + wait)
+            if cmd is not None:
+                self.round_trips.append(time.perf_counter() - sent)
+                self.metrics.round_trip.observe(self.round_trips[-1])
+                targets = cmd.targets
+                interventions += cmd.interventions
+                shield_fallback += cmd.shield_fallback
+                applied += 1
+                self._on_applied(cmd)
+            else:
+                targets = collective_targets(state)
+                local += 1
+                self._on_fallback(why, state.step)
+            building.step(targets)
+            state = building.state()
+            if building.t % opt.progress_every == 0 or building.t == steps:
+                self._report(building, pattern, seed, steps, final=False)
+            if period is not None:
+                next_at += period
+                time.sleep(max(0.0, next_at - time.monotonic()))
+        m = episode_metrics(building, interventions, shield_fallback)
+        counts = building.counts()
+        conserved = counts["spawned"] == counts["waiting"] + counts["riding"] + counts["delivered"]
+        self._report(building, pattern, seed, steps, final=True, metrics=m,
+                     extra={"local_fallback_steps": local, "commands_applied": applied,
+                            "conserved": conserved, **counts})
+        self.episode += 1
+        return m, {"local_fallback_steps": local, "commands_applied": applied,
+                   "conserved": int(conserved)}
+
+    # -- one step's command ---------------------------------------------------------------------
+    def _state_payload(self, state, seed: int) -> bytes:
+        # Built as a plain dict for speed; tests check it validates as a StateMsg.
+        return json.dumps({
+            "schema_version": P.SCHEMA_VERSION, "kind": "state", "building_id": self.id,
+            "run_id": self.run_id, "seq": self.seq, "episode": self.episode, "seed": seed,
+            "deadline_ms": self.opt.deadline(self.config.step_s) * 1000, "config": self._config_dump,
+            "state": P.state_to_payload(state)}).encode()
+
+    def _await(self, seq: int, until: float):
+        """The command answering `seq`, or (None, why) at the deadline or when the token is gone."""
+        bad = None
+        while True:
+            # Nobody to answer: no subscriber, or a controller whose token vanished (killed, hung
+            # past the lease). Serve locally now rather than wait out the deadline every step.
+            if not self.subscribed or (self.controller_seen and not self.controller_alive):
+                return None, "no_controller"
+            remaining = until - time.perf_counter()
+            if remaining <= 0:
+                return None, bad or "timeout"
+            try:
+                raw = self._inbox.get(timeout=remaining)
+            except queue.Empty:
+                continue
+            if raw is None:  # liveliness changed
+                continue
+            try:
+                cmd = P.decode_command(raw, self.id, self.config)
+            except P.Rejected as r:
+                self._reject(r.reason, r.detail, seq)
+                bad = "invalid"
+                continue
+            if cmd.run_id != self.run_id:
+                self._reject("unknown_run", f"run {cmd.run_id[:16]!r}, ours is {self.run_id}", seq)
+            elif cmd.seq == seq:
+                return cmd, None
+            elif cmd.seq > seq:
+                self._reject("future", f"seq {cmd.seq} answers no state yet (at {seq})", seq)
+            elif cmd.seq in self._applied_seqs:
+                self._reject("duplicate", f"seq {cmd.seq} was already applied", seq)
+            elif cmd.seq in self._fallback_seqs:
+                self._reject("late", f"seq {cmd.seq} came after its deadline", seq)
+            else:
+                self._reject("stale", f"seq {cmd.seq} is older than {seq}", seq)
+
+    def _reject(self, reason: str, detail: str, seq: int) -> None:
+        self.rejected[reason] += 1
+        self.metrics.rejected.labels(reason).inc()
+        log(self.logger, logging.WARNING, "command rejected", building=self.id, reason=reason,
+            detail=detail, seq=seq)
+        self._event("rejected", seq, {"reason": reason, "detail": detail[:200]})
+
+    def _on_applied(self, cmd: P.CommandMsg) -> None:
+        self.applied += 1
+        self._applied_seqs.append(cmd.seq)
+        self.metrics.commands.inc()
+        self.metrics.interventions.inc(cmd.interventions)
+        self.last_shielded = cmd.shielded
+        if cmd.model_id != self.last_model_id:
+            self.metrics.model.clear()
+            self.metrics.model.labels(cmd.model_id).set(1)
+            self.last_model_id = cmd.model_id
+        if self._local:
+            self._local = False
+            self.metrics.mode.set(0)
+            log(self.logger, logging.INFO, "control returned to the controller", building=self.id,
+                seq=cmd.seq)
+            self._event("control_returned", cmd.seq, {"model_id": cmd.model_id})
+
+    def _on_fallback(self, why: str, step: int) -> None:
+        self.fallback[why] += 1
+        self._fallback_seqs.append(self.seq)
+        self.metrics.fallback.labels(why).inc()
+        if not self._local:
+            self._local = True
+            self.metrics.mode.set(1)
+            log(self.logger, logging.WARNING, "local collective control", building=self.id,
+                reason=why, seq=self.seq, step=step)
+        self._event("fallback", self.seq, {"reason": why, "step": step})
+
+    def _event(self, event: str, seq: int, detail: dict) -> None:
+        self._events_pub.put(P.encode(P.EventMsg(building_id=self.id, source="building",
+                                                 event=event, seq=seq, detail=detail)))
+
+    # -- figures ----------------------------------------------------------------------------------
+    def _report(self, building: Building, pattern: str, seed: int, steps: int, final: bool,
+                metrics=None, extra: dict | None = None) -> None:
+        waits = passenger_waits(building)
+        recent = waits[-ROLLING_PASSENGERS:]
+        figures = {
+            "avg_wait_s": float(recent.mean()) if recent.size else 0.0,
+            "p95_wait_s": float(np.percentile(recent, 95)) if recent.size else 0.0,
+            "max_wait_s": float(recent.max()) if recent.size else 0.0,
+            "starvation": int((waits > STARVATION_S).sum()),
+            "violations": int((waits > VIOLATION_S).sum()),
+            "served": sum(1 for p in building.passengers if p.alight >= 0),
+            "spawned": len(building.passengers),
+            "waiting": int(sum(building.state().waiting)),
+            "commands_applied": self.applied, "local_fallback_steps": sum(self.fallback.values()),
+        }
+        for stat in ("avg", "p95", "max"):
+            self.metrics.wait.labels(stat).set(figures[f"{stat}_wait_s"])
+        self.metrics.starvation.set(figures["starvation"])
+        self.metrics.violations.set(figures["violations"])
+        if final:
+            figures = {"episode": asdict(metrics), **(extra or {})}
+        msg = P.MetricsMsg(building_id=self.id, traffic=pattern, episode=self.episode, seed=seed,
+                           step=building.t, final=final, figures=figures)
+        self._metrics_pub.put(P.encode(msg))
+        if self.progress:
+            self.progress(msg, steps)
+
+    def summary(self) -> dict:
+        rt = np.array(self.round_trips) * 1e3
+        return {"building_id": self.id, "run_id": self.run_id, "states": self.seq,
+                "commands_applied": self.applied, "local_fallback": dict(self.fallback),
+                "rejected": dict(self.rejected), "dropped": self.dropped,
+                "round_trip_ms": {"p50": float(np.percentile(rt, 50)) if rt.size else None,
+                                  "p99": float(np.percentile(rt, 99)) if rt.size else None}}

@@ -1,0 +1,252 @@
+"""The controller service: for every state message, validate, decide (policy, then the shield) and
+publish the command that answers it. One controller serves many buildings (a key-expression
+wildcard); each building has its own policy memory, shield memory and traffic-context estimate.
+
+Zenoh callbacks only put (kind, key, payload) on the inbox; one worker thread owns every building,
+so no state is shared between threads and nothing needs a lock.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import zenoh
+
+from ..errors import USER_ERRORS
+from ..sim.config import BuildingConfig, make_config
+from ..sim.context import ContextEstimator
+from . import protocol as P
+from .policy_source import PolicySource
+from .telemetry import ControllerMetrics, log
+
+MAX_BUILDINGS = 256  # a wildcard must not let stray keys grow memory without bound
+
+
+@dataclass
+class Served:
+    """One building as the controller knows it."""
+
+    building_id: str
+    token: object = None
+    command_pub: object = None
+    events_pub: object = None
+    run_id: str = ""
+    episode: int = -1
+    last_seq: int = 0
+    config_key: str = ""
+    config: BuildingConfig | None = None
+    policy: object = None
+    shield: object = None
+    refused: str = ""  # why this building's config cannot be served (model mismatch)
+    context: ContextEstimator | None = None
+    mode: str = "policy"
+    commands: int = 0
+    interventions: int = 0
+    shield_fallback_steps: int = 0
+    policy_errors: int = 0
+    rejected: Counter = field(default_factory=Counter)
+    last_decision_us: float = 0.0
+
+
+class ControllerNode:
+    def __init__(self, session: zenoh.Session, source: PolicySource, buildings: list[str] | None = None,
+                 metrics: ControllerMetrics | None = None, logger: logging.Logger | None = None,
+                 max_buildings: int = MAX_BUILDINGS):
+        self.session, self.source = session, source
+        self.metrics = metrics or ControllerMetrics()
+        self.logger = logger or logging.getLogger("liftshield.controller")
+        self.max_buildings = max_buildings
+        self.buildings: dict[str, Served] = {}
+        self.rejected: Counter[str] = Counter()
+        self.dropped = 0
+        self.started = time.time()
+        self._inbox: queue.Queue = queue.Queue(maxsize=4096)
+        self._stop = threading.Event()
+        ids = [P.check_building_id(b) for b in buildings] if buildings else None
+        chunks = ids or ["*"]
+        self._subs = [session.declare_subscriber(P.key(b, P.STATE), self._on_state) for b in chunks]
+        self._queryables = [session.declare_queryable(P.key(b, P.STATUS), self._on_query)
+                            for b in chunks]
+        for b in ids or []:  # named buildings: announce ourselves before their first state
+            self._served(b)
+        self.metrics.model.labels(source.model_id).set(1)
+
+    # -- zenoh callbacks: no zenoh calls, no blocking --------------------------------------------
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        self._put(("state", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        self._put(("query", str(query.key_expr), query))
+
+    def _put(self, item) -> None:
+        try:
+            self._inbox.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+
+    # -- the worker ----------------------------------------------------------------------------
+    def serve(self, until: float | None = None) -> None:
+        """Handle messages until stop() (or the monotonic deadline `until`)."""
+        while not self._stop.is_set() and (until is None or time.monotonic() < until):
+            try:
+                kind, key_expr, payload = self._inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if kind == "state":
+                self.handle_state(key_expr, payload, time.perf_counter())
+            else:
+                self._answer(payload)
+
+    def start(self) -> threading.Thread:
+        t = threading.Thread(target=self.serve, name="controller", daemon=True)
+        t.start()
+        return t
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def handle_state(self, key_expr: str, raw: bytes, received: float) -> None:
+        bid = P.building_of(key_expr)
+        b = self.buildings.get(bid) if bid else None
+        try:
+            if bid is None or not P.BUILDING_ID.match(bid):
+                raise P.Rejected("building_id", f"key {key_expr[:80]!r} names no building")
+            msg = P.decode_state(raw, bid)
+            if b is None:
+                if len(self.buildings) >= self.max_buildings:
+                    raise P.Rejected("too_many_buildings", f"already serving {self.max_buildings}")
+                b = self._served(bid)
+            self._configure(b, msg)
+            if msg.seq <= b.last_seq:
+                raise P.Rejected("duplicate" if msg.seq == b.last_seq else "stale",
+                                 f"state seq {msg.seq}, last was {b.last_seq}")
+            state = P.check_state(msg, b.config)
+        except P.Rejected as r:
+            self._reject(b, r)
+            return
+        b.last_seq = msg.seq
+        if msg.episode != b.episode:  # a new episode: fresh memory, seeded like in-process eval
+            b.episode = msg.episode
+            b.shield.reset(msg.seed)
+            b.context.reset()
+        self._decide(b, msg, state, received)
+
+    def _served(self, bid: str) -> Served:
+        b = Served(bid)
+        b.command_pub = self.session.declare_publisher(P.key(bid, P.COMMAND))
+        b.events_pub = self.session.declare_publisher(P.key(bid, P.EVENTS))
+        b.token = self.session.liveliness().declare_token(P.key(bid, P.TOKEN))
+        self.buildings[bid] = b
+        self.metrics.buildings.set(len(self.buildings))
+        log(self.logger, logging.INFO, "serving building", building=bid)
+        return b
+
+    def _configure(self, b: Served, msg: P.StateMsg) -> None:
+        """(Re)build the building's policy and shield when its run or config changes."""
+        key = json.dumps(msg.config, sort_keys=True)
+        if msg.run_id != b.run_id:
+            b.run_id, b.last_seq, b.episode = msg.run_id, 0, -1
+        if key == b.config_key:
+            if b.refused:
+                raise P.Rejected("model_mismatch", b.refused)
+            return
+        b.config_key, b.refused = key, ""
+        try:
+            b.config = make_config(msg.config)
+            b.policy, b.shield = self.source.make(b.config)
+        except USER_ERRORS as err:
+            b.refused = str(err)
+            b.config = b.policy = b.shield = None
+            log(self.logger, logging.ERROR, "cannot serve building", building=b.building_id,
+                reason=str(err))
+            raise P.Rejected("model_mismatch", b.refused) from None
+        b.context = ContextEstimator(b.config)
+        b.episode = -1
+
+    def _decide(self, b: Served, msg: P.StateMsg, state, received: float) -> None:
+        shield = b.shield
+        before = shield.stats()
+        try:
+            proposed = b.policy.decide(state)
+        except Exception as err:  # a policy fault must not stop the building: the shield covers
+            proposed = None
+            b.policy_errors += 1
+            self.metrics.policy_errors.labels(b.building_id).inc()
+            log(self.logger, logging.ERROR, "policy error", building=b.building_id,
+                error=f"{type(err).__name__}: {err}"[:200], seq=msg.seq)
+        targets = shield.decide_with(state, proposed)
+        decision = shield.last_decision  # the Decision behind `targets`: records and mode
+        after = shield.stats()
+        n_int = after.get("interventions", 0) - before.get("interventions", 0)
+        fell_back = after.get("fallback_steps", 0) > before.get("fallback_steps", 0)
+        b.context.update(state)
+        elapsed = time.perf_counter() - received
+        cmd = P.CommandMsg(building_id=b.building_id, run_id=msg.run_id, seq=msg.seq,
+                           targets=[int(t) for t in targets], mode=decision.mode,
+                           model_id=self.source.model_id, shielded=self.source.shield,
+                           interventions=n_int,
+                           shield_fallback=fell_back, decision_us=elapsed * 1e6)
+        b.command_pub.put(P.encode(cmd))
+        self.metrics.decision.observe(time.perf_counter() - received)
+        self.metrics.commands.labels(b.building_id).inc()
+        b.commands += 1
+        b.interventions += n_int
+        b.shield_fallback_steps += fell_back
+        b.last_decision_us = elapsed * 1e6
+        if fell_back:
+            self.metrics.shield_fallback.labels(b.building_id).inc()
+        if decision.interventions:
+            for i in decision.interventions:
+                self.metrics.interventions.labels(b.building_id, i.rule).inc()
+            self._event(b, "interventions", msg.seq,
+                        {"records": [i.to_dict() for i in decision.interventions[:32]]})
+        if decision.mode != b.mode:
+            why = next((i.reason for i in decision.interventions if i.rule == "mode"), "")
+            log(self.logger, logging.WARNING, "mode change", building=b.building_id,
+                mode=decision.mode, was=b.mode, reason=why, seq=msg.seq)
+            self._event(b, "mode_change", msg.seq, {"mode": decision.mode, "was": b.mode,
+                                                    "reason": why})
+            b.mode = decision.mode
+            self.metrics.mode.labels(b.building_id).set(decision.mode != "policy")
+
+    def _reject(self, b: Served | None, r: P.Rejected) -> None:
+        self.rejected[r.reason] += 1
+        self.metrics.rejected.labels(r.reason).inc()
+        log(self.logger, logging.WARNING, "state rejected", building=b.building_id if b else None,
+            reason=r.reason, detail=r.detail[:200])
+        if b is not None:
+            b.rejected[r.reason] += 1
+            self._event(b, "rejected", 0, {"reason": r.reason, "detail": r.detail[:200]})
+
+    def _event(self, b: Served, event: str, seq: int, detail: dict) -> None:
+        b.events_pub.put(P.encode(P.EventMsg(building_id=b.building_id, source="controller",
+                                             event=event, seq=seq, detail=detail)))
+
+    # -- controller/status ------------------------------------------------------------------------
+    def status(self, b: Served) -> dict:
+        return {"schema_version": P.SCHEMA_VERSION, "building_id": b.building_id,
+                "model_id": self.source.model_id, "policy": self.source.spec,
+                "shield": self.source.shield, "mode": b.mode, "run_id": b.run_id,
+                "last_seq": b.last_seq, "commands": b.commands, "interventions": b.interventions,
+                "shield_fallback_steps": b.shield_fallback_steps, "policy_errors": b.policy_errors,
+                "refused": b.refused, "rejected": dict(b.rejected),
+                "rejected_all_buildings": dict(self.rejected), "dropped": self.dropped,
+                "context": b.context.pattern() if b.context else None,
+                "last_decision_us": round(b.last_decision_us, 1),
+                "uptime_s": round(time.time() - self.started, 1)}
+
+    def _answer(self, query: zenoh.Query) -> None:
+        asked = zenoh.KeyExpr(str(query.key_expr))
+        try:
+            for bid, b in self.buildings.items():
+                k = P.key(bid, P.STATUS)
+                if asked.intersects(zenoh.KeyExpr(k)):
+                    query.reply(k, json.dumps(self.status(b)))
+        finally:
+            query.drop()

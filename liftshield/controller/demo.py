@@ -1,0 +1,119 @@
+"""`liftshield demo`: a building and a controller as two OS processes over embedded peer-mode zenoh
+on loopback, every traffic pattern in lockstep, then the metrics table beside the same seeds run
+in-process under ETD and nearest-car. Needs only the runtime install (no torch, no pytest)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from ..errors import UsageError
+from ..evaluation import format_table, run_eval
+from ..sim.config import BuildingConfig
+from ..sim.evaluate import eval_seeds
+from .commands import parse_speed, parse_traffic, sigterm_as_interrupt
+from .policy_source import default_model
+from .session import free_port
+
+BUILDING_ID = "demo"
+BASELINES = ["etd", "nearest"]
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "liftshield.cli", *args]
+
+
+def _stop(proc: subprocess.Popen | None, timeout: float = 5.0) -> None:
+    """SIGTERM the child's process group, SIGKILL it if it lingers."""
+    if proc is None or proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout)
+    except ProcessLookupError:
+        pass
+
+
+def run(args) -> int:
+    if args.episodes < 1:
+        raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
+    traffic = parse_traffic(args.traffic, args.scenario)
+    parse_speed(args.speed)
+    try:
+        seeds = eval_seeds(args.seed, args.episodes)
+    except ValueError as err:
+        raise UsageError(f"--seed: {err}") from None
+    policy = args.policy
+    if policy is None:
+        model = default_model()
+        policy = str(model) if model else "etd"
+        if model is None:
+            print("note: no models/default.onnx in this checkout; the controller runs ETD under the shield")
+    config = BuildingConfig()
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    tmp = Path(tempfile.mkdtemp(prefix="liftshield-demo-"))
+    out = tmp / "building.json"
+    print(f"controller: {policy} under the shield, building '{BUILDING_ID}', zenoh peer {endpoint}")
+    print(f"traffic: {', '.join(traffic)}; {len(seeds)} episodes each (seeds {seeds[0]}..{seeds[-1]}), "
+          f"speed {args.speed}\n", flush=True)
+    controller = building = None
+    sigterm_as_interrupt()  # so `finally` stops the children
+    started = time.monotonic()
+    try:
+        with open(tmp / "controller.log", "w") as clog:
+            controller = subprocess.Popen(
+                _cli("controller", "--policy", policy, "--buildings", BUILDING_ID,
+                     "--listen", endpoint, "--log-level", "warning"),
+                stdout=clog, stderr=clog, start_new_session=True)
+            building = subprocess.Popen(
+                _cli("building", "--building-id", BUILDING_ID, "--connect", endpoint,
+                     "--traffic", ",".join(traffic), "--episodes", str(len(seeds)),
+                     "--seed", str(seeds[0]), "--speed", args.speed, "--wait-controller", "30",
+                     "--progress-every", "100", "--no-table", "--log-level", "warning",
+                     "--json", str(out)),
+                stdout=subprocess.PIPE, text=True, start_new_session=True)
+            for line in building.stdout:  # live progress from the building process
+                print("  " + line, end="", flush=True)
+            rc = building.wait()
+        over_wire = time.monotonic() - started
+        if controller.poll() is not None:
+            print(f"the controller exited early (code {controller.returncode}):\n"
+                  f"{(tmp / 'controller.log').read_text()[-2000:]}", file=sys.stderr)
+            return 1
+    finally:
+        _stop(building)
+        _stop(controller)
+    if rc != 0 or not out.is_file():
+        print(f"the building exited with code {rc}; logs in {tmp}", file=sys.stderr)
+        return 1
+    result = json.loads(out.read_text())
+    records, summary = result["records"], result["summary"]
+    t0 = time.monotonic()
+    # The same policy and shield in-process (the wire must change nothing), then the baselines.
+    baselines = run_eval(config, [policy], traffic, seeds, [True])
+    for r in baselines:
+        r["policy"] = f"{Path(policy).stem} in-proc"
+    baselines += run_eval(config, BASELINES, traffic, seeds, [False])
+    in_process = time.monotonic() - t0
+    print()
+    for pattern in traffic:
+        print(format_table(records + baselines, pattern), end="\n\n")
+    rt = summary["round_trip_ms"]
+    local = sum(summary["local_fallback"].values())
+    conserved = all(r["conserved"] for r in records)
+    print(f"over zenoh: {summary['commands_applied']}/{summary['states']} commands applied, "
+          f"{local} steps under local control, {sum(summary['rejected'].values())} rejected; "
+          f"round trip p50 {rt['p50']:.2f} ms, p99 {rt['p99']:.2f} ms; {over_wire:.1f} s "
+          f"(baselines in-process {in_process:.1f} s)")
+    print(f"every passenger accounted for (spawned = waiting + riding + delivered): {conserved}")
+    return 0 if conserved else 1

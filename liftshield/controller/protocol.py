@@ -1,0 +1,254 @@
+"""The wire protocol between a building and its controller (docs/protocol.md is the reference).
+
+Every message is a pydantic model with `schema_version`, sent as one JSON object. Key expressions
+live under `liftshield/{building_id}/`. A command answers exactly one state, named by its `seq`.
+`decode_*` never raise anything but `Rejected`, whose `reason` is the label counted and published.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from ..sim.config import BuildingConfig
+from ..sim.state import BuildingState, CarState
+
+SCHEMA_VERSION = 1
+MAX_PAYLOAD_BYTES = 64 * 1024  # a 200-floor, 64-car state is well under this
+ROOT = "liftshield"
+BUILDING_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")  # no '/', no wildcards: one key chunk
+
+# Key expressions (leaves under liftshield/{building_id}/).
+STATE, COMMAND, EVENTS, METRICS, TOKEN, STATUS = (
+    "state", "command", "events", "metrics", "controller", "controller/status")
+
+# Rejection reasons: the label set of every `rejected` counter.
+REASONS = ("oversized", "malformed", "schema", "building_id", "invalid", "car_count",
+           "out_of_range", "stale", "duplicate", "late", "future", "unknown_run",
+           "model_mismatch", "too_many_buildings")
+
+
+def key(building_id: str, leaf: str) -> str:
+    return f"{ROOT}/{building_id}/{leaf}"
+
+
+def building_of(key_expr: str) -> str | None:
+    """The building id in `liftshield/{id}/...`, or None when the key is not ours."""
+    parts = str(key_expr).split("/")
+    return parts[1] if len(parts) >= 3 and parts[0] == ROOT else None
+
+
+def check_building_id(building_id: str) -> str:
+    if not BUILDING_ID.match(building_id):
+        raise ValueError(f"building id {building_id!r} must be 1-64 letters, digits, '_' or '-'")
+    return building_id
+
+
+class Rejected(Exception):
+    """A message that must not be applied; `reason` is one of REASONS."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason, self.detail = reason, detail
+
+
+class _Msg(BaseModel):
+    # strict: no 1.0 for an int, no 1 for a bool; NaN and infinities refused everywhere.
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+    schema_version: int = SCHEMA_VERSION
+
+
+class CarPayload(_Msg):
+    schema_version: int = Field(default=SCHEMA_VERSION, exclude=True)
+    position: float = Field(ge=0)
+    direction: Literal[-1, 0, 1]
+    doors_open: bool
+    load: int = Field(ge=0)
+    car_calls: list[bool]
+
+
+class StatePayload(_Msg):
+    """BuildingState field for field (lists for tuples)."""
+
+    schema_version: int = Field(default=SCHEMA_VERSION, exclude=True)
+    step: int = Field(ge=0)
+    time_s: float = Field(ge=0)
+    step_s: float = Field(gt=0)
+    n_floors: int = Field(ge=2)
+    capacity: int = Field(ge=1)
+    cars: list[CarPayload]
+    hall_up: list[bool]
+    hall_down: list[bool]
+    wait_up: list[float]
+    wait_down: list[float]
+    waiting: list[int]
+    registered_up: list[int]
+    registered_down: list[int]
+
+
+class StateMsg(_Msg):
+    """Building -> controller, once a step: `liftshield/{id}/state`."""
+
+    kind: Literal["state"] = "state"
+    building_id: str
+    run_id: str = Field(min_length=1, max_length=64)  # new on every building start
+    seq: int = Field(ge=1)  # strictly increasing within a run
+    episode: int = Field(ge=0)
+    seed: int
+    deadline_ms: float = Field(gt=0)
+    config: dict  # BuildingConfig.model_dump(): the controller checks its model against it
+    state: StatePayload
+
+
+class CommandMsg(_Msg):
+    """Controller -> building, the answer to state `seq`: `liftshield/{id}/command`."""
+
+    kind: Literal["command"] = "command"
+    building_id: str
+    run_id: str
+    seq: int = Field(ge=1)
+    targets: list[int]
+    mode: str = Field(max_length=32)  # the shield's mode: "policy" or "fallback" (red flag)
+    shielded: bool = True  # False only for a `--shield off` comparison run
+    model_id: str = Field(max_length=128)
+    interventions: int = Field(0, ge=0)  # shield interventions in this decision
+    shield_fallback: bool = False  # the shield spent this step in its nearest-car fallback
+    decision_us: float = Field(0.0, ge=0)
+
+
+class EventMsg(_Msg):
+    """Either side, `liftshield/{id}/events`: rejections, fallbacks, interventions, mode changes."""
+
+    kind: Literal["event"] = "event"
+    building_id: str
+    source: Literal["building", "controller"]
+    event: str
+    seq: int = 0
+    detail: dict = Field(default_factory=dict)
+
+
+class MetricsMsg(_Msg):
+    """Building, `liftshield/{id}/metrics`: rolling figures and, at `final`, the episode's."""
+
+    kind: Literal["metrics"] = "metrics"
+    building_id: str
+    traffic: str
+    episode: int
+    seed: int
+    step: int
+    final: bool
+    figures: dict
+
+
+def state_to_payload(state: BuildingState) -> dict:
+    return {
+        "step": state.step, "time_s": float(state.time_s), "step_s": float(state.step_s),
+        "n_floors": state.n_floors, "capacity": state.capacity,
+        "cars": [{"position": float(c.position), "direction": c.direction, "doors_open": c.doors_open,
+                  "load": c.load, "car_calls": list(c.car_calls)} for c in state.cars],
+        "hall_up": list(state.hall_up), "hall_down": list(state.hall_down),
+        "wait_up": [float(w) for w in state.wait_up], "wait_down": [float(w) for w in state.wait_down],
+        "waiting": list(state.waiting), "registered_up": list(state.registered_up),
+        "registered_down": list(state.registered_down),
+    }
+
+
+def payload_to_state(p: StatePayload) -> BuildingState:
+    cars = tuple(CarState(c.position, c.direction, c.doors_open, c.load, tuple(c.car_calls))
+                 for c in p.cars)
+    return BuildingState(p.step, p.time_s, p.step_s, p.n_floors, p.capacity, cars,
+                         tuple(p.hall_up), tuple(p.hall_down), tuple(p.wait_up),
+                         tuple(p.wait_down), tuple(p.waiting), tuple(p.registered_up),
+                         tuple(p.registered_down))
+
+
+def encode(msg: _Msg) -> bytes:
+    return msg.model_dump_json().encode()
+
+
+def _first_error(err: ValidationError) -> str:
+    e = err.errors()[0]
+    where = ".".join(str(p) for p in e["loc"]) or "message"
+    return f"{where}: {e['msg']}"
+
+
+def _load(raw: bytes, model: type[_Msg], building_id: str | None) -> _Msg:
+    if len(raw) > MAX_PAYLOAD_BYTES:
+        raise Rejected("oversized", f"{len(raw)} bytes, limit {MAX_PAYLOAD_BYTES}")
+    try:
+        data = json.loads(raw)
+    except (ValueError, UnicodeDecodeError) as err:
+        raise Rejected("malformed", f"not JSON ({err.__class__.__name__})") from None
+    if not isinstance(data, dict):
+        raise Rejected("malformed", "not a JSON object")
+    version = data.get("schema_version")
+    if version != SCHEMA_VERSION or isinstance(version, bool):
+        raise Rejected("schema", f"schema_version {version!r}, expected {SCHEMA_VERSION}")
+    if building_id is not None and data.get("building_id") != building_id:
+        raise Rejected("building_id", f"building_id {str(data.get('building_id'))[:80]!r} "
+                                      f"on the key of {building_id!r}")
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        raise Rejected("invalid", _first_error(err)) from None
+
+
+def decode_state(raw: bytes, building_id: str) -> StateMsg:
+    """Parse and check a state message against itself (the config it carries); see check_state."""
+    msg = _load(raw, StateMsg, building_id)
+    return msg
+
+
+def check_state(msg: StateMsg, config: BuildingConfig) -> BuildingState:
+    """The snapshot, once its shape and ranges agree with the building's config."""
+    p = msg.state
+    nf = config.n_floors
+    if len(p.cars) != config.n_elevators:
+        raise Rejected("car_count", f"{len(p.cars)} cars, the building has {config.n_elevators}")
+    if p.n_floors != nf or p.capacity != config.capacity or p.step_s != config.step_s:
+        raise Rejected("invalid", "n_floors, capacity or step_s differ from the building config")
+    for name in ("hall_up", "hall_down", "wait_up", "wait_down", "waiting", "registered_up",
+                 "registered_down"):
+        if len(getattr(p, name)) != nf:
+            raise Rejected("invalid", f"{name} holds {len(getattr(p, name))} floors, not {nf}")
+    for i, c in enumerate(p.cars):
+        if len(c.car_calls) != nf:
+            raise Rejected("invalid", f"car {i} car_calls holds {len(c.car_calls)} floors, not {nf}")
+        if not (0 <= c.position <= nf - 1) or not (0 <= c.load <= config.capacity):
+            raise Rejected("out_of_range", f"car {i} position {c.position} or load {c.load}")
+    if any(w < 0 for w in p.wait_up + p.wait_down) or any(n < 0 for n in p.waiting):
+        raise Rejected("out_of_range", "negative wait or waiting count")
+    if any(n < 0 for n in p.registered_up + p.registered_down):
+        raise Rejected("out_of_range", "negative registration count")
+    if abs(p.time_s - p.step * p.step_s) > 1e-6 * max(1.0, p.time_s):
+        raise Rejected("invalid", f"time_s {p.time_s} is not step {p.step} x step_s")
+    return payload_to_state(p)
+
+
+def decode_command(raw: bytes, building_id: str, config: BuildingConfig) -> CommandMsg:
+    """Parse a command and check its targets against the building; seq rules are the caller's."""
+    msg = _load(raw, CommandMsg, building_id)
+    if len(msg.targets) != config.n_elevators:
+        raise Rejected("car_count", f"{len(msg.targets)} targets for {config.n_elevators} cars")
+    for i, t in enumerate(msg.targets):
+        if not 0 <= t < config.n_floors:
+            raise Rejected("out_of_range", f"target of car {i} is floor {t}, "
+                                           f"outside 0..{config.n_floors - 1}")
+    return msg
+
+
+def decode_any(raw: bytes) -> dict:
+    """Loose parse for observers (demo, tests): a dict, or {} for anything unreadable."""
+    try:
+        data = json.loads(raw)
+    except (ValueError, UnicodeDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def finite(x: float) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)

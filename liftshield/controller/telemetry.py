@@ -1,0 +1,111 @@
+"""Monitoring: Prometheus metrics (one registry per process, served on --metrics-port) and
+structured logs (one JSON object a line with --log-format json)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, start_http_server
+
+from ..errors import UsageError
+
+LATENCY_BUCKETS = (50e-6, 100e-6, 200e-6, 500e-6, 1e-3, 2e-3, 5e-3, 10e-3, 50e-3, 0.2, 1.0)
+
+
+class _JsonFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        out = {"ts": round(record.created, 3), "level": record.levelname.lower(),
+               "logger": record.name, "msg": record.getMessage()}
+        out.update(getattr(record, "fields", {}))
+        return json.dumps(out, default=str)
+
+
+class _TextFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        fields = " ".join(f"{k}={v}" for k, v in getattr(record, "fields", {}).items())
+        stamp = time.strftime("%H:%M:%S", time.localtime(record.created))
+        return f"{stamp} {record.levelname.lower():<7} {record.name}: {record.getMessage()} {fields}".rstrip()
+
+
+def make_logger(name: str, fmt: str = "text", level: str = "info") -> logging.Logger:
+    if fmt not in ("text", "json"):
+        raise UsageError(f"--log-format: expected text or json, got {fmt!r}")
+    logger = logging.getLogger(f"liftshield.{name}")
+    logger.handlers.clear()
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_JsonFormatter() if fmt == "json" else _TextFormatter())
+    logger.addHandler(handler)
+    logger.setLevel(level.upper())
+    logger.propagate = False
+    return logger
+
+
+def log(logger: logging.Logger, level: int, msg: str, **fields) -> None:
+    logger.log(level, msg, extra={"fields": fields})
+
+
+def serve(registry: CollectorRegistry, port: int | None) -> None:
+    if port is None:
+        return
+    if not 0 < port < 65536:
+        raise UsageError(f"--metrics-port must lie in 1..65535, got {port}")
+    try:
+        start_http_server(port, addr="127.0.0.1", registry=registry)
+    except OSError as err:
+        raise UsageError(f"--metrics-port {port}: {err.strerror}") from None
+
+
+class ControllerMetrics:
+    def __init__(self):
+        r = self.registry = CollectorRegistry()
+        self.decision = Histogram("liftshield_controller_decision_seconds",
+                                  "state received -> command published", buckets=LATENCY_BUCKETS,
+                                  registry=r)
+        self.commands = Counter("liftshield_controller_commands_total", "commands published",
+                                ["building"], registry=r)
+        self.interventions = Counter("liftshield_controller_interventions_total",
+                                     "shield interventions", ["building", "rule"], registry=r)
+        self.shield_fallback = Counter("liftshield_controller_shield_fallback_steps_total",
+                                       "steps the shield spent in nearest-car fallback",
+                                       ["building"], registry=r)
+        self.mode = Gauge("liftshield_controller_fallback_mode",
+                          "1 while the red-flag monitor holds a building in nearest-car fallback",
+                          ["building"], registry=r)
+        self.rejected = Counter("liftshield_controller_rejected_total", "messages refused",
+                                ["reason"], registry=r)
+        self.policy_errors = Counter("liftshield_controller_policy_errors_total",
+                                     "policy raised or returned nothing usable", ["building"],
+                                     registry=r)
+        self.model = Gauge("liftshield_controller_model_info", "the loaded model (value 1)",
+                           ["model_id"], registry=r)
+        self.buildings = Gauge("liftshield_controller_buildings", "buildings served", registry=r)
+
+
+class BuildingMetrics:
+    def __init__(self):
+        r = self.registry = CollectorRegistry()
+        self.round_trip = Histogram("liftshield_building_round_trip_seconds",
+                                    "state published -> its command received",
+                                    buckets=LATENCY_BUCKETS, registry=r)
+        self.commands = Counter("liftshield_building_commands_applied_total",
+                                "controller commands applied", registry=r)
+        self.fallback = Counter("liftshield_building_fallback_steps_total",
+                                "steps served by local collective control", ["reason"], registry=r)
+        self.mode = Gauge("liftshield_building_local_control",
+                          "1 while the building serves itself (no usable controller)", registry=r)
+        self.rejected = Counter("liftshield_building_rejected_total", "commands refused",
+                                ["reason"], registry=r)
+        self.interventions = Counter("liftshield_building_interventions_total",
+                                     "shield interventions the controller reported", registry=r)
+        self.wait = Gauge("liftshield_building_wait_seconds", "rolling wait over recent passengers",
+                          ["stat"], registry=r)
+        self.starvation = Gauge("liftshield_building_starvation", "passengers over 60 s this episode",
+                                registry=r)
+        self.violations = Gauge("liftshield_building_violations", "passengers over 120 s this episode",
+                                registry=r)
+        self.model = Gauge("liftshield_building_controller_model_info",
+                           "model id the last applied command named (value 1)", ["model_id"],
+                           registry=r)
