@@ -175,3 +175,24 @@ def test_torch_missing_is_one_line_exit_2(monkeypatch, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert "pip install 'liftshield[train]'" in err and len(err.strip().splitlines()) == 1
+
+
+def test_shield_in_the_loop_and_safe_action_mask(tmp_path):
+    from liftshield.shield import safe_actions
+
+    cfg = replace(TINY, episodes=2, shield_in_loop=True, safe_action_mask=True, validate_every=2,
+                  validate_episodes=1)
+    trainer = Trainer(cfg, SHORT)
+    summary = trainer.train(tmp_path)
+    assert summary["updates"] > 0 and np.isfinite(trainer.best_score)
+    rp = trainer.replay
+    assert not rp.next_mask[: rp.size].all()  # the shield did force some cars to a single floor
+    # Acting inside the mask never proposes a floor the shield would repair.
+    env = trainer.env("morning_rush")
+    obs = env.reset(TRAIN_SEED_BASE)
+    trainer.shield.reset()
+    for _ in range(40):
+        mask = safe_actions(env.state, trainer.shield)
+        actions = trainer.act(obs, eps=0.5, mask=mask)
+        assert mask[np.arange(len(actions)), actions].all()
+        obs, *_ = env.step(trainer.shield.filter(env.state, actions.tolist()).targets)

@@ -93,7 +93,8 @@ class Trainer:
         self.best_state: dict | None = None
         self.best_score = float("inf")
         self.history: list[dict] = []  # validation records
-        self.shield = self._make_shield() if cfg.shield_in_loop else None
+        # The shield filters executed actions (in the loop) and/or supplies the safe-action mask.
+        self.shield = self._make_shield() if cfg.shield_in_loop or cfg.safe_action_mask else None
         self._envs: dict[str, LiftEnv] = {}
 
     @property
@@ -121,37 +122,60 @@ class Trainer:
             raise UsageError(f"shield in the loop needs liftshield.shield ({err})") from None
         return Shield(self.building)
 
+    def _mask(self, state) -> np.ndarray | None:
+        if not self.cfg.safe_action_mask:
+            return None
+        from ..shield import safe_actions
+
+        return safe_actions(state, self.shield)
+
+    def validation_policy(self):
+        policy = GreedyPolicy(self.net, self.building)
+        if self.shield is None:
+            return policy
+        from ..shield import ShieldedDispatcher
+
+        return ShieldedDispatcher(policy, self.building)
+
     # -- acting -------------------------------------------------------------------------------
-    def act(self, obs: np.ndarray, eps: float) -> np.ndarray:
+    def act(self, obs: np.ndarray, eps: float, mask: np.ndarray | None = None) -> np.ndarray:
         with torch.no_grad():
-            actions = self.net(torch.from_numpy(obs[None]))[0].argmax(dim=1).numpy()
+            q = self.net(torch.from_numpy(obs[None]))[0]
+            if mask is not None:
+                q = q.masked_fill(~torch.from_numpy(mask), -1e9)
+            actions = q.argmax(dim=1).numpy()
         explore = self.rng.random(self.n_cars) < eps
         if explore.any():
-            actions = np.where(explore, self.rng.integers(0, self.n_actions, self.n_cars), actions)
+            u = self.rng.random((self.n_cars, self.n_actions))
+            random = (u if mask is None else u * mask).argmax(axis=1)  # uniform over allowed floors
+            actions = np.where(explore, random, actions)
         return actions
 
     def _play(self, env: LiftEnv, seed: int, choose, learn: bool) -> tuple[float, list[float]]:
-        """One episode: `choose(state, obs) -> targets`; transitions go to the replay."""
+        """One episode: `choose(state, obs, mask) -> targets`; transitions go to the replay."""
         obs = env.reset(seed)
         if self.shield is not None:
             self.shield.reset()
         nstep = NStep(self.cfg.n_step, self.cfg.gamma)
         total, losses = 0.0, []
+        mask = self._mask(env.state)
         for _ in range(self.building.episode_steps):
-            targets = np.asarray(choose(env.state, obs), dtype=np.int64)
-            if self.shield is not None:  # the stored action is the one the building executes
+            targets = np.asarray(choose(env.state, obs, mask), dtype=np.int64)
+            if self.cfg.shield_in_loop:  # the stored action is the one the building executes
                 targets = np.asarray(self.shield.filter(env.state, targets.tolist()).targets, np.int64)
             next_obs, reward, _term, truncated, _res = env.step(targets)
+            next_mask = self._mask(env.state)  # bootstrapping maximises over safe actions only
             total += reward
-            for tr in nstep.push(obs, targets, reward, next_obs):
+            for tr in nstep.push(obs, targets, reward, next_obs, next_mask):
                 self.replay.add(*tr)
             if truncated:
-                for tr in nstep.flush(next_obs):
+                for tr in nstep.flush(next_obs, next_mask):
                     self.replay.add(*tr)
-            obs = next_obs
+            obs, mask = next_obs, next_mask
             if learn:
                 self.env_steps += 1
-                if self.replay.size >= self.cfg.learn_starts and self.env_steps % self.cfg.update_every == 0:
+                c = self.cfg
+                if self.replay.size >= c.learn_starts and self.env_steps % c.update_every == 0:
                     losses.append(self.update())
         return total, losses
 
@@ -198,13 +222,13 @@ class Trainer:
             nearest = NearestCarDispatcher(self.building)
             for j in range(c.prefill_episodes):
                 self._play(self.env(self.pattern(j)), self.seed_base + PREFILL_SEEDS + j,
-                           lambda state, _obs: nearest.decide(state), learn=False)
+                           lambda state, _obs, _mask: nearest.decide(state), learn=False)
         if c.demo_episodes:
             etd = ETDDispatcher(self.building)
             for j in range(c.demo_episodes):
                 etd.reset()
                 self._play(self.env(self.pattern(j)), self.seed_base + DEMO_SEEDS + j,
-                           lambda state, _obs: etd.decide(state), learn=False)
+                           lambda state, _obs, _mask: etd.decide(state), learn=False)
             self.replay.reserve()
             t0 = time.perf_counter()
             losses = [self.update() for _ in range(c.pretrain_steps)]
@@ -220,7 +244,7 @@ class Trainer:
         """Greedy episodes on validation seeds; keeps the best weights. With `policy` (a
         heuristic), only logs its score on the same seeds, as the yardstick."""
         baseline = policy is not None
-        policy = policy or GreedyPolicy(self.net, self.building)
+        policy = policy or self.validation_policy()
         waits = {}
         for p in PATTERNS:
             eps = [run_episode(self.building, p, self.seed_base + VALIDATION_SEEDS + k, policy)[0]
@@ -264,7 +288,7 @@ class Trainer:
                 eps = self.epsilon(i)
                 env = self.env(self.pattern(i))
                 ret, losses = self._play(env, self.seed_base + i,
-                                         lambda _state, obs: self.act(obs, eps), learn=True)
+                                         lambda _state, obs, mask: self.act(obs, eps, mask), learn=True)
                 m = env.metrics()
                 self.episode += 1
                 wall = time.perf_counter() - t0
