@@ -196,3 +196,15 @@ def test_shield_in_the_loop_and_safe_action_mask(tmp_path):
         actions = trainer.act(obs, eps=0.5, mask=mask)
         assert mask[np.arange(len(actions)), actions].all()
         obs, *_ = env.step(trainer.shield.filter(env.state, actions.tolist()).targets)
+
+
+def test_report_writes_plots_and_summary(tmp_path, capsys):
+    cfg = replace(TINY, episodes=2, validate_every=1, validate_episodes=1)
+    trainer = Trainer(cfg, SHORT)
+    trainer.train(tmp_path, save=lambda t: checkpoint.save(t, tmp_path / "checkpoint.pt"))
+    assert main(["report", str(tmp_path), "--episodes", "1"]) == 0
+    for name in ("learning_curve.png", "waits.png"):
+        assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG"
+    text = (tmp_path / "report.md").read_text()
+    assert "## Evaluation" in text and "etd" in text and "Validation" in text
+    assert main(["report", str(tmp_path / "nowhere")]) == 2
