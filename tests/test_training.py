@@ -115,7 +115,7 @@ def test_presets_and_bad_fields():
     with pytest.raises(UsageError, match="unknown preset"):
         preset("fastest")
     with pytest.raises(UsageError, match="--episodes"):
-        preset("seed", episodes=0)
+        preset("seed", episodes=-1)
 
 
 def test_cli_train_writes_checkpoint_and_prints_speed(tmp_path, capsys):
@@ -138,7 +138,7 @@ def test_cli_train_writes_checkpoint_and_prints_speed(tmp_path, capsys):
     (["train", "--traffic", "rush"], "unknown pattern"),
     (["train", "--set", "gamma"], "--set"),
     (["train", "--set", "double_dqn=maybe"], "expected a bool"),
-    (["train", "--episodes", "0"], "--episodes"),
+    (["train", "--episodes", "-1"], "--episodes"),
 ])
 def test_cli_train_bad_flags(argv, message, capsys):
     assert main(argv) == 2

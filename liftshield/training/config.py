@@ -67,8 +67,8 @@ class TrainConfig:
         return cls(**{k: v for k, v in data.items() if k in known})
 
     def check(self) -> "TrainConfig":
-        if self.episodes < 1:
-            raise UsageError(f"--episodes must be at least 1, got {self.episodes}")
+        if self.episodes < 0:  # 0: the warm start alone (the imitation-only ablation)
+            raise UsageError(f"--episodes must be non-negative, got {self.episodes}")
         if self.seed < 0:
             raise UsageError(f"--seed must be non-negative, got {self.seed}")
         if not 0 < self.gamma <= 1 or self.n_step < 1 or self.batch_size < 1 or self.replay_size < self.batch_size:

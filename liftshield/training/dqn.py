@@ -189,12 +189,16 @@ class Trainer:
         discount = torch.from_numpy(rp.discounts[idx]).unsqueeze(1)
         next_obs = torch.from_numpy(rp.next_obs[idx])
         mask = torch.from_numpy(rp.next_mask[idx])
-        q = self.net(obs)  # (B, n, A)
+        if c.double_dqn:  # one forward pass for both batches: fewer small-op overheads
+            q_both = self.net(torch.cat([obs, next_obs]))
+            q, q_online_next = q_both[: len(idx)], q_both[len(idx):].detach()
+        else:
+            q = self.net(obs)  # (B, n, A)
         q_taken = q.gather(2, actions).squeeze(2)
         with torch.no_grad():
             q_next = self.target(next_obs).masked_fill(~mask, -1e9)
             if c.double_dqn:
-                best = self.net(next_obs).masked_fill(~mask, -1e9).argmax(dim=2, keepdim=True)
+                best = q_online_next.masked_fill(~mask, -1e9).argmax(dim=2, keepdim=True)
                 v_next = q_next.gather(2, best).squeeze(2)
             else:
                 v_next = q_next.max(dim=2).values
