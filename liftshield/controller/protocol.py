@@ -8,7 +8,6 @@ live under `liftshield/{building_id}/`. A command answers exactly one state, nam
 from __future__ import annotations
 
 import json
-import math
 import re
 from typing import Literal
 
@@ -239,16 +238,3 @@ def decode_command(raw: bytes, building_id: str, config: BuildingConfig) -> Comm
             raise Rejected("out_of_range", f"target of car {i} is floor {t}, "
                                            f"outside 0..{config.n_floors - 1}")
     return msg
-
-
-def decode_any(raw: bytes) -> dict:
-    """Loose parse for observers (demo, tests): a dict, or {} for anything unreadable."""
-    try:
-        data = json.loads(raw)
-    except (ValueError, UnicodeDecodeError):
-        return {}
-    return data if isinstance(data, dict) else {}
-
-
-def finite(x: float) -> bool:
-    return isinstance(x, (int, float)) and math.isfinite(x)

@@ -1,0 +1,144 @@
+"""The wire protocol without zenoh: what a building sends validates, and every bad message is
+refused with its reason (never applied, never an exception of another kind)."""
+
+import json
+
+import pytest
+
+from liftshield.controller import protocol as P
+from liftshield.sim.building import Building
+from liftshield.sim.config import BuildingConfig
+
+CONFIG = BuildingConfig()
+
+
+def state_msg(seq: int = 1, building_id: str = "b1", steps: int = 40) -> dict:
+    b = Building(CONFIG, "morning_rush")
+    b.reset(3)
+    for _ in range(steps):
+        b.step([5, 2, 9])
+    return {"schema_version": P.SCHEMA_VERSION, "kind": "state", "building_id": building_id,
+            "run_id": "r1", "seq": seq, "episode": 0, "seed": 3, "deadline_ms": 500.0,
+            "config": CONFIG.model_dump(mode="json"), "state": P.state_to_payload(b.state())}, b
+
+
+def command(targets=(1, 2, 3), seq: int = 1, **over) -> dict:
+    msg = {"schema_version": P.SCHEMA_VERSION, "kind": "command", "building_id": "b1",
+           "run_id": "r1", "seq": seq, "targets": list(targets), "mode": "policy", "model_id": "m"}
+    msg.update(over)
+    return msg
+
+
+def raw(d) -> bytes:
+    return json.dumps(d).encode()
+
+
+def test_state_round_trip_is_exact():
+    msg, building = state_msg()
+    decoded = P.decode_state(raw(msg), "b1")
+    assert P.check_state(decoded, CONFIG) == building.state()
+
+
+def test_building_payload_validates_as_the_model():
+    from liftshield.controller.building_node import BuildingNode
+
+    # the building builds its payload as a dict for speed: it must be a valid StateMsg
+    node = BuildingNode.__new__(BuildingNode)
+    node.id, node.run_id, node.seq, node.episode = "b1", "r1", 7, 0
+    node.config, node._config_dump = CONFIG, CONFIG.model_dump(mode="json")
+    from liftshield.controller.building_node import BuildingOptions
+
+    node.opt = BuildingOptions(speed=None)
+    _, b = state_msg()
+    msg = P.decode_state(node._state_payload(b.state(), 3), "b1")
+    assert msg.seq == 7 and P.check_state(msg, CONFIG) == b.state()
+
+
+@pytest.mark.parametrize("mutate, reason", [
+    (lambda m: b"{not json", "malformed"),
+    (lambda m: b"[1, 2]", "malformed"),
+    (lambda m: raw({**m, "schema_version": 2}), "schema"),
+    (lambda m: raw({**m, "schema_version": True}), "schema"),
+    (lambda m: raw({**m, "building_id": "b2"}), "building_id"),
+    (lambda m: raw({**m, "seq": 1.0}), "invalid"),
+    (lambda m: raw({**m, "seq": 0}), "invalid"),
+    (lambda m: raw({**m, "surprise": 1}), "invalid"),
+    (lambda m: raw({**m, "padding": "x" * (P.MAX_PAYLOAD_BYTES + 1)}), "oversized"),
+    (lambda m: raw(m).replace(b'"time_s": 80.0', b'"time_s": NaN'), "invalid"),
+    (lambda m: raw(m).replace(b'"time_s": 80.0', b'"time_s": Infinity'), "invalid"),
+])
+def test_bad_state_messages_are_rejected_with_their_reason(mutate, reason):
+    msg, _ = state_msg()
+    with pytest.raises(P.Rejected) as err:
+        P.decode_state(mutate(msg), "b1")
+    assert err.value.reason == reason
+
+
+def _with_state(**changes):
+    msg, _ = state_msg()
+    msg["state"] = {**msg["state"], **changes}
+    return msg
+
+
+def _with_car(i, **changes):
+    msg, _ = state_msg()
+    cars = [dict(c) for c in msg["state"]["cars"]]
+    cars[i].update(changes)
+    msg["state"] = {**msg["state"], "cars": cars}
+    return msg
+
+
+@pytest.mark.parametrize("msg, reason", [
+    (lambda: _with_state(cars=state_msg()[0]["state"]["cars"][:2]), "car_count"),
+    (lambda: _with_state(hall_up=[False] * 9), "invalid"),
+    (lambda: _with_state(n_floors=12), "invalid"),
+    (lambda: _with_car(0, position=9.5), "out_of_range"),
+    (lambda: _with_car(1, load=9), "out_of_range"),
+    (lambda: _with_car(2, car_calls=[False] * 11), "invalid"),
+    (lambda: _with_state(waiting=[-1] + [0] * 9), "out_of_range"),
+    (lambda: _with_state(time_s=3.0), "invalid"),
+])
+def test_states_that_disagree_with_the_building_are_rejected(msg, reason):
+    decoded = P.decode_state(raw(msg()), "b1")
+    with pytest.raises(P.Rejected) as err:
+        P.check_state(decoded, CONFIG)
+    assert err.value.reason == reason
+
+
+def test_bad_direction_and_types_fail_validation():
+    for car in ({"direction": 2}, {"doors_open": 1}, {"load": 1.5}, {"position": -0.5}):
+        with pytest.raises(P.Rejected) as err:
+            P.decode_state(raw(_with_car(0, **car)), "b1")
+        assert err.value.reason == "invalid", car
+
+
+def test_commands_are_checked_against_the_building():
+    assert P.decode_command(raw(command()), "b1", CONFIG).targets == [1, 2, 3]
+    cases = [
+        (raw(command(targets=(1, 2))), "car_count"),
+        (raw(command(targets=(1, 2, 10))), "out_of_range"),
+        (raw(command(targets=(1, 2, -1))), "out_of_range"),
+        (raw(command(targets=(1, 2, 3.0))), "invalid"),
+        (raw(command(targets=(1, 2, True))), "invalid"),
+        (raw(command(targets=(1, 2, None))), "invalid"),
+        (raw(command(interventions=-1)), "invalid"),
+        (raw(command(building_id="other")), "building_id"),
+        (raw(command(schema_version=0)), "schema"),
+        (raw(command()).replace(b'"decision_us"', b'"x"') + b"}", "malformed"),
+        (raw(command()).replace(b'"seq": 1', b'"seq": NaN'), "invalid"),
+        (b"\xff\xfe", "malformed"),
+    ]
+    for payload, reason in cases:
+        with pytest.raises(P.Rejected) as err:
+            P.decode_command(payload, "b1", CONFIG)
+        assert err.value.reason == reason, payload[:80]
+
+
+def test_keys_and_ids():
+    assert P.key("tower-3", P.STATUS) == "liftshield/tower-3/controller/status"
+    assert P.building_of("liftshield/tower-3/state") == "tower-3"
+    assert P.building_of("other/tower-3/state") is None
+    for bad in ("", "a/b", "*", "a b", "x" * 65):
+        with pytest.raises(ValueError):
+            P.check_building_id(bad)
+    assert set(P.REASONS) >= {"stale", "duplicate", "late", "future", "oversized"}
