@@ -70,6 +70,7 @@ class BuildingNode:
         self.rejected: Counter[str] = Counter()
         self.fallback: Counter[str] = Counter()
         self.applied = 0
+        self.control_returns = 0  # times control came back to a controller after local control
         self.dropped = 0
         self.round_trips: list[float] = []
         self._applied_seqs: deque[int] = deque(maxlen=RECENT_SEQS)
@@ -77,6 +78,7 @@ class BuildingNode:
         self._local = False  # serving itself right now (for mode-change events)
         self.last_model_id = ""
         self.last_shielded = True
+        self.started_at = self.ended_at = 0.0  # wall clock of the first state and the last step
         self._state_pub = session.declare_publisher(P.key(self.id, P.STATE))
         self.subscribed = False  # some controller subscribes to our state key
         self._matching = self._state_pub.declare_matching_listener(self._on_matching)
@@ -127,6 +129,7 @@ class BuildingNode:
             "controller found" if found else "no controller yet: serving with local control",
             building=self.id, run_id=self.run_id)
         records = []
+        self.started_at = time.time()
         for pattern in self.opt.traffic:
             episodes, extra = [], Counter()
             for seed in self.opt.seeds:
@@ -134,6 +137,7 @@ class BuildingNode:
                 episodes.append(m)
                 extra.update(info)
             agg = aggregate(episodes)
+            self.ended_at = time.time()
             records.append({"policy": f"zenoh:{self.last_model_id or 'none'}", "traffic": pattern,
                             "shield": "on" if self.last_shielded else "off", "seed": self.opt.seeds[0], **agg,
                             "local_fallback_steps": extra["local_fallback_steps"],
@@ -250,6 +254,7 @@ class BuildingNode:
             self.last_model_id = cmd.model_id
         if self._local:
             self._local = False
+            self.control_returns += 1
             self.metrics.mode.set(0)
             log(self.logger, logging.INFO, "control returned to the controller", building=self.id,
                 seq=cmd.seq)
@@ -302,6 +307,8 @@ class BuildingNode:
         rt = np.array(self.round_trips) * 1e3
         return {"building_id": self.id, "run_id": self.run_id, "states": self.seq,
                 "commands_applied": self.applied, "local_fallback": dict(self.fallback),
+                "control_returns": self.control_returns,
                 "rejected": dict(self.rejected), "dropped": self.dropped,
+                "started_at": self.started_at, "ended_at": self.ended_at,
                 "round_trip_ms": {"p50": float(np.percentile(rt, 50)) if rt.size else None,
                                   "p99": float(np.percentile(rt, 99)) if rt.size else None}}

@@ -71,17 +71,19 @@ def run(args) -> int:
     started = time.monotonic()
     try:
         with open(tmp / "controller.log", "w") as clog:
-            controller = subprocess.Popen(
-                _cli("controller", "--policy", policy, "--buildings", BUILDING_ID,
-                     "--listen", endpoint, "--log-level", "warning"),
-                stdout=clog, stderr=clog, start_new_session=True)
+            # The building listens and the controller connects: a restarted controller simply
+            # connects again (docs/operations.md).
             building = subprocess.Popen(
-                _cli("building", "--building-id", BUILDING_ID, "--connect", endpoint,
+                _cli("building", "--building-id", BUILDING_ID, "--listen", endpoint,
                      "--traffic", ",".join(traffic), "--episodes", str(len(seeds)),
-                     "--seed", str(seeds[0]), "--speed", args.speed, "--wait-controller", "30",
+                     "--seed", str(seeds[0]), "--speed", args.speed, "--wait-controller", "30", "--deadline-ms", "2000",
                      "--progress-every", "100", "--no-table", "--log-level", "warning",
                      "--json", str(out)),
                 stdout=subprocess.PIPE, text=True, start_new_session=True)
+            controller = subprocess.Popen(
+                _cli("controller", "--policy", policy, "--buildings", BUILDING_ID,
+                     "--connect", endpoint, "--log-level", "warning"),
+                stdout=clog, stderr=clog, start_new_session=True)
             for line in building.stdout:  # live progress from the building process
                 print("  " + line, end="", flush=True)
             rc = building.wait()
