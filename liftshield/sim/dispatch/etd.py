@@ -74,6 +74,24 @@ def etas(position: float, stops: list[Call], tpf: int, stop_cost: float) -> list
     return out
 
 
+def turning_point(position: float, route: list[Call]) -> int | None:
+    """The car's target: the last real stop before its route first reverses. The building stops
+    the car on the way for riders and same-direction calls, so aiming past them loses nothing,
+    while aiming at the first stop would leave an empty car free to turn away there."""
+    real = [s[0] for s in route if s[1] != VIRTUAL]
+    if not real:
+        return None
+    heading, last = 0.0, position
+    for f in real:
+        step = f - last
+        if step != 0:
+            if heading and (step > 0) != (heading > 0):
+                return int(last)
+            heading = step
+        last = f
+    return int(last)
+
+
 class ETDDispatcher:
     def __init__(self, config: BuildingConfig | None = None):
         self.config = config or BuildingConfig()
@@ -151,8 +169,7 @@ class ETDDispatcher:
         targets: list[int | None] = []
         for i in range(n):
             route = self._route(state, i, self._stops(state, i), waits, crowd)[1]
-            real = [s[0] for s in route if s[1] != VIRTUAL]
-            targets.append(real[0] if real else None)
+            targets.append(turning_point(state.cars[i].position, route))
         return self._park(state, targets)
 
     def assigned_calls(self) -> dict[tuple[int, int], list[int]]:
