@@ -1,0 +1,101 @@
+"""Ablations of the training recipe: each variant trained with the same seed and budget, exported,
+and evaluated on the evaluation seeds (shield off and on) through the ONNX runner. Prints a
+markdown table and writes OUT/ablations.json; docs/training.md quotes its figures.
+
+    python -m liftshield.training.ablate --episodes 200 --eval-episodes 20 --out runs/ablations
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from ..sim.config import PATTERNS, BuildingConfig
+from . import checkpoint
+from .config import preset
+from .dqn import Trainer
+from .export import export
+from .results import evaluate_model
+
+VARIANTS = {  # name -> (preset, overrides)
+    "best": ("best", {}),
+    "imitation only (no DQN episodes)": ("best", {"episodes": 0}),
+    "n-step 1": ("best", {"n_step": 1}),
+    "no double DQN": ("best", {"double_dqn": False}),
+    "no margin loss (ETD prefill + TD only)": ("best", {"margin_weight": 0.0}),
+    "dueling": ("best", {"dueling": True}),
+    "shield in the loop": ("best", {"shield_in_loop": True}),
+    "shield in the loop + safe-action mask": ("best", {"shield_in_loop": True, "safe_action_mask": True}),
+    "no warm start (double n-step DQN from scratch)": (
+        "best", {"demo_episodes": 0, "pretrain_steps": 0, "eps_start": 1.0, "eps_decay": 0.98}),
+    "seed (the chapter)": ("seed", {}),
+}
+
+
+def run_variant(name: str, episodes: int, eval_episodes: int, out: Path) -> dict:
+    base, overrides = VARIANTS[name]
+    cfg = preset(base, **{"episodes": episodes, **overrides})
+    d = out / "".join(ch if ch.isalnum() else "_" for ch in name)[:40]
+    trainer = Trainer(cfg, BuildingConfig())
+    t0 = time.perf_counter()
+    summary = trainer.train(d, save=lambda t: checkpoint.save(t, d / "checkpoint.pt"))
+    wall = time.perf_counter() - t0
+    export(d / "checkpoint.pt", d / "model.onnx")
+    records = evaluate_model(d / "model.onnx", eval_episodes, heuristics=False)
+    waits = {(r["traffic"], r["shield"]): r["avg_wait_s"] for r in records}
+    return {"variant": name, "episodes": cfg.episodes, "wall_s": wall,
+            "steps_per_s": summary["steps_per_s"], "validation": trainer.best_score,
+            "avg_wait_s": {f"{p}/{s}": w for (p, s), w in waits.items()},
+            "violations": sum(r["violations_total"] for r in records if r["shield"] == "on")}
+
+
+def table(rows: list[dict], heuristics: dict) -> str:
+    head = "| variant | episodes | wall s | " + " | ".join(f"{p} off / on" for p in PATTERNS) + " | mean on |"
+    lines = [head, "|" + "---|" * (4 + len(PATTERNS))]
+    for r in rows:
+        w = r["avg_wait_s"]
+        on = [w.get(f"{p}/on", w[f"{p}/off"]) for p in PATTERNS]
+        cells = [f"{w[f'{p}/off']:.2f} / {o:.2f}" for p, o in zip(PATTERNS, on)]
+        lines.append(f"| {r['variant']} | {r['episodes']} | {r['wall_s']:.0f} | " + " | ".join(cells)
+                     + f" | {sum(on) / len(on):.2f} |")
+    for name, w in heuristics.items():
+        vals = [w[p] for p in PATTERNS]
+        lines.append(f"| {name} (heuristic) | - | - | " + " | ".join(f"{v:.2f}" for v in vals)
+                     + f" | {sum(vals) / len(vals):.2f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--eval-episodes", type=int, default=20)
+    p.add_argument("--out", default="runs/ablations")
+    p.add_argument("--only", action="append", help="run only these variants (repeatable)")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results_file = out / "ablations.json"
+    rows = json.loads(results_file.read_text()) if results_file.is_file() else []
+    for name in args.only or list(VARIANTS):
+        if name not in VARIANTS:
+            p.error(f"unknown variant {name!r}")
+        row = run_variant(name, args.episodes, args.eval_episodes, out)
+        rows = [r for r in rows if r["variant"] != name] + [row]
+        results_file.write_text(json.dumps(rows, indent=2) + "\n")
+        print(json.dumps(row), flush=True)
+    from ..evaluation import run_eval
+    from ..sim.evaluate import eval_seeds
+
+    recs = run_eval(BuildingConfig(), ["nearest", "etd"], list(PATTERNS), eval_seeds(0, args.eval_episodes), [False])
+    heur = {h: {r["traffic"]: r["avg_wait_s"] for r in recs if r["policy"] == h} for h in ("nearest", "etd")}
+    text = table(rows, heur)
+    (out / "ablations.md").write_text(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
