@@ -27,6 +27,7 @@ from . import protocol as P
 from .telemetry import BuildingMetrics, log
 
 ROLLING_PASSENGERS = 200  # rolling wait figures cover the most recent passengers
+GAUGE_EVERY = 10  # steps between updates of the rolling wait gauges
 RECENT_SEQS = 256  # remembered applied / fallen-back seqs, to name a stray command's fault
 
 
@@ -177,6 +178,8 @@ class BuildingNode:
             state = building.state()
             if building.t % opt.progress_every == 0 or building.t == steps:
                 self._report(building, pattern, seed, steps, final=False)
+            elif building.t % GAUGE_EVERY == 0:
+                self._figures(building)
             if period is not None:
                 next_at += period
                 time.sleep(max(0.0, next_at - time.monotonic()))
@@ -278,6 +281,17 @@ class BuildingNode:
     # -- figures ----------------------------------------------------------------------------------
     def _report(self, building: Building, pattern: str, seed: int, steps: int, final: bool,
                 metrics=None, extra: dict | None = None) -> None:
+        figures = self._figures(building)
+        if final:
+            figures = {"episode": asdict(metrics), **(extra or {})}
+        msg = P.MetricsMsg(building_id=self.id, traffic=pattern, episode=self.episode, seed=seed,
+                           step=building.t, final=final, figures=figures)
+        self._metrics_pub.put(P.encode(msg))
+        if self.progress:
+            self.progress(msg, steps)
+
+    def _figures(self, building: Building) -> dict:
+        """Rolling figures, mirrored into the Prometheus gauges."""
         waits = passenger_waits(building)
         recent = waits[-ROLLING_PASSENGERS:]
         figures = {
@@ -295,13 +309,7 @@ class BuildingNode:
             self.metrics.wait.labels(stat).set(figures[f"{stat}_wait_s"])
         self.metrics.starvation.set(figures["starvation"])
         self.metrics.violations.set(figures["violations"])
-        if final:
-            figures = {"episode": asdict(metrics), **(extra or {})}
-        msg = P.MetricsMsg(building_id=self.id, traffic=pattern, episode=self.episode, seed=seed,
-                           step=building.t, final=final, figures=figures)
-        self._metrics_pub.put(P.encode(msg))
-        if self.progress:
-            self.progress(msg, steps)
+        return figures
 
     def summary(self) -> dict:
         rt = np.array(self.round_trips) * 1e3

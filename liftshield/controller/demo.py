@@ -100,11 +100,13 @@ def run(args) -> int:
         return 1
     result = json.loads(out.read_text())
     records, summary = result["records"], result["summary"]
+    for r in records:  # the model id is a hash: name the row by the file, as the in-process one
+        r["policy"] = f"zenoh:{Path(policy).stem}"
     t0 = time.monotonic()
     # The same policy and shield in-process (the wire must change nothing), then the baselines.
     baselines = run_eval(config, [policy], traffic, seeds, [True])
     for r in baselines:
-        r["policy"] = f"{Path(policy).stem} in-proc"
+        r["policy"] = f"proc:{Path(policy).stem}"
     baselines += run_eval(config, BASELINES, traffic, seeds, [False])
     in_process = time.monotonic() - t0
     print()

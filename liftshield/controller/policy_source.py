@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
+from .manifest import check_manifest
 from ..errors import UsageError
 from ..policies import make_policy
 from ..sim.config import BuildingConfig
@@ -34,6 +35,7 @@ class PolicySource:
         self.is_onnx = spec.endswith(".onnx")
         if self.is_onnx and not Path(spec).is_file():
             raise UsageError(f"--policy: no ONNX file at {spec}")
+        self.manifest = check_manifest(spec) if self.is_onnx else None
         self._loaded: dict[str, object] = {}  # config json -> OnnxPolicy checked against it
         self.model_id = Path(spec).stem if self.is_onnx else spec
 

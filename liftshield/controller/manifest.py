@@ -1,0 +1,40 @@
+"""Model manifests: `models/NAME.manifest.json` beside `NAME.onnx` records the file's sha256 and
+size. A controller refuses a model whose bytes do not match its manifest (a truncated copy, a
+file swapped under a running site) before it serves a single building. (Here, not in deploy/: the controller must
+not import deploy, the layers flow one way.)"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from ..errors import UsageError
+
+
+def manifest_path(model: str | Path) -> Path:
+    p = Path(model)
+    return p.with_name(p.stem + ".manifest.json")
+
+
+def check_manifest(model: str | Path, required: bool = False) -> dict | None:
+    """The manifest when present and matching; None when absent (UsageError if `required`)."""
+    path = manifest_path(model)
+    if not path.is_file():
+        if required:
+            raise UsageError(f"{model}: no manifest at {path}")
+        return None
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise UsageError(f"{path}: unreadable manifest ({err.__class__.__name__})") from None
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("sha256"), str):
+        raise UsageError(f"{path}: manifest has no sha256")
+    data = Path(model).read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != manifest["sha256"]:
+        raise UsageError(f"{model}: sha256 {digest[:12]} does not match its manifest "
+                         f"({manifest['sha256'][:12]})")
+    if "bytes" in manifest and manifest["bytes"] != len(data):
+        raise UsageError(f"{model}: {len(data)} bytes, its manifest says {manifest['bytes']}")
+    return manifest
