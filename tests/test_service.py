@@ -230,3 +230,53 @@ def test_one_controller_serves_several_buildings_each_with_its_own_memory(sessio
         for k, v in expected.items():
             if k not in ("policy",):
                 assert got[k] == v, (bid, k)
+
+
+class _Crashing:
+    def __init__(self, config):
+        self.calls = 0
+
+    def reset(self, seed=0):
+        pass
+
+    def decide(self, state):
+        self.calls += 1
+        raise RuntimeError("onnxruntime fell over")
+
+
+class _CrashingSource(PolicySource):
+    def __init__(self):
+        super().__init__("nearest")
+        self.model_id = "crashing"
+
+    def make(self, config):
+        from liftshield.shield import ShieldedDispatcher
+
+        policy = _Crashing(config)
+        return policy, ShieldedDispatcher(policy, config)
+
+
+def test_repeated_policy_errors_switch_to_fallback_and_say_why(sessions):
+    controller_session, building_session, observer = sessions(), sessions(), sessions()
+    events: queue.Queue = queue.Queue()
+    observer.declare_subscriber("liftshield/rf/events", lambda s: events.put(s.payload.to_bytes()))
+    node = ControllerNode(controller_session, _CrashingSource(), ["rf"])
+    worker = node.start()
+    opts = BuildingOptions(building_id="rf", steps=40, speed=None, deadline_s=5.0,
+                           wait_controller_s=10.0)
+    building = BuildingNode(building_session, CONFIG, opts)
+    try:
+        records = building.run()
+    finally:
+        node.stop()
+        worker.join(5)
+    served = node.buildings["rf"]
+    assert served.policy_errors == 40 and served.mode == "fallback"
+    # The shield covered every step: no local fallback at the building, nobody lost.
+    assert building.applied == 40 and not building.fallback and records[0]["conserved"]
+    got = []
+    while not events.empty():
+        got.append(json.loads(events.get()))
+    changes = [e for e in got if e["event"] == "mode_change" and e["source"] == "controller"]
+    assert changes and changes[0]["detail"]["mode"] == "fallback" and changes[0]["detail"]["reason"]
+    assert records[0]["fallback_steps_total"] > 0  # the shield's fallback steps reach the building
