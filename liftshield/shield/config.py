@@ -18,7 +18,7 @@ class ShieldConfig(BaseModel):
     # Rule 5: the backup window (implicit Simplex). In policy mode the proposal is checked by
     # simulating nearest-car forward from the state it leads to; every waiting passenger must
     # board by max_wait_s - backup_margin_s, else the building switches to the fallback now.
-    backup_margin_s: float = Field(26.0, ge=0)
+    backup_margin_s: float = Field(40.0, ge=0)
     exit_margin_s: float = Field(40.0, ge=0)  # stricter check before handing control back
     check_wait_s: float = Field(16.0, ge=0)  # run the forward check once the oldest call is this old
     fallback_dwell_steps: int = Field(15, ge=1)  # minimum stay in fallback mode

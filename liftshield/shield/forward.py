@@ -7,7 +7,9 @@ under these stated assumptions (docs/shield.md):
   up to now, and their destinations spread evenly over the floors beyond in their direction;
 - each lit car call has one rider and the rest of the load rides to the farthest call;
 - a car with doors open still has its dwell ahead of it;
-- no one else arrives during the window (the margin absorbs what new arrivals cost).
+- new passengers keep arriving at each floor and direction at the rate the kiosks registered
+  over the recent past (`rates`), spaced evenly, with destinations spread as above; they matter
+  because they fill cars that would otherwise stop for the known passengers.
 The simulation itself is the real step (`Building`), so stops, boarding and capacity follow the
 building's rules exactly.
 """
@@ -23,9 +25,35 @@ from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import DOWN, UP, BuildingState
 
 
-class _NoArrivals:
-    def arrivals(self, step: int) -> list:
-        return []
+class _ExpectedArrivals:
+    """Deterministic arrivals at given per-step rates per (floor, direction)."""
+
+    def __init__(self, n_floors: int):
+        self.n_floors = n_floors
+        self.set([0.0] * n_floors, [0.0] * n_floors, 0)
+
+    def set(self, up: list[float], down: list[float], start: int) -> None:
+        self.up, self.down, self.start = up, down, start
+        self.acc = [[0.5] * self.n_floors, [0.5] * self.n_floors]  # half a passenger banked
+        self.count = [[0] * self.n_floors, [0] * self.n_floors]
+
+    def arrivals(self, step: int) -> list[tuple[int, int]]:
+        out = []
+        top = self.n_floors - 1
+        for k, (rates, d) in enumerate(((self.up, UP), (self.down, DOWN))):
+            acc, count = self.acc[k], self.count[k]
+            for f, r in enumerate(rates):
+                if r <= 0:
+                    continue
+                acc[f] += r
+                while acc[f] >= 1.0:
+                    acc[f] -= 1.0
+                    span = (top - f) if d == UP else f
+                    if span <= 0:
+                        continue
+                    j = count[f] = count[f] + 1
+                    out.append((f, f + d * (1 + (j * 7919) % span)))  # spread destinations
+        return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,7 +67,8 @@ class ForwardModel:
     def __init__(self, config: BuildingConfig):
         self.config = config
         self.sim = Building(config, "quiet")
-        self.sim.traffic = _NoArrivals()
+        self.arrivals = _ExpectedArrivals(config.n_floors)
+        self.sim.traffic = self.arrivals
 
     def _load(self, state: BuildingState) -> None:
         c, b = self.config, self.sim
@@ -88,11 +117,14 @@ class ForwardModel:
             b.queues[f][d].append(p)
 
     def check(self, state: BuildingState, first: list[int], limit_s: float,
-              hold_steps: int = 1) -> ForwardResult:
-        """Apply `first` for hold_steps, then nearest-car, until every known waiting passenger
-        has boarded; fail as soon as one would wait beyond limit_s."""
+              rates: tuple[list[float], list[float]] | None = None, hold_steps: int = 1) -> ForwardResult:
+        """Apply `first` for hold_steps, then nearest-car, until every passenger waiting now
+        has boarded; fail as soon as anyone would wait beyond limit_s."""
         self._load(state)
+        up, down = rates or ([0.0] * state.n_floors, [0.0] * state.n_floors)
+        self.arrivals.set(up, down, state.step)
         b, step_s = self.sim, state.step_s
+        known = len(b.passengers)
         limit_steps = limit_s / step_s
         worst = 0.0
         steps = 0
@@ -100,13 +132,13 @@ class ForwardModel:
             heads = [q[0].arrival for floor in b.queues for q in floor.values() if q]
             if heads:
                 worst = max(worst, (b.t - min(heads)) * step_s)
-            if not heads:
+            if all(p.board >= 0 for p in b.passengers[:known]):
                 break
             if b.t - min(heads) > limit_steps:
                 return ForwardResult(False, worst, steps)
             targets = first if steps < hold_steps else nearest_car_targets(b.state())
             b.step(targets)
             steps += 1
-        for p in b.passengers:
+        for p in b.passengers[:known]:
             worst = max(worst, (p.board - p.arrival) * step_s)
         return ForwardResult(True, worst, steps)

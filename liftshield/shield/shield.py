@@ -21,12 +21,15 @@ from collections import deque
 from ..sim.config import BuildingConfig
 from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import DOWN, IDLE, UP, BuildingState
-from .commitments import REASSIGN_GAIN_STEPS, Commitment, drive_target, eta_steps
+from .commitments import REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps
 from .config import ShieldConfig, drive_bound_steps, ride_bound_s
 from .forward import ForwardModel
 from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, MODE, POLICY_MODE, RIDE, SERVICE,
                       VALIDITY, Decision, Intervention)
 from .validity import check_proposal
+
+
+RATE_WINDOW_STEPS = 60  # the arrival rates the backup window assumes: the last two minutes
 
 
 class Shield:
@@ -51,11 +54,14 @@ class Shield:
         self.floors: dict[int, Commitment] = {}
         self._call_since = [[None] * c.n_floors for _ in range(c.n_elevators)]
         self._last_service = [-math.inf] * c.n_floors
+        self._loads = [0] * c.n_elevators
+        self._registered: deque = deque(maxlen=RATE_WINDOW_STEPS + 1)
         self._bad: deque[bool] = deque(maxlen=s.invalid_window)
         self._waits: deque[float] = deque(maxlen=s.red_flag_window)
         self._repairs: deque[bool] = deque(maxlen=s.red_flag_window)
         self.fallback_steps = 0
         self.switches = 0
+        self._entries = 0
         self.forward_checks = 0
 
     def observe(self, state: BuildingState) -> None:
@@ -74,9 +80,14 @@ class Shield:
                     since[f] = None
                 elif since[f] is None:
                     since[f] = now
-            if car.at_floor and car.doors_open and car.load < state.capacity:
+            # A stop with room: doors open at the floor and room before or after the exchange
+            # (a car that fills up at a long queue served it as far as anyone could).
+            had_room = min(car.load, self._loads[i]) < state.capacity
+            if car.at_floor and car.doors_open and had_room:
                 self._last_service[int(car.position)] = now
+            self._loads[i] = car.load
         self._waits.append(max(max(state.wait_up), max(state.wait_down)))
+        self._registered.append((state.step, state.registered_up, state.registered_down))
         self._release(state)
         self._plan(state)
 
@@ -113,7 +124,8 @@ class Shield:
             for (f, d), k in self.calls.items():  # a held car that would now be late may move
                 w = state.wait_up[f] if d == UP else state.wait_down[f]
                 e = eta_steps(state, c, k.car, f, d)
-                if w + e * step_s + s.guard_margin_s <= s.max_wait_s:
+                late = w + e * step_s + s.guard_margin_s > s.max_wait_s
+                if not late and can_board(state.cars[k.car], f, d, state.capacity):
                     continue
                 free = [i for i in range(n) if i not in busy]
                 if free:
@@ -143,9 +155,10 @@ class Shield:
             gaps = sorted(((self._floor_gap(state, f), f) for f in range(state.n_floors)
                            if f not in covered and state.waiting[f] > 0), reverse=True)
             for gap, f in gaps:
-                free = [i for i in range(n) if i not in busy]
+                # Only a car that can stop with room without turning its riders away.
+                free = [i for i in range(n) if i not in busy and _passes(state.cars[i], f, state.capacity)]
                 if not free:
-                    break
+                    continue
                 e, best = min((eta_steps(state, c, i, f, IDLE), i) for i in free)
                 if gap + e * step_s + s.guard_margin_s >= s.service_interval_s:
                     self.floors[f] = Commitment(
@@ -180,11 +193,22 @@ class Shield:
             mean = sum(self._waits) / len(self._waits)
             if mean > s.red_flag_wait_s * (0.75 if strict else 1.0):
                 return f"rolling oldest wait {mean:.0f} s over {len(self._waits)} steps"
-        if len(self._repairs) == s.red_flag_window:
+        if len(self._repairs) >= min(s.red_flag_window, 10):
             rate = sum(self._repairs) / len(self._repairs)
             if rate > s.red_flag_intervention_rate:
                 return f"interventions on {rate:.0%} of the last {len(self._repairs)} steps"
         return ""
+
+    def dwell_steps(self) -> int:
+        """Minimum stay in fallback mode: doubles with each entry this episode (a policy caught
+        again and again earns less trust), up to 8x."""
+        return self.settings.fallback_dwell_steps * 2 ** min(3, max(0, self._entries - 1))
+
+    def arrival_rates(self) -> tuple[list[float], list[float]]:
+        """Per floor and direction, registrations per step over the recent window."""
+        (t0, up0, down0), (t1, up1, down1) = self._registered[0], self._registered[-1]
+        dt = max(1, t1 - t0)
+        return [(b - a) / dt for a, b in zip(up0, up1)], [(b - a) / dt for a, b in zip(down0, down1)]
 
     def _backup_fails(self, state: BuildingState, cand: list[int], fallback: list[int],
                       margin_s: float) -> str:
@@ -192,7 +216,7 @@ class Shield:
             return ""
         self.forward_checks += 1
         limit = self.settings.max_wait_s - margin_s
-        res = self.forward.check(state, cand, limit)
+        res = self.forward.check(state, cand, limit, self.arrival_rates())
         if res.ok:
             return ""
         return f"backup window: nearest-car from here would leave a passenger waiting over {limit:.0f} s"
@@ -201,6 +225,7 @@ class Shield:
         events.append(Intervention(MODE, -1, None, -1, f"{self.mode} -> {mode}: {reason}", state.time_s))
         self.mode = mode
         self._mode_since = state.step
+        self._entries += mode == FALLBACK_MODE
         self._repairs.clear()
         self.switches += 1
 
@@ -226,7 +251,7 @@ class Shield:
                 flag = self._red_flag() or self._backup_fails(state, cand, fallback, s.backup_margin_s)
                 if flag:
                     self._switch(FALLBACK_MODE, flag, state, events)
-            elif state.step - self._mode_since >= s.fallback_dwell_steps:
+            elif state.step - self._mode_since >= self.dwell_steps():
                 oldest = self._waits[-1]
                 if (not self._red_flag(strict=True) and oldest < s.max_wait_s - s.exit_margin_s
                         and not self._backup_fails(state, cand, fallback, s.exit_margin_s)):
@@ -245,6 +270,12 @@ class Shield:
         records = [Intervention(rule, i, _proposed(proposed, i), targets[i], reason, state.time_s)
                    for i, (rule, reason) in sorted(why.items()) if targets[i] != raw[i]]
         return Decision(list(targets), events + records, self.mode)
+
+
+def _passes(car, floor: int, capacity: int) -> bool:
+    """The car can stop at `floor` with room on a straight run that keeps its riders' way."""
+    way = 1 if floor > car.position else -1
+    return can_board(car, floor, way, capacity)
 
 
 def _proposed(proposed, i: int):
