@@ -6,6 +6,7 @@ import json
 import logging
 import signal
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import UsageError
@@ -102,9 +103,15 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def sigterm_as_interrupt() -> None:
-    """SIGTERM stops like Ctrl-C: sessions close, tokens vanish at once, not at lease expiry."""
-    signal.signal(signal.SIGTERM, _interrupt)
+@contextmanager
+def sigterm_as_interrupt():
+    """SIGTERM stops like Ctrl-C: sessions close, tokens vanish at once, not at lease expiry.
+    The previous handler comes back afterwards (the CLI also runs inside tests)."""
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def run_building(args) -> int:
@@ -140,8 +147,7 @@ def run_building(args) -> int:
     conf = zs.from_args(args)
     serve(metrics.registry, args.metrics_port)
     progress = None if args.quiet else _print_progress
-    sigterm_as_interrupt()
-    with zs.open_session(conf) as session:
+    with sigterm_as_interrupt(), zs.open_session(conf) as session:
         node = BuildingNode(session, config, opts, metrics, logger, progress)
         try:
             records = node.run()
@@ -207,8 +213,7 @@ def run_controller(args) -> int:
     metrics = ControllerMetrics()
     conf = zs.from_args(args)
     serve(metrics.registry, args.metrics_port)
-    sigterm_as_interrupt()
-    with zs.open_session(conf) as session:
+    with sigterm_as_interrupt(), zs.open_session(conf) as session:
         node = ControllerNode(session, source, ids, metrics, logger, args.max_buildings)
         log(logger, logging.INFO, "controller ready", model_id=source.model_id, policy=source.spec,
             shield=source.shield, buildings=args.buildings)

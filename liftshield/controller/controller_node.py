@@ -65,6 +65,7 @@ class ControllerNode:
         self.buildings: dict[str, Served] = {}
         self.rejected: Counter[str] = Counter()
         self.dropped = 0
+        self.superseded = 0  # states skipped because a newer one of the same building was queued
         self.started = time.time()
         self._inbox: queue.Queue = queue.Queue(maxsize=4096)
         self._stop = threading.Event()
@@ -95,13 +96,24 @@ class ControllerNode:
         """Handle messages until stop() (or the monotonic deadline `until`)."""
         while not self._stop.is_set() and (until is None or time.monotonic() < until):
             try:
-                kind, key_expr, payload = self._inbox.get(timeout=0.1)
+                batch = [self._inbox.get(timeout=0.1)]
             except queue.Empty:
                 continue
-            if kind == "state":
-                self.handle_state(key_expr, payload, time.perf_counter())
-            else:
-                self._answer(payload)
+            while True:  # take whatever else is waiting, so a backlog can be coalesced
+                try:
+                    batch.append(self._inbox.get_nowait())
+                except queue.Empty:
+                    break
+            # After a stall (e.g. SIGSTOP) only each building's newest state can still be
+            # answered in time: older ones are skipped, not answered late.
+            newest = {key_expr: i for i, (kind, key_expr, _) in enumerate(batch) if kind == "state"}
+            for i, (kind, key_expr, payload) in enumerate(batch):
+                if kind == "query":
+                    self._answer(payload)
+                elif newest[key_expr] == i:
+                    self.handle_state(key_expr, payload, time.perf_counter())
+                else:
+                    self.superseded += 1
 
     def start(self) -> threading.Thread:
         t = threading.Thread(target=self.serve, name="controller", daemon=True)
@@ -237,6 +249,7 @@ class ControllerNode:
                 "shield_fallback_steps": b.shield_fallback_steps, "policy_errors": b.policy_errors,
                 "refused": b.refused, "rejected": dict(b.rejected),
                 "rejected_all_buildings": dict(self.rejected), "dropped": self.dropped,
+                "superseded": self.superseded,
                 "context": b.context.pattern() if b.context else None,
                 "last_decision_us": round(b.last_decision_us, 1),
                 "uptime_s": round(time.time() - self.started, 1)}

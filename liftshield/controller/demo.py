@@ -67,10 +67,10 @@ def run(args) -> int:
     print(f"traffic: {', '.join(traffic)}; {len(seeds)} episodes each (seeds {seeds[0]}..{seeds[-1]}), "
           f"speed {args.speed}\n", flush=True)
     controller = building = None
-    sigterm_as_interrupt()  # so `finally` stops the children
     started = time.monotonic()
     try:
-        with open(tmp / "controller.log", "w") as clog:
+        # SIGTERM raises KeyboardInterrupt so that `finally` stops the children.
+        with sigterm_as_interrupt(), open(tmp / "controller.log", "w") as clog:
             # The building listens and the controller connects: a restarted controller simply
             # connects again (docs/operations.md).
             building = subprocess.Popen(
