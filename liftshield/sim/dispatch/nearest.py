@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from ..state import BuildingState
+from ..state import DOWN, UP, BuildingState
 from .base import NeedsConfig, hold_floor, next_car_call
 
 
@@ -32,7 +32,32 @@ def nearest_car_targets(state: BuildingState, reserved: Mapping[int, int] | None
             room[floor] += state.capacity - state.cars[best].load
         if not free:
             break
+    _sweep_through(state, targets, reserved)
     return [hold_floor(state.cars[i]) if t is None else t for i, t in enumerate(targets)]
+
+
+def _sweep_through(state: BuildingState, targets: list[int | None], reserved: Mapping[int, int]) -> None:
+    """A free car climbing to a down call first goes on to the highest down call above it that no
+    car is sent to, and sweeps down through both (mirror for up calls below): otherwise the
+    calls farther out lose their car to each nearer call in turn and starve (evening rush)."""
+    sent = {t for t in targets if t is not None}
+    for i, t in enumerate(targets):
+        car = state.cars[i]
+        if t is None or i in reserved or car.load:
+            continue
+        p = car.position
+        if (p < t or car.direction == UP) and state.hall_down[t] and not state.hall_up[t]:
+            beyond = [g for g in range(state.n_floors) if g > max(t, p) and state.hall_down[g]
+                      and g not in sent]
+            if beyond:
+                targets[i] = max(beyond)
+                sent.add(targets[i])
+        elif (p > t or car.direction == DOWN) and state.hall_up[t] and not state.hall_down[t]:
+            beyond = [g for g in range(state.n_floors) if g < min(t, p) and state.hall_up[g]
+                      and g not in sent]
+            if beyond:
+                targets[i] = min(beyond)
+                sent.add(targets[i])
 
 
 class NearestCarDispatcher(NeedsConfig):
