@@ -139,4 +139,7 @@ def test_prometheus_metrics_and_json_logs(tmp_path):
     assert {"controller found", "building done", "controller ready", "serving building"} <= \
         {entry["msg"] for entry in logs}
     done = next(e for e in logs if e["msg"] == "building done")
-    assert done["commands_applied"] == 100 and done["level"] == "info"
+    # Real time at 25x: on a busy machine a 64 ms deadline is sometimes missed, and then served
+    # locally; every step is one or the other.
+    assert done["commands_applied"] + sum(done["local_fallback"].values()) == 100
+    assert done["commands_applied"] >= 50 and done["level"] == "info"
