@@ -85,8 +85,9 @@ def test_controller_fault_mid_episode(spawn, tmp_path, fault):
     every passenger is accounted for, and control returns to a restarted / resumed controller."""
     port, out = free_port(), tmp_path / "b.json"
     endpoint = f"tcp/127.0.0.1:{port}"
-    step_ms = 80  # --speed 25
+    deadline_ms = 250  # above the 80 ms step of --speed 25: a busy machine must not look faulty
     building = spawn("building", "--building-id", "f1", "--listen", endpoint, "--speed", "25",
+                     "--deadline-ms", str(deadline_ms),
                      "--steps", "150", "--traffic", "lunch_time", "--progress-every", "5",
                      "--no-table", "--json", str(out), out=subprocess.PIPE)
     lines: list[str] = []
@@ -110,7 +111,7 @@ def test_controller_fault_mid_episode(spawn, tmp_path, fault):
     assert local.get("no_controller", 0) > 0, local  # the token's loss was noticed
     # Noticed within a step (a killed peer's link closes) or the lease (a hung one stops
     # answering keep-alives): steps lost to waiting out deadlines stay within that bound.
-    bound = 2 if fault == "kill" else int(1.6 * 1000 / step_ms) + 2
+    bound = 2 if fault == "kill" else int(1.6 * 1000 / deadline_ms) + 2
     assert local.get("timeout", 0) <= bound, local
     assert summary["control_returns"] >= 1
     assert summary["commands_applied"] - faulted_at >= 10  # the controller is back in charge
