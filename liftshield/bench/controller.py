@@ -57,7 +57,7 @@ def bench_decision(policy_spec: str, episodes: int) -> dict:
     config = BuildingConfig()
     source = PolicySource(policy_spec)
     policy, shield = source.make(config)
-    decide, full = [], []
+    decide, full, policy_t, shield_t = [], [], [], []
     dump = config.model_dump(mode="json")
     for k in range(episodes):
         pattern = PATTERNS[k % len(PATTERNS)]
@@ -72,26 +72,32 @@ def bench_decision(policy_spec: str, episodes: int) -> dict:
             msg = P.decode_state(raw, "b")
             snap = P.check_state(msg, config)
             t1 = time.perf_counter()
-            targets = shield.decide_with(snap, policy.decide(snap))
+            proposed = policy.decide(snap)
+            tp = time.perf_counter()
+            targets = shield.decide_with(snap, proposed)
             t2 = time.perf_counter()
             P.encode(P.CommandMsg(building_id="b", run_id="r", seq=msg.seq, targets=targets,
                                   mode=shield.last_decision.mode, model_id=source.model_id))
             t3 = time.perf_counter()
             decide.append(t2 - t1)
+            policy_t.append(tp - t1)
+            shield_t.append(t2 - tp)
             full.append(t3 - t0)
             building.step(targets)
             state = building.state()
-    return {"decisions": len(decide), "decide_us": _pcts(decide), "with_wire_format_us": _pcts(full)}
+    return {"decisions": len(decide), "decide_us": _pcts(decide), "policy_us": _pcts(policy_t),
+            "shield_us": _pcts(shield_t), "with_wire_format_us": _pcts(full)}
 
 
-def bench_round_trip(policy_spec: str, episodes: int) -> dict:
+def bench_round_trip(policy_spec: str, episodes: int, shield: bool = True) -> dict:
     from ..controller.building_node import BuildingNode, BuildingOptions
     from ..controller.session import free_port, open_session, zenoh_config
     from ..controller.telemetry import make_logger
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     controller = subprocess.Popen(_cli("controller", "--policy", policy_spec, "--connect", endpoint,
-                                       "--log-level", "warning"), start_new_session=True)
+                                       "--shield", "on" if shield else "off", "--log-level", "error"),
+                                  start_new_session=True)
     try:
         with open_session(zenoh_config(listen=[endpoint])) as session:
             opts = BuildingOptions(building_id="rt", traffic=list(PATTERNS)[:1],
@@ -158,6 +164,8 @@ def main(argv: list[str]) -> int:
     d = bench_decision(spec, args.episodes)
     print(f"in-process decision (observation + policy + shield), {d['decisions']} decisions: "
           f"p50 {d['decide_us'][0]:.0f} us, p99 {d['decide_us'][1]:.0f} us (target p99 < 200 us)")
+    print(f"  of which observation + policy: p50 {d['policy_us'][0]:.0f} us, p99 {d['policy_us'][1]:.0f} us;"
+          f" shield: p50 {d['shield_us'][0]:.0f} us, p99 {d['shield_us'][1]:.0f} us")
     print(f"  with JSON decode, checks and command encode: p50 {d['with_wire_format_us'][0]:.0f} us, "
           f"p99 {d['with_wire_format_us'][1]:.0f} us", flush=True)
 
@@ -165,6 +173,11 @@ def main(argv: list[str]) -> int:
     print(f"round trip state -> command over zenoh loopback (two processes, lockstep), "
           f"{r['round_trips']} steps: p50 {r['round_trip_ms'][0]:.2f} ms, p99 {r['round_trip_ms'][1]:.2f} ms "
           f"(target p99 < 2 ms); missed {r['missed']}", flush=True)
+
+    t = bench_round_trip("scan", args.episodes, shield=False)
+    print(f"  the transport alone (scan, shield off: a decision of a few us), {t['round_trips']} steps: "
+          f"p50 {t['round_trip_ms'][0]:.2f} ms, p99 {t['round_trip_ms'][1]:.2f} ms; missed {t['missed']}",
+          flush=True)
 
     m = bench_many(spec, args.buildings, args.steps)
     print(f"one controller, {m['buildings']} building processes at --speed max: {m['states']} states, "
@@ -174,5 +187,5 @@ def main(argv: list[str]) -> int:
           f"{m['worst_round_trip_p99_ms']:.1f} ms)")
     if args.json:
         Path(args.json).write_text(json.dumps({"policy": spec, "decision": d, "round_trip": r,
-                                               "many": m}, indent=2) + "\n")
+                                               "transport": t, "many": m}, indent=2) + "\n")
     return 0
