@@ -4,7 +4,6 @@ the refusal of a bad model (exit 2, one line), Prometheus metrics and JSON logs.
 import json
 import subprocess
 import sys
-import threading
 import time
 import urllib.request
 from pathlib import Path

@@ -103,7 +103,8 @@ def bench_round_trip(policy_spec: str, episodes: int, shield: bool = True) -> di
             opts = BuildingOptions(building_id="rt", traffic=list(PATTERNS)[:1],
                                    seeds=list(range(episodes)), speed=None, deadline_s=2.0,
                                    wait_controller_s=30.0)
-            node = BuildingNode(session, BuildingConfig(), opts, logger=make_logger("bench", "text", "warning"))
+            logger = make_logger("bench", "text", "warning")
+            node = BuildingNode(session, BuildingConfig(), opts, logger=logger)
             node.run()
             rts = node.round_trips[BuildingConfig().episode_steps // 10:]  # past warm-up
             missed = sum(node.fallback.values())

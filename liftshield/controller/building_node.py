@@ -140,7 +140,8 @@ class BuildingNode:
             agg = aggregate(episodes)
             self.ended_at = time.time()
             records.append({"policy": f"zenoh:{self.last_model_id or 'none'}", "traffic": pattern,
-                            "shield": "on" if self.last_shielded else "off", "seed": self.opt.seeds[0], **agg,
+                            "shield": "on" if self.last_shielded else "off",
+                            "seed": self.opt.seeds[0], **agg,
                             "local_fallback_steps": extra["local_fallback_steps"],
                             "commands_applied": extra["commands_applied"],
                             "conserved": extra["conserved"] == len(self.opt.seeds)})

@@ -76,7 +76,8 @@ def run(args) -> int:
             building = subprocess.Popen(
                 _cli("building", "--building-id", BUILDING_ID, "--listen", endpoint,
                      "--traffic", ",".join(traffic), "--episodes", str(len(seeds)),
-                     "--seed", str(seeds[0]), "--speed", args.speed, "--wait-controller", "30", "--deadline-ms", "2000",
+                     "--seed", str(seeds[0]), "--speed", args.speed,
+                     "--wait-controller", "30", "--deadline-ms", "2000",
                      "--progress-every", "100", "--no-table", "--log-level", "warning",
                      "--json", str(out)),
                 stdout=subprocess.PIPE, text=True, start_new_session=True)

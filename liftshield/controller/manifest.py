@@ -1,7 +1,7 @@
 """Model manifests: `models/NAME.manifest.json` beside `NAME.onnx` records the file's sha256 and
 size. A controller refuses a model whose bytes do not match its manifest (a truncated copy, a
-file swapped under a running site) before it serves a single building. (Here, not in deploy/: the controller must
-not import deploy, the layers flow one way.)"""
+file swapped under a running site) before it serves a single building. (It lives here, not in
+deploy/, because the controller must not import deploy: the layers flow one way.)"""
 
 from __future__ import annotations
 
