@@ -57,6 +57,7 @@ def test_building_payload_validates_as_the_model():
 @pytest.mark.parametrize("mutate, reason", [
     (lambda m: b"{not json", "malformed"),
     (lambda m: b"[1, 2]", "malformed"),
+    (lambda m: b"[" * 50_000, "malformed"),  # nesting deep enough to blow the parser's stack
     (lambda m: raw({**m, "schema_version": 2}), "schema"),
     (lambda m: raw({**m, "schema_version": True}), "schema"),
     (lambda m: raw({**m, "building_id": "b2"}), "building_id"),

@@ -77,6 +77,8 @@ def test_controller_refuses_every_bad_state_and_keeps_serving(sessions):
             (state_bytes(5).replace(b'"time_s": 40.0', b'"time_s": NaN'), "invalid"),
             (state_bytes(5, cars=[{**cars[0], "position": 42.0}, *cars[1:]]), "out_of_range"),
             (state_bytes(5, padding="x" * P.MAX_PAYLOAD_BYTES), "oversized"),
+            (b"[" * 50_000, "malformed"),
+            (state_bytes(5).replace(b'"n_floors": 10', b'"n_floors": -10', 1), "invalid"),
         ]
         for payload, reason in bad:
             before = node.rejected[reason]
@@ -90,13 +92,18 @@ def test_controller_refuses_every_bad_state_and_keeps_serving(sessions):
             assert wait_until(lambda: node.rejected[reason] == 1), reason
         pub.put(state_bytes(6))
         assert P.CommandMsg.model_validate_json(commands.get(timeout=5)).seq == 6
+        # A bad state of another run must not reset what the controller remembers of this one.
+        pub.put(state_bytes(1, run_id="spoof", cars=cars[:1]))
+        assert wait_until(lambda: node.rejected["car_count"] == 2)
+        assert node.buildings["t1"].run_id == "r1" and node.buildings["t1"].last_seq == 6
         assert commands.empty()  # nothing was answered but the two good states
         replies = list(client.get("liftshield/t1/controller/status", timeout=5.0))
         status = json.loads(replies[0].ok.payload.to_bytes())
         assert status["commands"] == 2 and status["last_seq"] == 6
-        assert status["rejected"] == {"malformed": 1, "schema": 1, "building_id": 1, "car_count": 1,
-                                      "invalid": 1, "out_of_range": 1, "oversized": 1,
+        assert status["rejected"] == {"malformed": 2, "schema": 1, "building_id": 1, "car_count": 2,
+                                      "invalid": 2, "out_of_range": 1, "oversized": 1,
                                       "duplicate": 1, "stale": 1}
+        assert status["internal_errors"] == 0
     finally:
         node.stop()
         worker.join(5)
@@ -122,7 +129,7 @@ def test_controller_refuses_a_building_its_model_does_not_fit(sessions, tmp_path
                             "config": big.model_dump(mode="json"),
                             "state": P.state_to_payload(b.state())}).encode())
         assert wait_until(lambda: node.rejected["model_mismatch"] == 1)
-        assert "does not match" in node.buildings["t1"].refused
+        assert "does not match" in list(node.buildings["t1"].refused_configs.values())[0]
     finally:
         node.stop()
         worker.join(5)

@@ -43,7 +43,7 @@ class Served:
     config: BuildingConfig | None = None
     policy: object = None
     shield: object = None
-    refused: str = ""  # why this building's config cannot be served (model mismatch)
+    refused_configs: dict = field(default_factory=dict)  # config json -> why the model cannot serve it
     context: ContextEstimator | None = None
     mode: str = "policy"
     commands: int = 0
@@ -66,6 +66,7 @@ class ControllerNode:
         self.rejected: Counter[str] = Counter()
         self.dropped = 0
         self.superseded = 0  # states skipped because a newer one of the same building was queued
+        self.internal_errors = 0
         self.started = time.time()
         self._inbox: queue.Queue = queue.Queue(maxsize=4096)
         self._stop = threading.Event()
@@ -108,12 +109,17 @@ class ControllerNode:
             # answered in time: older ones are skipped, not answered late.
             newest = {key_expr: i for i, (kind, key_expr, _) in enumerate(batch) if kind == "state"}
             for i, (kind, key_expr, payload) in enumerate(batch):
-                if kind == "query":
-                    self._answer(payload)
-                elif newest[key_expr] == i:
-                    self.handle_state(key_expr, payload, time.perf_counter())
-                else:
-                    self.superseded += 1
+                try:
+                    if kind == "query":
+                        self._answer(payload)
+                    elif newest[key_expr] == i:
+                        self.handle_state(key_expr, payload, time.perf_counter())
+                    else:
+                        self.superseded += 1
+                except Exception as err:  # a bug of ours must not stop every building's service
+                    self.internal_errors += 1
+                    log(self.logger, logging.ERROR, "internal error", key=key_expr,
+                        error=f"{type(err).__name__}: {err}"[:300])
 
     def start(self) -> threading.Thread:
         t = threading.Thread(target=self.serve, name="controller", daemon=True)
@@ -134,14 +140,22 @@ class ControllerNode:
                 if len(self.buildings) >= self.max_buildings:
                     raise P.Rejected("too_many_buildings", f"already serving {self.max_buildings}")
                 b = self._served(bid)
-            self._configure(b, msg)
-            if msg.seq <= b.last_seq:
-                raise P.Rejected("duplicate" if msg.seq == b.last_seq else "stale",
-                                 f"state seq {msg.seq}, last was {b.last_seq}")
-            state = P.check_state(msg, b.config)
+            rebuilt = self._configuration(b, msg)
+            config = rebuilt[0] if rebuilt else b.config
+            last = b.last_seq if msg.run_id == b.run_id else 0  # a new run starts at seq 1
+            if msg.seq <= last:
+                raise P.Rejected("duplicate" if msg.seq == last else "stale",
+                                 f"state seq {msg.seq}, last was {last}")
+            state = P.check_state(msg, config)
         except P.Rejected as r:
             self._reject(b, r)
             return
+        # Only a state that passed every check may change what we remember of the building.
+        if rebuilt:
+            b.config, b.policy, b.shield, b.config_key = rebuilt
+            b.context, b.episode = ContextEstimator(config), -1
+        if msg.run_id != b.run_id:
+            b.run_id, b.episode = msg.run_id, -1
         b.last_seq = msg.seq
         if msg.episode != b.episode:  # a new episode: fresh memory, seeded like in-process eval
             b.episode = msg.episode
@@ -159,27 +173,27 @@ class ControllerNode:
         log(self.logger, logging.INFO, "serving building", building=bid)
         return b
 
-    def _configure(self, b: Served, msg: P.StateMsg) -> None:
-        """(Re)build the building's policy and shield when its run or config changes."""
+    def _configuration(self, b: Served, msg: P.StateMsg):
+        """None when the building's config is unchanged, else (config, policy, shield, key) built
+        for the new one; Rejected when it is not a config, or the model does not fit it."""
         key = json.dumps(msg.config, sort_keys=True)
-        if msg.run_id != b.run_id:
-            b.run_id, b.last_seq, b.episode = msg.run_id, 0, -1
         if key == b.config_key:
-            if b.refused:
-                raise P.Rejected("model_mismatch", b.refused)
-            return
-        b.config_key, b.refused = key, ""
+            return None
+        if key in b.refused_configs:
+            raise P.Rejected("model_mismatch", b.refused_configs[key])
         try:
-            b.config = make_config(msg.config)
-            b.policy, b.shield = self.source.make(b.config)
+            config = make_config(msg.config)
+        except USER_ERRORS as err:  # not a building config at all: this message is bad
+            raise P.Rejected("invalid", f"config: {err}") from None
+        try:
+            policy, shield = self.source.make(config)
         except USER_ERRORS as err:
-            b.refused = str(err)
-            b.config = b.policy = b.shield = None
+            if len(b.refused_configs) < 8:  # remembered so the model is not reloaded each step
+                b.refused_configs[key] = str(err)
             log(self.logger, logging.ERROR, "cannot serve building", building=b.building_id,
                 reason=str(err))
-            raise P.Rejected("model_mismatch", b.refused) from None
-        b.context = ContextEstimator(b.config)
-        b.episode = -1
+            raise P.Rejected("model_mismatch", str(err)) from None
+        return config, policy, shield, key
 
     def _decide(self, b: Served, msg: P.StateMsg, state, received: float) -> None:
         shield = b.shield
@@ -247,9 +261,9 @@ class ControllerNode:
                 "shield": self.source.shield, "mode": b.mode, "run_id": b.run_id,
                 "last_seq": b.last_seq, "commands": b.commands, "interventions": b.interventions,
                 "shield_fallback_steps": b.shield_fallback_steps, "policy_errors": b.policy_errors,
-                "refused": b.refused, "rejected": dict(b.rejected),
+                "refused": list(b.refused_configs.values()), "rejected": dict(b.rejected),
                 "rejected_all_buildings": dict(self.rejected), "dropped": self.dropped,
-                "superseded": self.superseded,
+                "superseded": self.superseded, "internal_errors": self.internal_errors,
                 "context": b.context.pattern() if b.context else None,
                 "last_decision_us": round(b.last_decision_us, 1),
                 "uptime_s": round(time.time() - self.started, 1)}

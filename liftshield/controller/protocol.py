@@ -180,7 +180,7 @@ def _load(raw: bytes, model: type[_Msg], building_id: str | None) -> _Msg:
         raise Rejected("oversized", f"{len(raw)} bytes, limit {MAX_PAYLOAD_BYTES}")
     try:
         data = json.loads(raw)
-    except (ValueError, UnicodeDecodeError) as err:
+    except (ValueError, UnicodeDecodeError, RecursionError) as err:  # RecursionError: [[[[...
         raise Rejected("malformed", f"not JSON ({err.__class__.__name__})") from None
     if not isinstance(data, dict):
         raise Rejected("malformed", "not a JSON object")
