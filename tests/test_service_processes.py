@@ -88,12 +88,13 @@ def test_controller_fault_mid_episode(spawn, tmp_path, fault):
     building = spawn("building", "--building-id", "f1", "--listen", endpoint, "--speed", "25",
                      "--deadline-ms", str(deadline_ms),
                      "--steps", "150", "--traffic", "lunch_time", "--progress-every", "5",
-                     "--no-table", "--json", str(out), out=subprocess.PIPE)
+                     "--no-table", "--json", str(out), "--log-format", "json", out=subprocess.PIPE)
     lines: list[str] = []
     reader = threading.Thread(target=_follow, args=(building, lines), daemon=True)
     reader.start()
     controller = spawn("controller", "--policy", POLICY, "--connect", endpoint)
     _wait_step(lines, 30)
+    signalled = time.time()
     os.killpg(controller.pid, signal.SIGKILL if fault == "kill" else signal.SIGSTOP)
     faulted_at = _step(lines)
     _wait_step(lines, faulted_at + 30)  # 2.4 s: past the 1 s lease
@@ -103,6 +104,13 @@ def test_controller_fault_mid_episode(spawn, tmp_path, fault):
     else:
         os.killpg(controller.pid, signal.SIGCONT)
     assert building.wait(60) == 0, building.stderr.read()[-2000:]
+    logs = [json.loads(line) for line in building.stderr.read().splitlines() if line.startswith("{")]
+    lost = [e["ts"] for e in logs if e["msg"] == "controller token lost"]
+    assert lost, [e["msg"] for e in logs]
+    noticed = lost[0] - signalled
+    # killed: the link closes at once; hung: the 1 s lease runs out ("within about a second")
+    assert noticed < (0.5 if fault == "kill" else 2.0), noticed
+    print(f"{fault}: token loss noticed {noticed * 1000:.0f} ms after the signal")
     summary = json.loads(out.read_text())["summary"]
     record = json.loads(out.read_text())["records"][0]
     local = summary["local_fallback"]

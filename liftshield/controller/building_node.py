@@ -67,6 +67,7 @@ class BuildingNode:
         self._inbox: queue.Queue = queue.Queue(maxsize=4096)
         self.controller_alive = False
         self.controller_seen = False
+        self._token_was = False  # the token state last logged
         # Counters: the one source for the summary, the events and the Prometheus mirror.
         self.rejected: Counter[str] = Counter()
         self.fallback: Counter[str] = Counter()
@@ -207,6 +208,7 @@ class BuildingNode:
         """The command answering `seq`, or (None, why) at the deadline or when the token is gone."""
         bad = None
         while True:
+            self._note_liveliness()
             # Nobody to answer: no subscriber, or a controller whose token vanished (killed, hung
             # past the lease). Serve locally now rather than wait out the deadline every step.
             if not self.subscribed or (self.controller_seen and not self.controller_alive):
@@ -238,6 +240,16 @@ class BuildingNode:
                 self._reject("late", f"seq {cmd.seq} came after its deadline", seq)
             else:
                 self._reject("stale", f"seq {cmd.seq} is older than {seq}", seq)
+
+    def _note_liveliness(self) -> None:
+        """Log the controller's token coming and going (seen by this thread, not the callback)."""
+        alive = self.controller_alive
+        if alive != self._token_was:
+            self._token_was = alive
+            log(self.logger, logging.INFO if alive else logging.WARNING,
+                "controller token back" if alive else "controller token lost", building=self.id,
+                seq=self.seq)
+            self._event("controller_token", self.seq, {"alive": alive})
 
     def _reject(self, reason: str, detail: str, seq: int) -> None:
         self.rejected[reason] += 1
