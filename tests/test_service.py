@@ -11,7 +11,7 @@ import pytest
 from liftshield.controller import protocol as P
 from liftshield.controller.building_node import BuildingNode, BuildingOptions
 from liftshield.controller.controller_node import ControllerNode
-from liftshield.controller.policy_source import PolicySource
+from liftshield.controller.policy_source import PolicySource, default_model
 from liftshield.controller.session import free_port, open_session, zenoh_config
 from liftshield.evaluation import run_eval
 from liftshield.sim.building import Building
@@ -109,14 +109,12 @@ def test_controller_refuses_every_bad_state_and_keeps_serving(sessions):
         worker.join(5)
 
 
-def test_controller_refuses_a_building_its_model_does_not_fit(sessions, tmp_path):
-    import glob
-
-    models = sorted(glob.glob("models/*.onnx"))
-    if not models:
-        pytest.skip("no ONNX model in models/ yet")
+def test_controller_refuses_a_building_its_model_does_not_fit(sessions):
+    model = default_model()
+    if model is None:
+        pytest.skip("no models/default.onnx yet")
     server, client = sessions(), sessions()
-    node = ControllerNode(server, PolicySource(models[0]), ["t1"])
+    node = ControllerNode(server, PolicySource(str(model)), ["t1"])
     worker = node.start()
     pub = client.declare_publisher("liftshield/t1/state")
     try:
