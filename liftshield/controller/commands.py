@@ -70,7 +70,9 @@ def _common(p) -> None:
                    help="zenoh endpoint to connect to (repeatable)")
     p.add_argument("--zenoh-config", metavar="FILE",
                    help="zenoh JSON5 config, e.g. liftshield/deploy/zenoh/site-client.json5")
-    p.add_argument("--metrics-port", type=int, help="serve Prometheus metrics on 127.0.0.1:PORT")
+    p.add_argument("--metrics-port", type=int, help="serve Prometheus metrics on PORT")
+    p.add_argument("--metrics-addr", default="127.0.0.1",
+                   help="address the metrics server binds (0.0.0.0 for a scraper on another host)")
     p.add_argument("--log-format", default="text", choices=["text", "json"])
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
@@ -145,7 +147,7 @@ def run_building(args) -> int:
     logger = make_logger("building", args.log_format, args.log_level)
     metrics = BuildingMetrics()
     conf = zs.from_args(args)
-    serve(metrics.registry, args.metrics_port)
+    serve(metrics.registry, args.metrics_port, args.metrics_addr)
     progress = None if args.quiet else _print_progress
     with sigterm_as_interrupt(), zs.open_session(conf) as session:
         node = BuildingNode(session, config, opts, metrics, logger, progress)
@@ -212,7 +214,7 @@ def run_controller(args) -> int:
     logger = make_logger("controller", args.log_format, args.log_level)
     metrics = ControllerMetrics()
     conf = zs.from_args(args)
-    serve(metrics.registry, args.metrics_port)
+    serve(metrics.registry, args.metrics_port, args.metrics_addr)
     with sigterm_as_interrupt(), zs.open_session(conf) as session:
         node = ControllerNode(session, source, ids, metrics, logger, args.max_buildings)
         log(logger, logging.INFO, "controller ready", model_id=source.model_id, policy=source.spec,

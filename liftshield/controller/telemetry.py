@@ -47,15 +47,15 @@ def log(logger: logging.Logger, level: int, msg: str, **fields) -> None:
     logger.log(level, msg, extra={"fields": fields})
 
 
-def serve(registry: CollectorRegistry, port: int | None) -> None:
+def serve(registry: CollectorRegistry, port: int | None, addr: str = "127.0.0.1") -> None:
     if port is None:
         return
     if not 0 < port < 65536:
         raise UsageError(f"--metrics-port must lie in 1..65535, got {port}")
     try:
-        start_http_server(port, addr="127.0.0.1", registry=registry)
+        start_http_server(port, addr=addr, registry=registry)
     except OSError as err:
-        raise UsageError(f"--metrics-port {port}: {err.strerror}") from None
+        raise UsageError(f"--metrics-port {port} on {addr}: {err.strerror or err}") from None
 
 
 class ControllerMetrics:
