@@ -106,7 +106,7 @@ def bench_round_trip(policy_spec: str, episodes: int, shield: bool = True) -> di
             logger = make_logger("bench", "text", "warning")
             node = BuildingNode(session, BuildingConfig(), opts, logger=logger)
             node.run()
-            rts = node.round_trips[BuildingConfig().episode_steps // 10:]  # past warm-up
+            rts = list(node.round_trips)[BuildingConfig().episode_steps // 10:]  # past warm-up
             missed = sum(node.fallback.values())
     finally:
         _kill([controller])

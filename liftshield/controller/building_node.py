@@ -74,7 +74,7 @@ class BuildingNode:
         self.applied = 0
         self.control_returns = 0  # times control came back to a controller after local control
         self.dropped = 0
-        self.round_trips: list[float] = []
+        self.round_trips: deque[float] = deque(maxlen=100_000)  # bounded: a service runs for days
         self._applied_seqs: deque[int] = deque(maxlen=RECENT_SEQS)
         self._fallback_seqs: deque[int] = deque(maxlen=RECENT_SEQS)
         self._local = False  # serving itself right now (for mode-change events)
@@ -184,7 +184,11 @@ class BuildingNode:
                 self._figures(building)
             if period is not None:
                 next_at += period
-                time.sleep(max(0.0, next_at - time.monotonic()))
+                now = time.monotonic()
+                if next_at < now:  # a step ran long (a waited-out deadline): no rush to catch up
+                    next_at = now
+                else:
+                    time.sleep(next_at - now)
         m = episode_metrics(building, interventions, shield_fallback)
         counts = building.counts()
         conserved = counts["spawned"] == counts["waiting"] + counts["riding"] + counts["delivered"]
