@@ -142,3 +142,24 @@ def test_prometheus_metrics_and_json_logs(tmp_path):
     # locally; every step is one or the other.
     assert done["commands_applied"] + sum(done["local_fallback"].values()) == 100
     assert done["commands_applied"] >= 50 and done["level"] == "info"
+
+
+def test_status_command_reads_the_controller_over_zenoh(capsys):
+    port = free_port()
+    with open_session(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"])) as s, \
+            open_session(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"])) as b:
+        node = ControllerNode(s, PolicySource("nearest"), None)
+        worker = node.start()
+        try:
+            for bid in ("north", "south"):
+                BuildingNode(b, BuildingConfig(), BuildingOptions(
+                    building_id=bid, steps=5, speed=None, deadline_s=5.0, wait_controller_s=10.0)).run()
+            assert cli.main(["status", "--connect", f"tcp/127.0.0.1:{port}"]) == 0
+            lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+            assert sorted(x["building_id"] for x in lines) == ["north", "south"]
+            assert all(x["commands"] == 5 and x["policy"] == "nearest" for x in lines)
+            assert cli.main(["status", "--connect", f"tcp/127.0.0.1:{port}", "--building", "west",
+                             "--timeout", "0.5"]) == 1
+        finally:
+            node.stop()
+            worker.join(5)

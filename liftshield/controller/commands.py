@@ -52,6 +52,12 @@ def register(sub) -> None:
     _common(c)
     c.set_defaults(run=run_controller)
 
+    s = sub.add_parser("status", help="ask the controller of running buildings for its status")
+    s.add_argument("--building", default="*", help="building id, or '*' for every one served")
+    s.add_argument("--timeout", type=float, default=2.0, metavar="S")
+    _endpoints(s)
+    s.set_defaults(run=run_status)
+
     d = sub.add_parser("demo", help="building + controller as two processes over zenoh, then "
                                     "the comparison table")
     d.add_argument("--policy", help="what the controller runs (default models/default.onnx)")
@@ -63,13 +69,17 @@ def register(sub) -> None:
     d.set_defaults(run=run_demo)
 
 
-def _common(p) -> None:
+def _endpoints(p) -> None:
     p.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="zenoh endpoint to connect to (repeatable)")
     p.add_argument("--zenoh-config", metavar="FILE",
                    help="zenoh JSON5 config, e.g. liftshield/deploy/zenoh/site-client.json5")
+
+
+def _common(p) -> None:
+    _endpoints(p)
     p.add_argument("--metrics-port", type=int, help="serve Prometheus metrics on PORT")
     p.add_argument("--metrics-addr", default="127.0.0.1",
                    help="address the metrics server binds (0.0.0.0 for a scraper on another host)")
@@ -225,6 +235,36 @@ def run_controller(args) -> int:
             pass
         log(logger, logging.INFO, "controller stopping", buildings=len(node.buildings),
             rejected=dict(node.rejected), dropped=node.dropped)
+    return 0
+
+
+def run_status(args) -> int:
+    """One JSON line per building a controller answers for; exit 1 when none answers."""
+    import sys
+
+    from . import protocol as P
+    from . import session as zs
+
+    if args.building != "*":
+        try:
+            check_building_id(args.building)
+        except ValueError as err:
+            raise UsageError(f"--building: {err}") from None
+    if not 0 < args.timeout <= 60:
+        raise UsageError(f"--timeout must lie in (0, 60] seconds, got {args.timeout}")
+    if not (args.connect or args.zenoh_config):
+        raise UsageError("status: pass --connect ENDPOINT (or --zenoh-config FILE)")
+    with zs.open_session(zs.from_args(args)) as session:
+        time.sleep(min(0.2, args.timeout / 4))  # let the link and its declarations settle
+        replies = session.get(P.key(args.building, P.STATUS), timeout=args.timeout)
+        answered = 0
+        for reply in replies:
+            if reply.ok is not None:
+                print(reply.ok.payload.to_bytes().decode(), flush=True)
+                answered += 1
+    if not answered:
+        print(f"liftshield: no controller answered for building {args.building!r}", file=sys.stderr)
+        return 1
     return 0
 
 
