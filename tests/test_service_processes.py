@@ -14,8 +14,6 @@ import pytest
 
 from liftshield.controller.policy_source import default_model
 from liftshield.controller.session import free_port
-from liftshield.evaluation import run_eval
-from liftshield.sim.config import BuildingConfig
 
 # The shipped policy when it is there; ETD under the shield until then.
 POLICY = str(default_model()) if default_model() else "etd"
@@ -49,11 +47,16 @@ def test_lockstep_over_zenoh_equals_in_process_eval(spawn, tmp_path):
                      "--traffic", "morning_rush,quiet", "--episodes", "2", "--seed", "11",
                      "--deadline-ms", "5000", "--quiet", "--json", str(out))
     controller = spawn("controller", "--policy", POLICY, "--connect", endpoint)
+    # `liftshield eval` in-process on the same seeds, started alongside (same code on disk)
+    evaluation = spawn("eval", "--policy", POLICY, "--shield", "on", "--traffic", "morning_rush,quiet",
+                       "--episodes", "2", "--seed", "11", "--json", str(tmp_path / "eval.json"))
     assert building.wait(120) == 0, building.stderr.read()[-2000:]
+    assert evaluation.wait(120) == 0, evaluation.stderr.read()[-2000:]
     assert controller.poll() is None  # still serving
     result = json.loads(out.read_text())
     assert result["summary"]["local_fallback"] == {} and result["summary"]["rejected"] == {}
-    expected = run_eval(BuildingConfig(), [POLICY], ["morning_rush", "quiet"], [11, 12], [True])
+    expected = json.loads((tmp_path / "eval.json").read_text())
+    assert len(expected) == len(result["records"]) == 2
     for got, want in zip(result["records"], expected):
         assert got["traffic"] == want["traffic"] and got["conserved"]
         for k, v in want.items():
