@@ -140,8 +140,10 @@ class BuildingNode:
                 extra.update(info)
             agg = aggregate(episodes)
             self.ended_at = time.time()
-            records.append({"policy": f"zenoh:{self.last_model_id or 'none'}", "traffic": pattern,
-                            "shield": "on" if self.last_shielded else "off",
+            served = extra["commands_applied"] > 0  # else the building ran on its own (SCAN)
+            records.append({"policy": f"zenoh:{self.last_model_id}" if served else "local:scan",
+                            "traffic": pattern,
+                            "shield": "on" if served and self.last_shielded else "off",
                             "seed": self.opt.seeds[0], **agg,
                             "local_fallback_steps": extra["local_fallback_steps"],
                             "commands_applied": extra["commands_applied"],

@@ -1,4 +1,4 @@
-"""`liftshield building`, `liftshield controller` and `liftshield demo`."""
+"""`liftshield building`, `liftshield controller`, `liftshield status` and `liftshield demo`."""
 
 from __future__ import annotations
 
@@ -166,6 +166,10 @@ def run_building(args) -> int:
         finally:
             summary = node.summary()
             log(logger, logging.INFO, "building done", **summary)
+    if arrivals:  # the log replaced the pattern's arrivals (as `liftshield eval --arrivals`)
+        traffic = ["replay"]
+        for r in records:
+            r["traffic"] = "replay"
     if args.json:
         Path(args.json).write_text(json.dumps({"records": records, "summary": summary}, indent=2) + "\n")
     if not (args.quiet or args.no_table):
