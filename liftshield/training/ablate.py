@@ -31,6 +31,10 @@ VARIANTS = {  # name -> (preset, overrides)
     "shield in the loop + safe-action mask": ("best", {"shield_in_loop": True, "safe_action_mask": True}),
     "no warm start (double n-step DQN from scratch)": (
         "best", {"demo_episodes": 0, "pretrain_steps": 0, "eps_start": 1.0, "eps_decay": 0.98}),
+    "400 demos, 15k pretraining steps": (
+        "best", {"demo_episodes": 400, "replay_size": 200_000, "pretrain_steps": 15_000}),
+    "update every 4, batch 128": ("best", {"update_every": 4, "batch_size": 128}),
+    "lr 1e-4": ("best", {"lr": 1e-4}),
     "seed (the chapter)": ("seed", {}),
 }
 
