@@ -100,15 +100,9 @@ def parse_speed(value: str) -> float | None:
 
 
 def parse_traffic(value: str, scenario: str | None) -> list[str]:
-    if scenario:
-        return [scenario]
-    names = list(PATTERNS) if value == "all" else [v.strip() for v in value.split(",") if v.strip()]
-    for n in names:
-        if n not in PATTERNS and n != "day":
-            raise UsageError(f"--traffic: unknown pattern {n!r} (known: all, day, {', '.join(PATTERNS)})")
-    if not names:
-        raise UsageError("--traffic: no pattern given")
-    return names
+    from ..evaluation import parse_traffic as parse_patterns  # one rule for every command
+
+    return [scenario] if scenario else parse_patterns(value)
 
 
 def _interrupt(signum, frame):
