@@ -42,17 +42,25 @@ VARIANTS = {  # name -> (preset, overrides)
 def run_variant(name: str, episodes: int, eval_episodes: int, out: Path) -> dict:
     base, overrides = VARIANTS[name]
     cfg = preset(base, **{"episodes": episodes, **overrides})
-    d = out / "".join(ch if ch.isalnum() else "_" for ch in name)[:40]
+    d = variant_dir(out, name)
     trainer = Trainer(cfg, BuildingConfig())
     t0 = time.perf_counter()
     summary = trainer.train(d, save=lambda t: checkpoint.save(t, d / "checkpoint.pt"))
     wall = time.perf_counter() - t0
     export(d / "checkpoint.pt", d / "model.onnx")
-    records = evaluate_model(d / "model.onnx", eval_episodes, heuristics=False)
-    waits = {(r["traffic"], r["shield"]): r["avg_wait_s"] for r in records}
     return {"variant": name, "episodes": cfg.episodes, "wall_s": wall,
             "steps_per_s": summary["steps_per_s"], "validation": trainer.best_score,
-            "avg_wait_s": {f"{p}/{s}": w for (p, s), w in waits.items()},
+            **evaluate_row(d / "model.onnx", eval_episodes)}
+
+
+def variant_dir(out: Path, name: str) -> Path:
+    return out / "".join(ch if ch.isalnum() else "_" for ch in name)[:40]
+
+
+def evaluate_row(model: Path, eval_episodes: int) -> dict:
+    records = evaluate_model(model, eval_episodes, heuristics=False)
+    waits = {(r["traffic"], r["shield"]): r["avg_wait_s"] for r in records}
+    return {"avg_wait_s": {f"{p}/{s}": w for (p, s), w in waits.items()},
             "violations": sum(r["violations_total"] for r in records if r["shield"] == "on")}
 
 
@@ -78,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval-episodes", type=int, default=20)
     p.add_argument("--out", default="runs/ablations")
     p.add_argument("--only", action="append", help="run only these variants (repeatable)")
+    p.add_argument("--evaluate-only", action="store_true",
+                   help="re-evaluate the variants already trained in OUT with the current code "
+                        "(the shield and heuristics evolve; compare all rows under one build)")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -86,7 +97,13 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.only or list(VARIANTS):
         if name not in VARIANTS:
             p.error(f"unknown variant {name!r}")
-        row = run_variant(name, args.episodes, args.eval_episodes, out)
+        if args.evaluate_only:
+            old = next((r for r in rows if r["variant"] == name), None)
+            if old is None or not (variant_dir(out, name) / "model.onnx").is_file():
+                continue
+            row = {**old, **evaluate_row(variant_dir(out, name) / "model.onnx", args.eval_episodes)}
+        else:
+            row = run_variant(name, args.episodes, args.eval_episodes, out)
         rows = [r for r in rows if r["variant"] != name] + [row]
         results_file.write_text(json.dumps(rows, indent=2) + "\n")
         print(json.dumps(row), flush=True)

@@ -85,7 +85,7 @@ PRESETS: dict[str, TrainConfig] = {
         episodes=1000, double_dqn=True, n_step=3, huber=True, reward_scale=0.1, grad_clip=10.0,
         update_every=2, target_update_steps=500, lr=2.5e-4, eps_start=0.05, eps_end=0.01,
         eps_decay=0.995, demo_episodes=200, pretrain_steps=8000, replay_size=100_000,
-        validate_every=50, validate_episodes=3),
+        validate_every=50, validate_episodes=5),
 }
 
 
