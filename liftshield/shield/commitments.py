@@ -47,24 +47,44 @@ def can_board(car: CarState, floor: int, direction: int, capacity: int) -> bool:
 def eta_steps(state: BuildingState, config: BuildingConfig, i: int, floor: int, direction: int) -> float:
     """Estimated steps until car i can board at `floor` going `direction` (IDLE: just stop there
     with room): travel, a dwell per stop on the way, the car's own dwell; a car that must first
-    deliver riders the other way sweeps them out before heading over."""
+    deliver riders the other way sweeps them out before heading over. A route on which the car
+    would be captured first (docs/shield.md) costs a round trip of the shaft extra."""
     car = state.cars[i]
     tpf, dw = config.ticks_per_floor, config.dwell_steps
+    capture = 2 * (state.n_floors - 1) * tpf
     t = float(dw if car.doors_open else 0)
     calls = car_call_floors(car)
     if can_board(car, floor, direction, state.capacity):
         between = sum(1 for g in calls if _between(g, car.position, floor) and g != floor)
-        m = 1 if floor > car.position else -1 if floor < car.position else IDLE
-        opposite = state.hall_down if direction > 0 else state.hall_up
-        if direction != IDLE and car.load == 0 and m == -direction and opposite[floor]:
-            t += (state.n_floors // 2) * tpf  # it may take the other queue first (see docs)
-        return t + abs(floor - car.position) * tpf + between * dw
+        t += abs(floor - car.position) * tpf + between * dw
+        m = 1 if floor > car.position else -1 if floor < car.position else car.direction
+        if direction != IDLE and m == -direction and _captured(state, car.position, floor, m):
+            t += capture
+        return t
     # Deliver first: sweep the riders' floors from the car's side, then go to the call.
     p, route = car.position, _sweep(car, calls)
     for g in route:
         t += abs(g - p) * tpf + dw
         p = g
-    return t + abs(floor - p) * tpf
+    t += abs(floor - p) * tpf
+    if direction != IDLE:
+        way = 1 if floor > p else -1 if floor < p else direction
+        lit = state.hall_up if way > 0 else state.hall_down
+        # Emptied at p and heading the call's way, it first boards p's queue: a long one fills it.
+        if way == direction and lit[int(p)] and state.waiting[int(p)] >= state.capacity:
+            t += capture
+        elif way == -direction and _captured(state, p, floor, way):
+            t += capture
+    return t
+
+
+def _captured(state: BuildingState, start: float, floor: int, way: int) -> bool:
+    """Travelling `way` from start to floor against the call's direction, the car stops for any
+    hall call of its own travel direction on the way (or at the floor itself), and riders bound
+    that way keep it from boarding the call."""
+    lit = state.hall_up if way > 0 else state.hall_down
+    lo, hi = (start, floor) if start <= floor else (floor, start)
+    return any(lit[g] for g in range(state.n_floors) if lo < g <= hi or (g == floor))
 
 
 def _sweep(car: CarState, calls: list[int]) -> list[int]:

@@ -20,6 +20,8 @@ def safe_actions(state: BuildingState, shield: Shield | None = None) -> np.ndarr
         shield = Shield(BuildingConfig(n_floors=state.n_floors, n_elevators=len(state.cars),
                                        capacity=state.capacity, step_s=state.step_s))
     shield.observe(state)
+    # New commitments go to the car the fallback would send (the policy's choice is not known yet).
+    shield.plan(state, nearest_car_targets(state))
     n, nf = len(state.cars), state.n_floors
     mask = np.ones((n, nf), dtype=bool)
     forced = {i: f for i, (f, _r, _w) in shield.forced(state).items()}

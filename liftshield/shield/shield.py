@@ -50,6 +50,7 @@ class Shield:
         self.mode = POLICY_MODE
         self._mode_since = 0
         self._seen: tuple[int, float] | None = None
+        self._planned: tuple[int, float] | None = None
         self.calls: dict[tuple[int, int], Commitment] = {}
         self.floors: dict[int, Commitment] = {}
         self._call_since = [[None] * c.n_floors for _ in range(c.n_elevators)]
@@ -89,7 +90,6 @@ class Shield:
         self._waits.append(max(max(state.wait_up), max(state.wait_down)))
         self._registered.append((state.step, state.registered_up, state.registered_down))
         self._release(state)
-        self._plan(state)
 
     def commitments(self) -> list[Commitment]:
         return [*self.calls.values(), *self.floors.values()]
@@ -116,7 +116,14 @@ class Shield:
         demand_since = state.time_s - max(state.wait_up[f], state.wait_down[f])
         return state.time_s - max(self._last_service[f], demand_since)
 
-    def _plan(self, state: BuildingState) -> None:
+    def plan(self, state: BuildingState, base: list[int]) -> None:
+        """Make and move commitments (once per snapshot). `base` is what the controller in charge
+        (the policy, or nearest-car in fallback mode) sends each car to: a new commitment goes to
+        a car already sent to the floor that can board there, if there is one, and only otherwise
+        to the car with the best estimated arrival: the shield adds a promise, not a new plan."""
+        if self._planned == self._seen:
+            return
+        self._planned = self._seen
         s, c = self.settings, self.config
         step_s, n = state.step_s, len(state.cars)
         busy = {k.car for k in self.commitments()}
@@ -142,9 +149,13 @@ class Shield:
                 free = [i for i in range(n) if i not in busy]
                 if not free:
                     break
-                e, best = min((eta_steps(state, c, i, f, d), i) for i in free)
+                sent = [i for i in free if base[i] == f and can_board(state.cars[i], f, d, state.capacity)]
+                e, best = min((eta_steps(state, c, i, f, d), i) for i in (sent or free))
                 predicted = w + e * step_s
-                if w >= self.guard_s or predicted + s.guard_margin_s >= s.max_wait_s:
+                # The static guard, or earlier when the best estimate says it is needed (not
+                # before min_commit_wait_s: estimates for fresh calls are too rough to act on).
+                if w >= self.guard_s or (w >= s.min_commit_wait_s
+                                         and predicted + s.guard_margin_s >= s.max_wait_s):
                     way = "up" if d == UP else "down"
                     self.calls[(f, d)] = Commitment(
                         f, d, best, self._oldest_arrival(state, f, d), state.time_s,
@@ -159,7 +170,8 @@ class Shield:
                 free = [i for i in range(n) if i not in busy and _passes(state.cars[i], f, state.capacity)]
                 if not free:
                     continue
-                e, best = min((eta_steps(state, c, i, f, IDLE), i) for i in free)
+                sent = [i for i in free if base[i] == f]
+                e, best = min((eta_steps(state, c, i, f, IDLE), i) for i in (sent or free))
                 if gap + e * step_s + s.guard_margin_s >= s.service_interval_s:
                     self.floors[f] = Commitment(
                         f, IDLE, best, state.step, state.time_s,
@@ -234,6 +246,13 @@ class Shield:
         self.observe(state)
         s, n = self.settings, len(state.cars)
         raw, problems = check_proposal(proposed, n, state.n_floors)
+        if self.mode == FALLBACK_MODE or problems:
+            plain = nearest_car_targets(state)
+            base = plain if self.mode == FALLBACK_MODE else [plain[i] if f is None else f
+                                                                for i, f in enumerate(raw)]
+        else:
+            base = raw
+        self.plan(state, base)
         forced = self.forced(state)
         fallback = nearest_car_targets(state, {i: f for i, (f, _r, _w) in forced.items()})
         self._bad.append(bool(problems))
@@ -248,13 +267,15 @@ class Shield:
         events: list[Intervention] = []
         if s.enable_fallback:
             if self.mode == POLICY_MODE:
-                flag = self._red_flag() or self._backup_fails(state, cand, fallback, s.backup_margin_s)
+                flag = self._red_flag() or self._backup_fails(
+                    state, cand, fallback, s.caught_margin_s if self._entries else s.backup_margin_s)
                 if flag:
                     self._switch(FALLBACK_MODE, flag, state, events)
             elif state.step - self._mode_since >= self.dwell_steps():
                 oldest = self._waits[-1]
-                if (not self._red_flag(strict=True) and oldest < s.max_wait_s - s.exit_margin_s
-                        and not self._backup_fails(state, cand, fallback, s.exit_margin_s)):
+                exit_margin = max(s.exit_margin_s, s.caught_margin_s)
+                if (not self._red_flag(strict=True) and oldest < s.max_wait_s - exit_margin
+                        and not self._backup_fails(state, cand, fallback, exit_margin)):
                     self._switch(POLICY_MODE, "healthy again", state, events)
 
         if self.mode == FALLBACK_MODE:
