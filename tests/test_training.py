@@ -88,10 +88,11 @@ def test_nstep_folds_rewards_and_discounts():
     ns = NStep(2, 0.5)
     o = [np.full((1, 1), i, np.float32) for i in range(4)]
     assert ns.push(o[0], [0], 1.0, o[1]) == []
-    (obs, _a, ret, nxt, disc, _m), = ns.push(o[1], [1], 2.0, o[2])
+    (obs, _a, ret, nxt, disc, _m, _e), = ns.push(o[1], [1], 2.0, o[2])
     assert obs is o[0] and nxt is o[2] and ret == 1.0 + 0.5 * 2.0 and disc == 0.25
     tails = ns.flush(o[3])  # the cut-off tail bootstraps from the last observation
     assert [(t[2], t[4]) for t in tails] == [(2.0, 0.5)] and tails[0][3] is o[3]
+    assert ns.push(o[0], [0], 1.0, o[1], None, [7]) == [] and ns.flush(o[1])[0][6] == [7]
 
 
 def test_replay_never_overwrites_reserved_demonstrations():
@@ -208,3 +209,14 @@ def test_report_writes_plots_and_summary(tmp_path, capsys):
     text = (tmp_path / "report.md").read_text()
     assert "## Evaluation" in text and "etd" in text and "Validation" in text
     assert main(["report", str(tmp_path / "nowhere")]) == 2
+
+
+def test_dagger_labels_the_learners_states_with_etd(tmp_path):
+    cfg = replace(TINY, episodes=1, demo_episodes=1, pretrain_steps=20, dagger=True)
+    trainer = Trainer(cfg, SHORT)
+    trainer.train(tmp_path)
+    rp = trainer.replay
+    demo, online = slice(0, rp.reserved), slice(rp.reserved, rp.size)
+    assert (rp.expert[demo] == rp.actions[demo]).all()
+    assert (rp.expert[online] >= 0).all()  # every visited state carries ETD's label
+    assert (rp.expert[online] != rp.actions[online]).any()  # and the learner did not just copy it

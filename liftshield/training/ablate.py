@@ -35,6 +35,7 @@ VARIANTS = {  # name -> (preset, overrides)
         "best", {"demo_episodes": 400, "replay_size": 200_000, "pretrain_steps": 15_000}),
     "update every 4, batch 128": ("best", {"update_every": 4, "batch_size": 128}),
     "lr 1e-4": ("best", {"lr": 1e-4}),
+    "DAgger (ETD labels the learner's states)": ("best", {"dagger": True}),
     "seed (the chapter)": ("seed", {}),
 }
 

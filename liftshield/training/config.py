@@ -47,6 +47,7 @@ class TrainConfig:
     margin: float = 0.8
     margin_weight: float = 1.0
     demo_fraction: float = 0.25  # share of each batch drawn from the demonstrations
+    dagger: bool = False  # ETD labels every state the learner visits (margin loss there too)
     # Shield in the loop: act through the shield and store the shielded action.
     shield_in_loop: bool = False
     safe_action_mask: bool = False  # restrict argmax (acting and bootstrapping) to safe actions

@@ -151,8 +151,9 @@ class Trainer:
             actions = np.where(explore, random, actions)
         return actions
 
-    def _play(self, env: LiftEnv, seed: int, choose, learn: bool) -> tuple[float, list[float]]:
-        """One episode: `choose(state, obs, mask) -> targets`; transitions go to the replay."""
+    def _play(self, env: LiftEnv, seed: int, choose, learn: bool, label=None) -> tuple[float, list[float]]:
+        """One episode: `choose(state, obs, mask) -> targets`; transitions go to the replay,
+        with the expert's action `label(state)` beside them when given."""
         obs = env.reset(seed)
         if self.shield is not None:
             self.shield.reset()
@@ -160,13 +161,14 @@ class Trainer:
         total, losses = 0.0, []
         mask = self._mask(env.state)
         for _ in range(self.building.episode_steps):
+            expert = None if label is None else np.asarray(label(env.state), np.int64)
             targets = np.asarray(choose(env.state, obs, mask), dtype=np.int64)
             if self.cfg.shield_in_loop:  # the stored action is the one the building executes
                 targets = np.asarray(self.shield.filter(env.state, targets.tolist()).targets, np.int64)
             next_obs, reward, _term, truncated, _res = env.step(targets)
             next_mask = self._mask(env.state)  # bootstrapping maximises over safe actions only
             total += reward
-            for tr in nstep.push(obs, targets, reward, next_obs, next_mask):
+            for tr in nstep.push(obs, targets, reward, next_obs, next_mask, expert):
                 self.replay.add(*tr)
             if truncated:
                 for tr in nstep.flush(next_obs, next_mask):
@@ -182,7 +184,7 @@ class Trainer:
     # -- learning -----------------------------------------------------------------------------
     def update(self) -> float:
         c, rp = self.cfg, self.replay
-        idx, is_demo = rp.sample(self.rng, c.batch_size, c.demo_fraction)
+        idx, _is_demo = rp.sample(self.rng, c.batch_size, c.demo_fraction)
         obs = torch.from_numpy(rp.obs[idx])
         actions = torch.from_numpy(rp.actions[idx]).unsqueeze(2)
         reward = torch.from_numpy(rp.rewards[idx]).unsqueeze(1) * c.reward_scale
@@ -204,11 +206,14 @@ class Trainer:
                 v_next = q_next.max(dim=2).values
             y = reward + discount * v_next
         loss = F.smooth_l1_loss(q_taken, y) if c.huber else F.mse_loss(q_taken, y)
-        if c.margin_weight and is_demo.any():
-            # DQfD large-margin loss: the demonstrated action must beat every other by `margin`.
-            d = torch.from_numpy(is_demo)
-            margins = torch.full_like(q[d], c.margin).scatter_(2, actions[d], 0.0)
-            loss = loss + c.margin_weight * ((q[d] + margins).max(dim=2).values - q_taken[d]).mean()
+        labels = rp.expert[idx]
+        has = labels >= 0
+        if c.margin_weight and has.any():
+            # DQfD large-margin loss: the expert's action must beat every other by `margin`.
+            e = torch.from_numpy(np.maximum(labels, 0)).unsqueeze(2)
+            margins = torch.full_like(q, c.margin).scatter_(2, e, 0.0)
+            gap = (q + margins).max(dim=2).values - q.gather(2, e).squeeze(2)
+            loss = loss + c.margin_weight * gap[torch.from_numpy(has)].mean()
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if c.grad_clip:
@@ -233,6 +238,8 @@ class Trainer:
                 etd.reset()
                 self._play(self.env(self.pattern(j)), self.seed_base + DEMO_SEEDS + j,
                            lambda state, _obs, _mask: etd.decide(state), learn=False)
+            n = self.replay.size
+            self.replay.expert[:n] = self.replay.actions[:n]  # a demonstration labels itself
             self.replay.reserve()
             t0 = time.perf_counter()
             losses = [self.update() for _ in range(c.pretrain_steps)]
@@ -291,8 +298,13 @@ class Trainer:
                 i = self.episode
                 eps = self.epsilon(i)
                 env = self.env(self.pattern(i))
+                label = None
+                if c.dagger:  # ETD labels the states the learner itself visits
+                    expert = ETDDispatcher(self.building)
+                    label = expert.decide
                 ret, losses = self._play(env, self.seed_base + i,
-                                         lambda _state, obs, mask: self.act(obs, eps, mask), learn=True)
+                                         lambda _state, obs, mask: self.act(obs, eps, mask), learn=True,
+                                         label=label)
                 m = env.metrics()
                 self.episode += 1
                 wall = time.perf_counter() - t0

@@ -2,7 +2,9 @@
 
 A transition is (obs (n_cars, D), actions (n_cars,), reward, next_obs, discount) where discount
 is gamma**k for a k-step return (episodes end by time limit only, so every transition
-bootstraps). The first `reserved` slots hold demonstrations and are never overwritten.
+bootstraps). The first `reserved` slots hold demonstrations and are never overwritten. `expert`
+holds the expert's (ETD's) action per car where one is known (-1 elsewhere): the demonstrations'
+own actions, and with DAgger the expert's label of a state the learner visited.
 """
 
 from __future__ import annotations
@@ -21,15 +23,17 @@ class Replay:
         self.rewards = np.zeros(capacity, np.float32)
         self.discounts = np.zeros(capacity, np.float32)
         self.next_mask = np.ones((capacity, n_cars, n_actions), np.bool_)  # safe actions at next_obs
+        self.expert = np.full((capacity, n_cars), -1, np.int64)
         self.size = 0
         self.reserved = 0
         self._next = 0
 
-    def add(self, obs, actions, reward, next_obs, discount, next_mask=None) -> None:
+    def add(self, obs, actions, reward, next_obs, discount, next_mask=None, expert=None) -> None:
         i = self._next
         self.obs[i], self.actions[i], self.rewards[i] = obs, actions, reward
         self.next_obs[i], self.discounts[i] = next_obs, discount
         self.next_mask[i] = True if next_mask is None else next_mask
+        self.expert[i] = -1 if expert is None else expert
         self.size = max(self.size, i + 1)
         self._next = i + 1 if i + 1 < self.capacity else self.reserved
 
@@ -55,13 +59,14 @@ class Replay:
         n = self.size
         return {"obs": self.obs[:n], "next_obs": self.next_obs[:n], "actions": self.actions[:n],
                 "rewards": self.rewards[:n], "discounts": self.discounts[:n],
-                "next_mask": self.next_mask[:n],
+                "next_mask": self.next_mask[:n], "expert": self.expert[:n],
                 "meta": np.array([self.size, self.reserved, self._next], np.int64)}
 
     def load_state_dict(self, d: dict) -> None:
         n = int(d["meta"][0])
-        for key in ("obs", "next_obs", "actions", "rewards", "discounts", "next_mask"):
-            getattr(self, key)[:n] = d[key]
+        for key in ("obs", "next_obs", "actions", "rewards", "discounts", "next_mask", "expert"):
+            if key in d:
+                getattr(self, key)[:n] = d[key]
         self.size, self.reserved, self._next = (int(v) for v in d["meta"])
 
 
@@ -74,8 +79,8 @@ class NStep:
         self.n, self.gamma = n, gamma
         self.buf: deque = deque()
 
-    def push(self, obs, actions, reward, next_obs, next_mask=None) -> list[tuple]:
-        self.buf.append((obs, actions, reward))
+    def push(self, obs, actions, reward, next_obs, next_mask=None, expert=None) -> list[tuple]:
+        self.buf.append((obs, actions, reward, expert))
         if len(self.buf) < self.n:
             return []
         out = [self._fold(next_obs, next_mask)]
@@ -91,8 +96,8 @@ class NStep:
 
     def _fold(self, next_obs, next_mask):
         ret, g = 0.0, 1.0
-        for _o, _a, r in self.buf:
+        for _o, _a, r, _e in self.buf:
             ret += g * r
             g *= self.gamma
-        obs, actions, _ = self.buf[0]
-        return obs, actions, ret, next_obs, g, next_mask
+        obs, actions, _, expert = self.buf[0]
+        return obs, actions, ret, next_obs, g, next_mask, expert
