@@ -105,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
             row = {**old, **evaluate_row(variant_dir(out, name) / "model.onnx", args.eval_episodes)}
         else:
             row = run_variant(name, args.episodes, args.eval_episodes, out)
+        # Re-read before merging: several ablation processes may share one OUT directory.
+        rows = json.loads(results_file.read_text()) if results_file.is_file() else []
         rows = [r for r in rows if r["variant"] != name] + [row]
         results_file.write_text(json.dumps(rows, indent=2) + "\n")
         print(json.dumps(row), flush=True)
