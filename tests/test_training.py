@@ -220,3 +220,20 @@ def test_dagger_labels_the_learners_states_with_etd(tmp_path):
     assert (rp.expert[demo] == rp.actions[demo]).all()
     assert (rp.expert[online] >= 0).all()  # every visited state carries ETD's label
     assert (rp.expert[online] != rp.actions[online]).any()  # and the learner did not just copy it
+
+
+def test_cli_resume_drops_log_records_past_the_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    argv = ["train", "--preset", "seed", "--n-floors", "5", "--n-elevators", "2", "--out", str(out),
+            "--set", "learn_starts=50", "--set", "validate_every=0", "--set", "hidden=8",
+            "--set", "checkpoint_every=2", "--set", "replay_size=500"]
+    assert main([*argv, "--episodes", "3"]) == 0  # checkpoints after episodes 2 and 3
+    ckpt = out / "checkpoint.pt"
+    data = checkpoint.load(ckpt)
+    trainer = checkpoint.restore(data, ckpt)
+    trainer.episode = 2  # as if the run had died after episode 3 but before its last checkpoint
+    checkpoint.save(trainer, ckpt)
+    assert main(["train", "--resume", str(out), "--episodes", "4"]) == 0
+    records = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["episode"] for r in records if r["phase"] == "train"] == [0, 1, 2, 3]
+    assert [r["phase"] for r in records].count("done") == 1

@@ -101,6 +101,7 @@ def run_train(args) -> int:
         if args.episodes is not None:
             cfg = cfg.__class__(**{**cfg.to_dict(), "episodes": args.episodes}).check()
         trainer = restore(data, path, cfg)
+        truncate_log(out / "log.jsonl", trainer.episode)
         print(f"resuming {path} at episode {trainer.episode}/{cfg.episodes}", file=sys.stderr)
     else:
         cfg = preset(args.preset, episodes=args.episodes, traffic=args.traffic, seed=args.seed,
@@ -113,6 +114,23 @@ def run_train(args) -> int:
           f"{summary['steps_per_s']:.0f} steps/s; best validation wait {summary['best_validation_wait_s']:.2f} s; "
           f"checkpoint {out / 'checkpoint.pt'}")
     return 0
+
+
+def truncate_log(log: Path, episode: int) -> None:
+    """Drop the log records written after the checkpoint (a run killed between checkpoints), so
+    the resumed run's records follow on without duplicates."""
+    if not log.is_file():
+        return
+    import json
+
+    keep = []
+    for line in log.read_text().splitlines():
+        rec = json.loads(line)
+        if rec.get("phase") == "train" and rec["episode"] >= episode:
+            break
+        if rec.get("phase") != "done":
+            keep.append(line)
+    log.write_text("".join(k + "\n" for k in keep))
 
 
 def run_export(args) -> int:
