@@ -95,6 +95,33 @@ def _sweep(car: CarState, calls: list[int]) -> list[int]:
     return ahead + behind
 
 
+def route_eta(state: BuildingState, config: BuildingConfig, i: int, target: int, floor: int,
+              direction: int) -> float | None:
+    """Steps until car i, driven to `target` as it is now, boards at `floor` going `direction` on
+    the way (passing it in that direction, or turning at `target` beyond it and coming back);
+    None when that route does not serve the call. How the shield leaves a policy's sweep alone."""
+    car = state.cars[i]
+    tpf, dw = config.ticks_per_floor, config.dwell_steps
+    p = car.position
+    if target == floor or direction == IDLE:
+        if target != floor or not can_board(car, floor, direction, state.capacity):
+            return None
+        return eta_steps(state, config, i, floor, direction)
+    m = 1 if target > p else -1 if target < p else IDLE
+    calls = car_call_floors(car)
+    if m == direction and _between(floor, p, target) and can_board(car, floor, direction, state.capacity):
+        stops = sum(1 for g in calls if _between(g, p, floor) and g != floor)
+        return abs(floor - p) * tpf + stops * dw
+    if m == -direction and (target - floor) * m > 0 and (floor - p) * m >= 0:
+        # Up past the floor to turn at target, then back down through it (or the mirror):
+        # every rider must be off by the turn and the car must have room then.
+        if not all(_between(g, p, target) for g in calls) or car.load >= state.capacity + len(calls):
+            return None
+        stops = len(calls)
+        return (abs(target - p) + abs(target - floor)) * tpf + stops * dw
+    return None
+
+
 def drive_target(state: BuildingState, c: Commitment) -> int:
     """Where the committed car is sent this step: the floor, or, while riders bound the other way
     are aboard, their next floor (delivered first, never held hostage)."""

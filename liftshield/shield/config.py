@@ -14,14 +14,17 @@ class ShieldConfig(BaseModel):
     max_wait_s: float = Field(120.0, gt=0)  # rule 2: no passenger waits longer
     service_interval_s: float = Field(90.0, gt=0)  # rule 3: a floor with demand gets a stop with room
     guard_margin_s: float = Field(8.0, ge=0)  # slack on top of a commitment's ETA estimate
-    min_commit_wait_s: float = Field(30.0, ge=0)  # no ETA-driven commitment for a younger call
+    min_commit_wait_s: float = Field(1000.0, ge=0)  # no ETA-driven commitment for a younger call
     ride_guard_s: float = Field(100.0, gt=0)  # rule 4: a car call this old forces the car to it
     # Rule 5: the backup window (implicit Simplex). In policy mode the proposal is checked by
     # simulating nearest-car forward from the state it leads to; every waiting passenger must
     # board by max_wait_s - backup_margin_s, else the building switches to the fallback now.
     backup_margin_s: float = Field(40.0, ge=0)
-    # A policy once caught (switched out) is checked with this larger margin for the rest of the
-    # episode: trust lost is not regained at once.
+    hold_steps: int = Field(2, ge=0)  # steps the proposal is held in the backup window
+    # A policy caught (switched out) within the last suspicion_steps is checked harder: its
+    # proposal held longer, a larger margin. Trust lost is not regained at once.
+    suspicion_steps: int = Field(150, ge=0)
+    suspect_hold_steps: int = Field(6, ge=0)
     caught_margin_s: float = Field(40.0, ge=0)
     exit_margin_s: float = Field(40.0, ge=0)  # stricter check before handing control back
     check_wait_s: float = Field(16.0, ge=0)  # run the forward check once the oldest call is this old

@@ -117,37 +117,27 @@ class ForwardModel:
             b.queues[f][d].append(p)
 
     def check(self, state: BuildingState, first: list[int], limit_s: float,
-              rates: tuple[list[float], list[float]] | None = None, hold_steps: int = 4,
-              drain_steps: int = 0) -> ForwardResult:
+              rates: tuple[list[float], list[float]] | None = None, hold_steps: int = 2,
+              horizon_s: float | None = None) -> ForwardResult:
         """Apply `first` for hold_steps, then nearest-car, until every passenger waiting now has
-        boarded and drain_steps more; fail as soon as anyone (a new arrival too) would wait beyond
-        limit_s, or when at the end the oldest still waiting would pass it within drain_steps (a
-        backlog that is not draining)."""
+        boarded (or horizon_s, default 1.5 x limit_s, has passed); report the longest wait seen,
+        counting new arrivals too. ok when it stays within limit_s."""
         self._load(state)
         up, down = rates or ([0.0] * state.n_floors, [0.0] * state.n_floors)
         self.arrivals.set(up, down, state.step)
         b, step_s = self.sim, state.step_s
         known = len(b.passengers)
-        limit_steps = limit_s / step_s
+        horizon = int((horizon_s if horizon_s is not None else 1.5 * limit_s) / step_s)
         worst = 0.0
         steps = 0
-        extra = -1  # steps left after the known passengers have boarded
-        while extra != 0:
-            heads = [q[0].arrival for floor in b.queues for q in floor.values() if q]
-            oldest = b.t - min(heads) if heads else 0
-            worst = max(worst, oldest * step_s)
-            if oldest > limit_steps:
-                return ForwardResult(False, worst, steps)
-            if extra < 0 and all(p.board >= 0 for p in b.passengers[:known]):
-                extra = drain_steps
-            if extra > 0:
-                extra -= 1
+        while steps < horizon and not all(p.board >= 0 for p in b.passengers[:known]):
             targets = first if steps < hold_steps else nearest_car_targets(b.state())
             b.step(targets)
             steps += 1
         heads = [q[0].arrival for floor in b.queues for q in floor.values() if q]
-        if heads and (b.t - min(heads) + drain_steps) > limit_steps:
-            return ForwardResult(False, max(worst, (b.t - min(heads) + drain_steps) * step_s), steps)
-        for p in b.passengers[:known]:
-            worst = max(worst, (p.board - p.arrival) * step_s)
-        return ForwardResult(True, worst, steps)
+        if heads:
+            worst = (b.t - min(heads)) * step_s
+        for p in b.passengers:
+            if p.board >= 0:
+                worst = max(worst, (p.board - p.arrival) * step_s)
+        return ForwardResult(worst <= limit_s, worst, steps)

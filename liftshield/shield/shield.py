@@ -21,7 +21,8 @@ from collections import deque
 from ..sim.config import BuildingConfig
 from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import DOWN, IDLE, UP, BuildingState
-from .commitments import REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps
+from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps,
+                          route_eta)
 from .config import ShieldConfig, drive_bound_steps, ride_bound_s
 from .forward import ForwardModel
 from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, MODE, POLICY_MODE, RIDE, SERVICE,
@@ -29,6 +30,7 @@ from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, MODE, POLICY_MODE, RIDE
 from .validity import check_proposal
 
 
+SWITCH_GAIN_S = 4.0  # the fallback must be predicted this much better to be worth a switch
 RATE_WINDOW_STEPS = 60  # the arrival rates the backup window assumes: the last two minutes
 
 
@@ -63,6 +65,7 @@ class Shield:
         self.fallback_steps = 0
         self.switches = 0
         self._entries = 0
+        self._last_entry = 0
         self.forward_checks = 0
 
     def observe(self, state: BuildingState) -> None:
@@ -149,7 +152,7 @@ class Shield:
                 free = [i for i in range(n) if i not in busy]
                 if not free:
                     break
-                sent = [i for i in free if base[i] == f and can_board(state.cars[i], f, d, state.capacity)]
+                sent = [i for i in free if route_eta(state, c, i, base[i], f, d) is not None]
                 e, best = min((eta_steps(state, c, i, f, d), i) for i in (sent or free))
                 predicted = w + e * step_s
                 # The static guard, or earlier when the best estimate says it is needed (not
@@ -170,7 +173,7 @@ class Shield:
                 free = [i for i in range(n) if i not in busy and _passes(state.cars[i], f, state.capacity)]
                 if not free:
                     continue
-                sent = [i for i in free if base[i] == f]
+                sent = [i for i in free if route_eta(state, c, i, base[i], f, IDLE) is not None]
                 e, best = min((eta_steps(state, c, i, f, IDLE), i) for i in (sent or free))
                 if gap + e * step_s + s.guard_margin_s >= s.service_interval_s:
                     self.floors[f] = Commitment(
@@ -178,10 +181,11 @@ class Shield:
                         f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s")
                     busy.add(best)
 
-    def forced(self, state: BuildingState) -> dict[int, tuple[int, str, str]]:
-        """Cars rules 3-5 drive this step: car -> (floor, rule, reason)."""
+    def forced(self, state: BuildingState, base: list[int] | None = None) -> dict[int, tuple[int, str, str]]:
+        """Cars rules 3-5 drive this step: car -> (floor, rule, reason). A committed car whose
+        `base` target (the controller's) already serves its call in time keeps that target."""
         out: dict[int, tuple[int, str, str]] = {}
-        now = state.time_s
+        now, s = state.time_s, self.settings
         if self.settings.enable_ride_guard:
             for i, since in enumerate(self._call_since):
                 ages = [(t, f) for f, t in enumerate(since) if t is not None]
@@ -190,9 +194,18 @@ class Shield:
                     if now - t >= self.settings.ride_guard_s:
                         out[i] = (f, RIDE, f"rider for floor {f} aboard for {now - t:.0f} s")
         for k in self.commitments():
-            if k.car not in out:
-                out[k.car] = (drive_target(state, k), MAX_WAIT if k.direction != IDLE else SERVICE,
-                              k.reason)
+            if k.car in out:
+                continue
+            if base is not None:
+                e = route_eta(state, self.config, k.car, base[k.car], k.floor, k.direction)
+                if k.direction == IDLE:
+                    budget = s.service_interval_s - self._floor_gap(state, k.floor)
+                else:
+                    budget = s.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
+                if e is not None and e * state.step_s + s.guard_margin_s <= budget:
+                    out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
+                    continue
+            out[k.car] = (drive_target(state, k), MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
         return out
 
     # -- rule 5: the decision module ---------------------------------------------------------
@@ -222,22 +235,37 @@ class Shield:
         dt = max(1, t1 - t0)
         return [(b - a) / dt for a, b in zip(up0, up1)], [(b - a) / dt for a, b in zip(down0, down1)]
 
-    def _backup_fails(self, state: BuildingState, cand: list[int], fallback: list[int],
-                      margin_s: float) -> str:
-        if max(self._waits[-1], 0.0) < self.settings.check_wait_s or cand == fallback:
+    def suspect(self, state: BuildingState) -> bool:
+        return bool(self._entries) and state.step - self._last_entry < self.settings.suspicion_steps
+
+    def _backup_fails(self, state: BuildingState, cand: list[int], margin_s: float) -> str:
+        """The backup window: the proposal held for a few steps, then nearest-car, must board
+        everyone within max_wait_s - margin_s. If it does not, switching helps only when
+        nearest-car from now does better: otherwise the state is beyond what any switch repairs
+        and the commitments carry the promise."""
+        if self._waits[-1] < self.settings.check_wait_s:
             return ""
         self.forward_checks += 1
         limit = self.settings.max_wait_s - margin_s
-        res = self.forward.check(state, cand, limit, self.arrival_rates())
+        rates = self.arrival_rates()
+        hold = self.settings.suspect_hold_steps if self.suspect(state) else self.settings.hold_steps
+        res = self.forward.check(state, cand, limit, rates, hold_steps=hold)
         if res.ok:
             return ""
-        return f"backup window: nearest-car from here would leave a passenger waiting over {limit:.0f} s"
+        plain = nearest_car_targets(state)
+        alt = res if cand == plain else self.forward.check(state, plain, limit, rates, hold_steps=0)
+        if alt.worst_wait_s + SWITCH_GAIN_S > res.worst_wait_s:
+            return ""
+        return (f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait, "
+                f"nearest-car from now to {alt.worst_wait_s:.0f} s (limit {limit:.0f} s)")
 
     def _switch(self, mode: str, reason: str, state: BuildingState, events: list[Intervention]) -> None:
         events.append(Intervention(MODE, -1, None, -1, f"{self.mode} -> {mode}: {reason}", state.time_s))
         self.mode = mode
         self._mode_since = state.step
-        self._entries += mode == FALLBACK_MODE
+        if mode == FALLBACK_MODE:
+            self._entries += 1
+            self._last_entry = state.step
         self._repairs.clear()
         self.switches += 1
 
@@ -253,7 +281,7 @@ class Shield:
         else:
             base = raw
         self.plan(state, base)
-        forced = self.forced(state)
+        forced = self.forced(state, base)
         fallback = nearest_car_targets(state, {i: f for i, (f, _r, _w) in forced.items()})
         self._bad.append(bool(problems))
 
@@ -268,14 +296,14 @@ class Shield:
         if s.enable_fallback:
             if self.mode == POLICY_MODE:
                 flag = self._red_flag() or self._backup_fails(
-                    state, cand, fallback, s.caught_margin_s if self._entries else s.backup_margin_s)
+                    state, cand, s.caught_margin_s if self.suspect(state) else s.backup_margin_s)
                 if flag:
                     self._switch(FALLBACK_MODE, flag, state, events)
             elif state.step - self._mode_since >= self.dwell_steps():
                 oldest = self._waits[-1]
                 exit_margin = max(s.exit_margin_s, s.caught_margin_s)
                 if (not self._red_flag(strict=True) and oldest < s.max_wait_s - exit_margin
-                        and not self._backup_fails(state, cand, fallback, exit_margin)):
+                        and not self._backup_fails(state, cand, exit_margin)):
                     self._switch(POLICY_MODE, "healthy again", state, events)
 
         if self.mode == FALLBACK_MODE:
