@@ -14,7 +14,6 @@ class ShieldConfig(BaseModel):
     max_wait_s: float = Field(120.0, gt=0)  # rule 2: no passenger waits longer
     service_interval_s: float = Field(90.0, gt=0)  # rule 3: a floor with demand gets a stop with room
     guard_margin_s: float = Field(8.0, ge=0)  # slack on top of a commitment's ETA estimate
-    min_commit_wait_s: float = Field(1000.0, ge=0)  # no ETA-driven commitment for a younger call
     ride_guard_s: float = Field(100.0, gt=0)  # rule 4: a car call this old forces the car to it
     # Rule 5: the backup window (implicit Simplex). In policy mode the proposal is checked by
     # simulating nearest-car forward from the state it leads to; every waiting passenger must
@@ -27,7 +26,7 @@ class ShieldConfig(BaseModel):
     suspect_hold_steps: int = Field(6, ge=0)
     caught_margin_s: float = Field(40.0, ge=0)
     exit_margin_s: float = Field(40.0, ge=0)  # stricter check before handing control back
-    check_wait_s: float = Field(16.0, ge=0)  # run the forward check once the oldest call is this old
+    check_wait_s: float = Field(30.0, ge=0)  # run the forward check once the oldest call is this old
     fallback_dwell_steps: int = Field(15, ge=1)  # minimum stay in fallback mode
     invalid_limit: int = Field(3, ge=1)  # this many bad proposals ...
     invalid_window: int = Field(10, ge=1)  # ... within this many steps: fallback mode

@@ -31,6 +31,7 @@ from .validity import check_proposal
 
 
 SWITCH_GAIN_S = 4.0  # the fallback must be predicted this much better to be worth a switch
+RECHECK_STEPS, RECHECK_SLACK_S = 4, 20.0
 RATE_WINDOW_STEPS = 60  # the arrival rates the backup window assumes: the last two minutes
 
 
@@ -44,6 +45,9 @@ class Shield:
         # even the worst drive (full shaft, a stop at every floor) then still arrives in time.
         self.guard_s = max(0.0, s.max_wait_s - drive_bound_steps(config) * config.step_s - s.guard_margin_s)
         self.ride_bound_s = ride_bound_s(config, s)
+        # Rule 3 considers a floor once even the longest drive could make it late.
+        self.service_guard_s = max(0.0, s.service_interval_s - drive_bound_steps(config) * config.step_s
+                                   - s.guard_margin_s)
         self.reset()
 
     # -- memory -------------------------------------------------------------------------------
@@ -66,6 +70,7 @@ class Shield:
         self.switches = 0
         self._entries = 0
         self._last_entry = 0
+        self._last_check: tuple[int, float] = (-10**9, 0.0)
         self.forward_checks = 0
 
     def observe(self, state: BuildingState) -> None:
@@ -147,6 +152,8 @@ class Shield:
                                    f"(ETA {e2 * step_s:.0f} s); " + k.reason.split("; ")[-1]
                         k.car = j
             for f, d, w in state.hall_calls():  # oldest first
+                if w < self.guard_s:
+                    break
                 if (f, d) in self.calls:
                     continue
                 free = [i for i in range(n) if i not in busy]
@@ -154,21 +161,18 @@ class Shield:
                     break
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, d) is not None]
                 e, best = min((eta_steps(state, c, i, f, d), i) for i in (sent or free))
-                predicted = w + e * step_s
-                # The static guard, or earlier when the best estimate says it is needed (not
-                # before min_commit_wait_s: estimates for fresh calls are too rough to act on).
-                if w >= self.guard_s or (w >= s.min_commit_wait_s
-                                         and predicted + s.guard_margin_s >= s.max_wait_s):
-                    way = "up" if d == UP else "down"
-                    self.calls[(f, d)] = Commitment(
-                        f, d, best, self._oldest_arrival(state, f, d), state.time_s,
-                        f"call {f} {way} waited {w:.0f} s, car {best} boards it in ~{predicted:.0f} s")
-                    busy.add(best)
+                way = "up" if d == UP else "down"
+                self.calls[(f, d)] = Commitment(
+                    f, d, best, self._oldest_arrival(state, f, d), state.time_s,
+                    f"call {f} {way} waited {w:.0f} s, car {best} boards it in ~{w + e * step_s:.0f} s")
+                busy.add(best)
         if s.enable_service_interval:
             covered = {f for f, _d in self.calls} | set(self.floors)
             gaps = sorted(((self._floor_gap(state, f), f) for f in range(state.n_floors)
                            if f not in covered and state.waiting[f] > 0), reverse=True)
             for gap, f in gaps:
+                if gap < self.service_guard_s:
+                    break  # no capable car is further than the drive bound: not yet at risk
                 # Only a car that can stop with room without turning its riders away.
                 free = [i for i in range(n) if i not in busy and _passes(state.cars[i], f, state.capacity)]
                 if not free:
@@ -245,11 +249,18 @@ class Shield:
         and the commitments carry the promise."""
         if self._waits[-1] < self.settings.check_wait_s:
             return ""
-        self.forward_checks += 1
+        suspect = self.suspect(state)
         limit = self.settings.max_wait_s - margin_s
+        # A trusted policy whose last window passed with room to spare is re-checked every few
+        # steps only (waits grow 2 s a step); a suspect one every step.
+        last_step, last_slack = self._last_check
+        if not suspect and state.step - last_step < RECHECK_STEPS and last_slack >= RECHECK_SLACK_S:
+            return ""
+        self.forward_checks += 1
         rates = self.arrival_rates()
-        hold = self.settings.suspect_hold_steps if self.suspect(state) else self.settings.hold_steps
+        hold = self.settings.suspect_hold_steps if suspect else self.settings.hold_steps
         res = self.forward.check(state, cand, limit, rates, hold_steps=hold)
+        self._last_check = (state.step, limit - res.worst_wait_s)
         if res.ok:
             return ""
         plain = nearest_car_targets(state)
