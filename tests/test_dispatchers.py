@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from hypothesis import given
+from hypothesis import strategies as st
+
 from liftshield.sim.building import Building
 from liftshield.sim.config import BuildingConfig
 from liftshield.sim.dispatch import CollectiveDispatcher, ETDDispatcher, NearestCarDispatcher, RandomDispatcher
@@ -108,3 +111,24 @@ def test_heuristics_deliver_nearly_everyone():
             s = b.state()
         c = b.counts()
         assert c["delivered"] >= 0.85 * c["spawned"], (cls.__name__, c)
+
+
+@st.composite
+def driven_states(draw):
+    """A snapshot reached by driving a random building with random targets."""
+    cfg = BuildingConfig(n_floors=draw(st.integers(2, 14)), n_elevators=draw(st.integers(1, 5)),
+                         capacity=draw(st.integers(1, 8)), dwell_steps=draw(st.integers(0, 2)))
+    b = Building(cfg, draw(st.sampled_from(["morning_rush", "evening_rush", "lunch_time", "quiet"])))
+    b.reset(draw(st.integers(0, 10_000)))
+    for raw in draw(st.lists(st.lists(st.integers(0, 99), min_size=5, max_size=5), max_size=60)):
+        b.step([r % cfg.n_floors for r in raw[:cfg.n_elevators]])
+    return cfg, b.state()
+
+
+@given(driven_states())
+def test_every_heuristic_gives_valid_targets_on_any_reachable_state(case):
+    cfg, s = case
+    for cls in (RandomDispatcher, NearestCarDispatcher, CollectiveDispatcher, ETDDispatcher):
+        targets = cls(cfg).decide(s)
+        assert len(targets) == cfg.n_elevators
+        assert all(type(t) is int and 0 <= t < cfg.n_floors for t in targets), (cls.__name__, targets)
