@@ -1,0 +1,104 @@
+"""The shield's hypothesis suite against the real simulator (docs/shield.md, S1-S6).
+
+A stateful machine fixes one opponent at initialisation (an adversary, or a hypothesis-drawn
+action script) and drives time in macro-steps, checking S1-S3 and S5 at every tick inside the
+loop (tests/shield_harness.py). Plain properties cover the load envelope. The teeth tests run the
+same machine with the 120 s rule or the fallback switched off and expect it to fail.
+Profiles: `ci` (default) and `thorough` (--hypothesis-profile=thorough).
+"""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
+from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule, run_state_machine_as_test
+
+from liftshield.shield import ShieldConfig
+from liftshield.shield.adversaries import ADVERSARIES, Garbage
+from liftshield.sim.config import PATTERNS, BuildingConfig
+from shield_harness import ENVELOPE, Drive, Scripted, envelope_config
+
+OPPONENTS = [*ADVERSARIES, "garbage", "scripted"]
+scripts = st.lists(st.lists(st.integers(0, 9), min_size=3, max_size=3), min_size=1, max_size=12)
+
+
+def make_opponent(name: str, config: BuildingConfig, script):
+    if name == "scripted":
+        return Scripted(script)
+    if name == "garbage":
+        return Garbage(config)
+    return ADVERSARIES[name](config)
+
+
+class ShieldMachine(RuleBasedStateMachine):
+    shield_config: ShieldConfig | None = None
+
+    @initialize(opponent=st.sampled_from(OPPONENTS), pattern=st.sampled_from(PATTERNS),
+                seed=st.integers(0, 10_000), script=scripts)
+    def start(self, opponent, pattern, seed, script):
+        config = BuildingConfig()
+        self.drive = Drive(config, pattern, seed, make_opponent(opponent, config, script),
+                           self.shield_config)
+
+    @rule(ticks=st.integers(10, 60))
+    def advance(self, ticks):
+        self.drive.advance(ticks)
+
+    @invariant()
+    def episode_bounded(self):
+        assert self.drive.building.t <= self.drive.config.episode_steps
+
+
+MACHINE_SETTINGS = dict(stateful_step_count=8, deadline=None,
+                        suppress_health_check=[HealthCheck.too_slow])
+
+
+def test_suite_holds_against_adversaries():
+    run_state_machine_as_test(ShieldMachine, settings=settings(**MACHINE_SETTINGS))
+
+
+class NoMaxWait(ShieldMachine):
+    shield_config = ShieldConfig(enable_max_wait=False, enable_fallback=False)
+
+
+class NoFallback(ShieldMachine):
+    shield_config = ShieldConfig(enable_fallback=False)
+
+
+@pytest.mark.parametrize("machine", [NoMaxWait, NoFallback], ids=["no-120s-rule", "no-fallback"])
+def test_suite_has_teeth(machine):
+    """With the 120 s rule (and the switch that backs it) or the fallback off, the same suite
+    must find a passenger waiting too long."""
+    teeth = settings(max_examples=60, derandomize=True, phases=[Phase.generate], **MACHINE_SETTINGS)
+    with pytest.raises(AssertionError, match="S2"):
+        run_state_machine_as_test(machine, settings=teeth)
+
+
+@given(adversary=st.sampled_from(list(ADVERSARIES)), pattern=st.sampled_from(list(ENVELOPE)),
+       seed=st.integers(0, 100_000))
+def test_envelope_edge_holds(adversary, pattern, seed):
+    """S2 at the highest rate of each pattern inside the envelope (docs/shield.md), whole episode."""
+    config = envelope_config(pattern)
+    Drive(config, pattern, seed, ADVERSARIES[adversary](config)).advance(config.episode_steps)
+
+
+# Counterexamples met while building the shield, kept as regressions (policy, pattern, seed).
+REGRESSIONS = [
+    ("etd", "morning_rush", 9),  # a full car held at a committed floor it could not board at
+    ("random", "morning_rush", 9),  # floor 1 up starved behind the lobby queue at morning rush
+    ("random_each_step", "morning_rush", 4),  # lobby backlog left to the fallback: not draining
+    ("run_away", "morning_rush", 8),
+    ("hostage", "evening_rush", 6),
+    ("oscillating", "evening_rush", 4),
+    ("random", "evening_rush", 48),
+]
+
+
+@pytest.mark.parametrize("policy,pattern,seed", REGRESSIONS)
+def test_regressions(policy, pattern, seed):
+    from liftshield.policies import make_policy
+
+    config = BuildingConfig()
+    opponent = ADVERSARIES[policy](config) if policy in ADVERSARIES else make_policy(policy, config)()
+    Drive(config, pattern, seed, opponent).advance(config.episode_steps)
