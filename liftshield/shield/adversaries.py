@@ -116,6 +116,7 @@ ADVERSARIES: dict[str, Callable[[BuildingConfig], _Adversary]] = {
     "random_each_step": RandomEachStep,
     "decoy": Decoy,
     "hostage": Hostage,
-    "garbage": Garbage,
 }
+# Not in ADVERSARIES: its output would crash an unshielded building, so it lives in the tests.
+INVALID = {"garbage": Garbage}
 DEFAULT_ADVERSARY = "run_away"

@@ -1,0 +1,224 @@
+"""The shield's rules one by one: validity (S1), minimal interference (S4), fallback mode (S6),
+the preemptive mask, the records, the wrapper, the adversaries and the commands."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import assume, given
+from hypothesis import strategies as st
+
+from liftshield import cli
+from liftshield.shield import Intervention, Shield, ShieldConfig, ShieldedDispatcher, safe_actions
+from liftshield.shield.adversaries import ADVERSARIES, DEFAULT_ADVERSARY
+from liftshield.sim.building import Building
+from liftshield.sim.config import PATTERNS, BuildingConfig
+from liftshield.sim.dispatch import NearestCarDispatcher, RandomDispatcher
+from liftshield.sim.dispatch.nearest import nearest_car_targets
+
+CONFIG = BuildingConfig()
+junk = st.one_of(st.none(), st.booleans(), st.integers(-5, 20), st.integers(-10**30, 10**30),
+                 st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=3))
+proposals = st.one_of(st.none(), st.text(max_size=4), st.integers(), st.dictionaries(st.integers(), st.integers()),
+                      st.lists(junk, max_size=6), st.lists(st.integers(0, 9), min_size=3, max_size=3))
+
+
+def run_to(pattern: str, seed: int, steps: int, dispatcher=None, shield: Shield | None = None):
+    """A real snapshot after `steps` steps of some dispatcher (the shield observing, if given)."""
+    b = Building(CONFIG, pattern)
+    state = b.reset(seed)
+    d = dispatcher or RandomDispatcher(CONFIG, seed)
+    for _ in range(steps):
+        targets = d.decide(state)
+        if shield is not None:
+            targets = shield.filter(state, targets).targets
+        b.step(targets)
+        state = b.state()
+    return state
+
+
+@given(pattern=st.sampled_from(PATTERNS), seed=st.integers(0, 1000), steps=st.integers(0, 150),
+       proposed=proposals, remembered=st.booleans())
+def test_s1_any_proposal_becomes_valid(pattern, seed, steps, proposed, remembered):
+    shield = Shield(CONFIG)
+    state = run_to(pattern, seed, steps, NearestCarDispatcher(CONFIG), shield if remembered else None)
+    decision = shield.filter(state, proposed)
+    assert len(decision.targets) == CONFIG.n_elevators
+    assert all(type(t) is int and 0 <= t < CONFIG.n_floors for t in decision.targets)
+    assert decision.mode in ("policy", "fallback")
+    json.dumps(decision.to_dict())  # every record can go on the wire
+
+
+@given(seed=st.integers(0, 1000), steps=st.integers(0, 25),
+       proposed=st.lists(st.integers(0, 9), min_size=3, max_size=3))
+def test_s4_no_rule_no_change(seed, steps, proposed):
+    state = run_to("quiet", seed, steps)
+    shield = Shield(CONFIG)
+    oldest = max(*state.wait_up, *state.wait_down)
+    assume(oldest < min(shield.settings.check_wait_s, shield.guard_s, shield.service_guard_s))
+    decision = shield.filter(state, proposed)
+    assert decision.targets == proposed
+    assert decision.interventions == []
+
+
+def test_passing_decision_has_no_records_and_equal_targets():
+    shield = Shield(CONFIG)
+    b = Building(CONFIG, "lunch_time")
+    state = b.reset(3)
+    etd = __import__("liftshield.sim.dispatch", fromlist=["ETDDispatcher"]).ETDDispatcher(CONFIG)
+    for _ in range(200):
+        proposed = etd.decide(state)
+        d = shield.filter(state, proposed)
+        if not d.interventions:
+            assert d.targets == proposed
+        b.step(d.targets)
+        state = b.state()
+
+
+def test_s6_missing_output_is_nearest_car_in_the_same_step():
+    state = run_to("morning_rush", 1, 20, NearestCarDispatcher(CONFIG))
+    d = Shield(CONFIG).filter(state, None)
+    assert d.targets == nearest_car_targets(state)
+    assert {r.rule for r in d.interventions} == {"validity"}
+
+
+def test_s6_one_bad_car_is_repaired_alone():
+    state = run_to("quiet", 2, 5)
+    nearest = nearest_car_targets(state)
+    d = Shield(CONFIG).filter(state, [math.nan, 3, 5])
+    assert d.targets == [nearest[0], 3, 5]
+    (r,) = d.interventions
+    assert (r.rule, r.car, r.applied) == ("validity", 0, nearest[0]) and "not finite" in r.reason
+
+
+def test_s6_fallback_dwell_and_hysteresis():
+    settings = ShieldConfig()
+    shield = Shield(CONFIG, settings)
+    b = Building(CONFIG, "quiet")
+    state = b.reset(5)
+    nearest = NearestCarDispatcher(CONFIG)
+    modes, switches = [], []
+    # Three missing proposals in a row, then a good policy (nearest-car) in a quiet building.
+    for t in range(120):
+        proposed = None if t < settings.invalid_limit else nearest.decide(state)
+        d = shield.filter(state, proposed)
+        modes.append(d.mode)
+        switches += [(t, r.reason) for r in d.interventions if r.rule == "mode"]
+        b.step(d.targets)
+        state = b.state()
+    entered = modes.index("fallback")
+    assert entered == settings.invalid_limit - 1  # the bad proposal that reaches the limit
+    left = modes.index("policy", entered)
+    assert left - entered >= settings.fallback_dwell_steps  # the minimum dwell
+    assert all(m == "fallback" for m in modes[entered:left])
+    assert [t for t, _ in switches] == [entered, left]  # every switch recorded, once
+    assert "policy -> fallback" in switches[0][1] and "fallback -> policy" in switches[1][1]
+    assert shield.fallback_steps == left - entered
+
+
+def test_fallback_dwell_doubles_for_a_policy_caught_again():
+    shield = Shield(CONFIG)
+    assert shield.dwell_steps() == shield.settings.fallback_dwell_steps
+    shield._entries = 3
+    assert shield.dwell_steps() == 4 * shield.settings.fallback_dwell_steps
+
+
+@given(pattern=st.sampled_from(PATTERNS), seed=st.integers(0, 500), steps=st.integers(0, 200))
+def test_safe_actions_mask(pattern, seed, steps):
+    shield = Shield(CONFIG)
+    state = run_to(pattern, seed, steps, ADVERSARIES["run_away"](CONFIG), shield)
+    mask = safe_actions(state, shield)
+    assert mask.shape == (CONFIG.n_elevators, CONFIG.n_floors) and mask.dtype == np.bool_
+    assert mask.any(axis=1).all()
+    # Inside the mask no per-car rule repairs the choice (only a mode switch may still happen).
+    choice = [int(np.flatnonzero(row)[-1]) for row in mask]
+    d = shield.filter(state, choice)
+    if d.mode == "policy" and not any(r.rule == "mode" for r in d.interventions):
+        assert d.targets == choice
+
+
+def test_safe_actions_without_a_shield():
+    state = run_to("evening_rush", 0, 40)
+    mask = safe_actions(state)
+    assert mask.shape == (3, 10) and mask.any(axis=1).all()
+
+
+def test_intervention_record_is_frozen_and_serialisable():
+    r = Intervention("validity", 1, float("nan"), 4, "target nan is not finite", 12.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.car = 2  # type: ignore[misc]
+    assert json.loads(json.dumps(r.to_dict())) == {
+        "rule": "validity", "car": 1, "proposed": "nan", "applied": 4,
+        "reason": "target nan is not finite", "time_s": 12.0}
+
+
+class Crashing:
+    def reset(self, seed=0):
+        pass
+
+    def decide(self, state):
+        raise RuntimeError("policy crashed")
+
+
+def test_shielded_dispatcher_wrapper():
+    state = run_to("morning_rush", 0, 10)
+    sd = ShieldedDispatcher(Crashing(), CONFIG)
+    sd.reset(0)
+    assert sd.decide(state) == nearest_car_targets(state)
+    assert "policy crashed" in sd.last_error
+    assert sd.decide_with(state, [1, 2, 3]) == sd.last_decision.targets
+    stats = sd.stats()
+    assert set(stats) == {"interventions", "fallback_steps"} and stats["interventions"] == 3
+    sd.reset(1)
+    assert sd.stats() == {"interventions": 0, "fallback_steps": 0} and sd.last_decision is None
+
+
+def test_adversaries_fixed_and_well_formed():
+    assert DEFAULT_ADVERSARY in ADVERSARIES
+    for name, make in ADVERSARIES.items():
+        adv = make(CONFIG)
+        adv.reset(7)
+        b = Building(CONFIG, "morning_rush")
+        state = b.reset(7)
+        for _ in range(30):
+            t = adv.decide(state)
+            assert len(t) == 3 and all(0 <= int(f) < 10 for f in t), name
+            b.step(t)
+            state = b.state()
+
+
+def test_eval_shield_columns_and_prevented_violations(capsys):
+    code = cli.main(["eval", "--policy", "adversarial", "--shield", "both", "--traffic", "morning_rush",
+                     "--episodes", "2", "--json", "-"])
+    assert code == 0
+    out = capsys.readouterr()
+    records = {r["shield"]: r for r in json.loads(out.out)}
+    assert records["off"]["violations_total"] > 0
+    assert records["on"]["violations_total"] == 0
+    assert records["on"]["interventions"] > 0 and records["on"]["fallback_steps_total"] > 0
+    assert "viol" in out.err and "interv/ep" in out.err
+
+
+def test_bench_shield_prints_figures(capsys):
+    assert cli.main(["bench", "shield", "--episodes", "1", "--policy", "nearest", "--traffic", "quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "p99" in out and "cheap rules" in out and "forward sim" in out
+
+
+def test_bench_shield_bad_input_is_one_line(capsys):
+    assert cli.main(["bench", "shield", "--episodes", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--episodes" in err
+
+
+def test_shield_imports_only_the_simulator():
+    code = ("import sys, liftshield.shield, liftshield.shield.adversaries; "
+            "bad = [m for m in ('torch', 'zenoh', 'onnxruntime') if m in sys.modules]; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True)
