@@ -119,4 +119,4 @@ ADVERSARIES: dict[str, Callable[[BuildingConfig], _Adversary]] = {
 }
 # Not in ADVERSARIES: its output would crash an unshielded building, so it lives in the tests.
 INVALID = {"garbage": Garbage}
-DEFAULT_ADVERSARY = "run_away"
+DEFAULT_ADVERSARY = "always_top"  # most violations unshielded: 6149 in 80 episodes (docs)
