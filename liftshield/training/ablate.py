@@ -20,22 +20,28 @@ from .dqn import Trainer
 from .export import export
 from .results import evaluate_model
 
+# Rows are relative to the recipe they were run against: most against the recipe before DAgger
+# became part of the default (dagger off; the first batch also validated on 3 seeds per pattern,
+# the later ones on 5), so each override list is explicit and reruns what the table reports.
+PRE = {"dagger": False, "validate_episodes": 3}
+PRE5 = {"dagger": False}
 VARIANTS = {  # name -> (preset, overrides)
-    "best": ("best", {}),
-    "imitation only (no DQN episodes)": ("best", {"episodes": 0}),
-    "n-step 1": ("best", {"n_step": 1}),
-    "no double DQN": ("best", {"double_dqn": False}),
-    "no margin loss (ETD prefill + TD only)": ("best", {"margin_weight": 0.0}),
-    "dueling": ("best", {"dueling": True}),
-    "shield in the loop": ("best", {"shield_in_loop": True}),
-    "shield in the loop + safe-action mask": ("best", {"shield_in_loop": True, "safe_action_mask": True}),
-    "no warm start (double n-step DQN from scratch)": (
-        "best", {"demo_episodes": 0, "pretrain_steps": 0, "eps_start": 1.0, "eps_decay": 0.98}),
-    "400 demos, 15k pretraining steps": (
-        "best", {"demo_episodes": 400, "replay_size": 200_000, "pretrain_steps": 15_000}),
-    "update every 4, batch 128": ("best", {"update_every": 4, "batch_size": 128}),
-    "lr 1e-4": ("best", {"lr": 1e-4}),
-    "DAgger (ETD labels the learner's states)": ("best", {"dagger": True}),
+    "best (the default preset)": ("best", {}),
+    "no DAgger": ("best", PRE),
+    "no DAgger, imitation only (no DQN episodes)": ("best", {**PRE, "episodes": 0}),
+    "no DAgger, n-step 1": ("best", {**PRE, "n_step": 1}),
+    "no DAgger, no double DQN": ("best", {**PRE, "double_dqn": False}),
+    "no DAgger, no margin loss (ETD prefill + TD only)": ("best", {**PRE, "margin_weight": 0.0}),
+    "no DAgger, dueling": ("best", {**PRE, "dueling": True}),
+    "no DAgger, shield in the loop": ("best", {**PRE, "shield_in_loop": True}),
+    "no DAgger, shield in the loop + safe-action mask": (
+        "best", {**PRE, "shield_in_loop": True, "safe_action_mask": True}),
+    "no warm start (double 3-step DQN from scratch)": (
+        "best", {**PRE, "demo_episodes": 0, "pretrain_steps": 0, "eps_start": 1.0, "eps_decay": 0.98}),
+    "no DAgger, 400 demos, 15k pretraining steps": (
+        "best", {**PRE5, "demo_episodes": 400, "replay_size": 200_000, "pretrain_steps": 15_000}),
+    "no DAgger, update every 4, batch 128": ("best", {**PRE5, "update_every": 4, "batch_size": 128}),
+    "no DAgger, lr 1e-4": ("best", {**PRE5, "lr": 1e-4}),
     "seed (the chapter)": ("seed", {}),
 }
 
