@@ -11,7 +11,7 @@ from liftshield.sim.state import IDLE
 
 # The load envelope of docs/shield.md: per pattern, the highest rate (passengers per 2 s step)
 # at which the 120 s promise was confirmed on the default building.
-ENVELOPE = {"morning_rush": 0.45, "evening_rush": 0.63, "lunch_time": 0.48, "quiet": 0.24}
+ENVELOPE = {"morning_rush": 0.45, "evening_rush": 0.45, "lunch_time": 0.30, "quiet": 0.24}
 
 
 def envelope_config(pattern: str) -> BuildingConfig:

@@ -20,13 +20,15 @@ class ShieldConfig(BaseModel):
     # board by max_wait_s - backup_margin_s, else the building switches to the fallback now.
     backup_margin_s: float = Field(40.0, ge=0)
     hold_steps: int = Field(2, ge=0)  # steps the proposal is held in the backup window
+    # When nearest-car from now would fail too, switch only if it is predicted this much better.
+    switch_gain_s: float = Field(4.0)
     # A policy caught (switched out) within the last suspicion_steps is checked harder: its
     # proposal held longer, a larger margin. Trust lost is not regained at once.
     suspicion_steps: int = Field(150, ge=0)
     suspect_hold_steps: int = Field(6, ge=0)
     caught_margin_s: float = Field(40.0, ge=0)
     exit_margin_s: float = Field(40.0, ge=0)  # stricter check before handing control back
-    check_wait_s: float = Field(30.0, ge=0)  # run the forward check once the oldest call is this old
+    check_wait_s: float = Field(16.0, ge=0)  # run the forward check once the oldest call is this old
     fallback_dwell_steps: int = Field(15, ge=1)  # minimum stay in fallback mode
     invalid_limit: int = Field(3, ge=1)  # this many bad proposals ...
     invalid_window: int = Field(10, ge=1)  # ... within this many steps: fallback mode

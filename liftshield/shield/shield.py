@@ -30,8 +30,7 @@ from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, MODE, POLICY_MODE, RIDE
 from .validity import check_proposal
 
 
-SWITCH_GAIN_S = 4.0  # the fallback must be predicted this much better to be worth a switch
-RECHECK_STEPS, RECHECK_SLACK_S = 4, 20.0
+RECHECK_STEPS, RECHECK_SLACK_S = 1, 20.0
 RATE_WINDOW_STEPS = 60  # the arrival rates the backup window assumes: the last two minutes
 
 
@@ -239,6 +238,11 @@ class Shield:
         dt = max(1, t1 - t0)
         return [(b - a) / dt for a, b in zip(up0, up1)], [(b - a) / dt for a, b in zip(down0, down1)]
 
+    def _oldest_ride(self, state: BuildingState) -> float:
+        """Age of the oldest lit car call: an upper bound on how long any rider has been aboard."""
+        ages = [t for since in self._call_since for t in since if t is not None]
+        return state.time_s - min(ages) if ages else 0.0
+
     def suspect(self, state: BuildingState) -> bool:
         return bool(self._entries) and state.step - self._last_entry < self.settings.suspicion_steps
 
@@ -247,7 +251,7 @@ class Shield:
         everyone within max_wait_s - margin_s. If it does not, switching helps only when
         nearest-car from now does better: otherwise the state is beyond what any switch repairs
         and the commitments carry the promise."""
-        if self._waits[-1] < self.settings.check_wait_s:
+        if max(self._waits[-1], self._oldest_ride(state)) < self.settings.check_wait_s:
             return ""
         suspect = self.suspect(state)
         limit = self.settings.max_wait_s - margin_s
@@ -265,7 +269,7 @@ class Shield:
             return ""
         plain = nearest_car_targets(state)
         alt = res if cand == plain else self.forward.check(state, plain, limit, rates, hold_steps=0)
-        if alt.worst_wait_s + SWITCH_GAIN_S > res.worst_wait_s:
+        if not alt.ok and alt.worst_wait_s + self.settings.switch_gain_s > res.worst_wait_s:
             return ""
         return (f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait, "
                 f"nearest-car from now to {alt.worst_wait_s:.0f} s (limit {limit:.0f} s)")
