@@ -27,6 +27,7 @@ PRE = {"dagger": False, "validate_episodes": 3}
 PRE5 = {"dagger": False}
 VARIANTS = {  # name -> (preset, overrides)
     "best (the default preset)": ("best", {}),
+    "margin weight 0.3": ("best", {"margin_weight": 0.3}),
     "no DAgger": ("best", PRE),
     "no DAgger, imitation only (no DQN episodes)": ("best", {**PRE, "episodes": 0}),
     "no DAgger, n-step 1": ("best", {**PRE, "n_step": 1}),
