@@ -29,6 +29,7 @@ class ShieldConfig(BaseModel):
     caught_margin_s: float = Field(40.0, ge=0)
     exit_margin_s: float = Field(40.0, ge=0)  # stricter check before handing control back
     check_wait_s: float = Field(16.0, ge=0)  # run the forward check once the oldest call is this old
+    check_ride_s: float = Field(60.0, ge=0)  # ... or a rider has been aboard this long
     fallback_dwell_steps: int = Field(15, ge=1)  # minimum stay in fallback mode
     invalid_limit: int = Field(3, ge=1)  # this many bad proposals ...
     invalid_window: int = Field(10, ge=1)  # ... within this many steps: fallback mode

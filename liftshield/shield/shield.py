@@ -30,7 +30,7 @@ from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, MODE, POLICY_MODE, RIDE
 from .validity import check_proposal
 
 
-RECHECK_STEPS, RECHECK_SLACK_S = 1, 20.0
+RECHECK_STEPS, RECHECK_SLACK_S = 4, 20.0
 RATE_WINDOW_STEPS = 60  # the arrival rates the backup window assumes: the last two minutes
 
 
@@ -251,7 +251,8 @@ class Shield:
         everyone within max_wait_s - margin_s. If it does not, switching helps only when
         nearest-car from now does better: otherwise the state is beyond what any switch repairs
         and the commitments carry the promise."""
-        if max(self._waits[-1], self._oldest_ride(state)) < self.settings.check_wait_s:
+        if (self._waits[-1] < self.settings.check_wait_s
+                and self._oldest_ride(state) < self.settings.check_ride_s):
             return ""
         suspect = self.suspect(state)
         limit = self.settings.max_wait_s - margin_s
