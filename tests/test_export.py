@@ -4,7 +4,6 @@ agrees with torch (1e-5, same action) on 10,000 random and 10,000 simulator obse
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 
 import numpy as np
 import onnx

@@ -4,6 +4,7 @@ so a runtime-only install (no torch) gets one clear line and exit 2 instead of a
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from ..errors import UsageError
@@ -99,7 +100,7 @@ def run_train(args) -> int:
             check_shape(data, building_config(args), path)
         cfg = data["train_config"]
         if args.episodes is not None:
-            cfg = cfg.__class__(**{**cfg.to_dict(), "episodes": args.episodes}).check()
+            cfg = replace(cfg, episodes=args.episodes).check()
         trainer = restore(data, path, cfg)
         truncate_log(out / "log.jsonl", trainer.episode)
         print(f"resuming {path} at episode {trainer.episode}/{cfg.episodes}", file=sys.stderr)

@@ -17,7 +17,6 @@ import onnx
 import torch
 
 from ..controller.onnx_policy import INPUT, META_PREFIX, OUTPUT
-from ..errors import UsageError
 from ..sim.observation import OBS_VERSION, obs_dim
 from .checkpoint import load, load_net
 
@@ -86,7 +85,3 @@ def manifest_path(model_path: str | Path) -> Path:
     p = Path(model_path)
     return p.with_name(p.stem + ".manifest.json")
 
-
-def check_exportable(path: str | Path) -> None:
-    if not Path(path).is_file():
-        raise UsageError(f"{path}: no checkpoint file there")
