@@ -20,7 +20,7 @@ from collections import deque
 
 from ..sim.config import BuildingConfig
 from ..sim.dispatch.nearest import nearest_car_targets
-from ..sim.state import DOWN, IDLE, UP, BuildingState
+from ..sim.state import IDLE, UP, BuildingState
 from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps,
                           route_eta)
 from .config import ShieldConfig, drive_bound_steps, ride_bound_s
@@ -246,11 +246,12 @@ class Shield:
     def suspect(self, state: BuildingState) -> bool:
         return bool(self._entries) and state.step - self._last_entry < self.settings.suspicion_steps
 
-    def _backup_fails(self, state: BuildingState, cand: list[int], margin_s: float) -> str:
+    def _backup_fails(self, state: BuildingState, cand: list[int], margin_s: float,
+                      entering: bool = True) -> str:
         """The backup window: the proposal held for a few steps, then nearest-car, must board
-        everyone within max_wait_s - margin_s. If it does not, switching helps only when
-        nearest-car from now does better: otherwise the state is beyond what any switch repairs
-        and the commitments carry the promise."""
+        everyone within max_wait_s - margin_s. Entering the fallback helps only when nearest-car
+        from now does better: otherwise the state is beyond what any switch repairs and the
+        commitments carry the promise. Leaving it (entering=False) needs the window to pass."""
         if (self._waits[-1] < self.settings.check_wait_s
                 and self._oldest_ride(state) < self.settings.check_ride_s):
             return ""
@@ -259,7 +260,8 @@ class Shield:
         # A trusted policy whose last window passed with room to spare is re-checked every few
         # steps only (waits grow 2 s a step); a suspect one every step.
         last_step, last_slack = self._last_check
-        if not suspect and state.step - last_step < RECHECK_STEPS and last_slack >= RECHECK_SLACK_S:
+        if (entering and not suspect and state.step - last_step < RECHECK_STEPS
+                and last_slack >= RECHECK_SLACK_S):
             return ""
         self.forward_checks += 1
         rates = self.arrival_rates()
@@ -268,6 +270,8 @@ class Shield:
         self._last_check = (state.step, limit - res.worst_wait_s)
         if res.ok:
             return ""
+        if not entering:
+            return f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait"
         plain = nearest_car_targets(state)
         alt = res if cand == plain else self.forward.check(state, plain, limit, rates, hold_steps=0)
         if not alt.ok and alt.worst_wait_s + self.settings.switch_gain_s > res.worst_wait_s:
@@ -319,7 +323,7 @@ class Shield:
                 oldest = self._waits[-1]
                 exit_margin = max(s.exit_margin_s, s.caught_margin_s)
                 if (not self._red_flag(strict=True) and oldest < s.max_wait_s - exit_margin
-                        and not self._backup_fails(state, cand, exit_margin)):
+                        and not self._backup_fails(state, cand, exit_margin, entering=False)):
                     self._switch(POLICY_MODE, "healthy again", state, events)
 
         if self.mode == FALLBACK_MODE:
