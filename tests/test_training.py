@@ -128,6 +128,11 @@ def test_cli_train_writes_checkpoint_and_prints_speed(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "steps/s" in text and "s wall" in text
     assert (out / "checkpoint.pt").is_file() and (out / "replay.npz").is_file()
+    # Export evaluates the model on its own building (6 floors x 2 cars), not the default one.
+    assert main(["export", str(out / "checkpoint.pt"), "--out", str(out / "m.onnx"), "--eval-episodes", "1"]) == 0
+    manifest = json.loads((out / "m.manifest.json").read_text())
+    assert manifest["metadata"]["n_floors"] == "6" and len(manifest["evaluation"]) >= 4
+    capsys.readouterr()
     # Resuming for another building shape is refused in one line.
     rc = main(["train", "--resume", str(out), "--n-floors", "10"])
     err = capsys.readouterr().err

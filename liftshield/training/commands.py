@@ -136,11 +136,15 @@ def truncate_log(log: Path, episode: int) -> None:
 
 def run_export(args) -> int:
     need_torch()
+    import json
+
+    from ..sim.config import make_config
     from .export import export, write_manifest
     from .results import manifest_evaluation
 
     meta = export(args.checkpoint, args.out, args.weights)
-    evaluation = manifest_evaluation(args.out, args.eval_episodes) if args.eval_episodes > 0 else []
+    building = make_config(json.loads(meta["building"]))  # evaluate on the model's own building
+    evaluation = manifest_evaluation(args.out, args.eval_episodes, building) if args.eval_episodes > 0 else []
     training = _training_summary(Path(args.checkpoint).parent)
     manifest = write_manifest(args.out, meta, evaluation,
                               f"liftshield export {args.checkpoint} --out {args.out}", training)

@@ -26,8 +26,8 @@ def shield_available() -> bool:
 
 
 def evaluate_model(model: str | Path, episodes: int, heuristics: bool = True,
-                   progress=None) -> list[dict]:
-    config = BuildingConfig()
+                   progress=None, config: BuildingConfig | None = None) -> list[dict]:
+    config = config or BuildingConfig()
     seeds = eval_seeds(0, episodes)
     shields = [False, True] if shield_available() else [False]
     records = run_eval(config, [str(model)], list(PATTERNS), seeds, shields, progress=progress)
@@ -38,10 +38,11 @@ def evaluate_model(model: str | Path, episodes: int, heuristics: bool = True,
     return records
 
 
-def manifest_evaluation(model: str | Path, episodes: int) -> list[dict]:
+def manifest_evaluation(model: str | Path, episodes: int, config: BuildingConfig) -> list[dict]:
     keep = ("policy", "traffic", "shield", "episodes", "seed", "avg_wait_s", "avg_wait_ci95_s",
             "p95_wait_s", "max_wait_s", "served", "spawned", "violations_total", "interventions")
-    return [{k: r[k] for k in keep} for r in evaluate_model(model, episodes, heuristics=False)]
+    records = evaluate_model(model, episodes, heuristics=False, config=config)
+    return [{k: r[k] for k in keep} for r in records]
 
 
 def verdict(records: list[dict]) -> list[str]:
