@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import UsageError
 from ..evaluation import format_table
-from ..sim.config import PATTERNS
+from ..sim.config import PATTERNS, make_config
 from .export import export
 from .results import HEURISTICS, evaluate_model
 
@@ -93,8 +93,8 @@ def report(run_dir: Path, episodes: int) -> list[Path]:
     if episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {episodes}")
     model = run_dir / "model.onnx"
-    export(run_dir / "checkpoint.pt", model)
-    evaluation = evaluate_model(model, episodes)
+    meta = export(run_dir / "checkpoint.pt", model)
+    evaluation = evaluate_model(model, episodes, config=make_config(json.loads(meta["building"])))
     curve, waits, md = run_dir / "learning_curve.png", run_dir / "waits.png", run_dir / "report.md"
     plot_learning(records, curve)
     plot_waits(evaluation, waits)
