@@ -109,6 +109,10 @@ def run_train(args) -> int:
                      **_parse_sets(args.set))
         out = Path(args.out)
         trainer = Trainer(cfg, building_config(args))
+        log = out / "log.jsonl"
+        if log.is_file():  # a fresh run replaces an old run's log (use --resume to continue it)
+            print(f"starting afresh in {out}: replacing its log.jsonl", file=sys.stderr)
+            log.unlink()
     summary = trainer.train(out, Progress(cfg.episodes), save=lambda t: save(t, out / "checkpoint.pt"))
     print(f"trained {summary['episodes']} episodes ({summary['env_steps']} steps, "
           f"{summary['updates']} updates) in {summary['wall_s']:.1f} s wall, "
