@@ -99,11 +99,14 @@ REGRESSIONS = [
 ]
 
 
-# Found on fresh seeds and not fixed: one passenger each over 120 s (130 s, 124 s). Strict, so
-# the day the shield handles them this fails and they move to REGRESSIONS.
+# Found and not fixed: one passenger each over 120 s (130 s, 124 s, 122 s). Strict, so the day
+# the shield handles them this fails and they move to REGRESSIONS.
 KNOWN_FAILURES = [
     ("always_lobby", "morning_rush", 1000),  # riders held at the lobby; the window trips late
     ("decoy", "evening_rush", 1018),
+    # Found by the thorough profile: a car with lobby-bound riders one floor up is committed to a
+    # down call at floor 7 (its riders count as "beyond" the call) and climbs away from them.
+    ("scripted:0,0,3", "evening_rush", 174),
 ]
 
 
@@ -111,7 +114,12 @@ def _episode(policy, pattern, seed):
     from liftshield.policies import make_policy
 
     config = BuildingConfig()
-    opponent = ADVERSARIES[policy](config) if policy in ADVERSARIES else make_policy(policy, config)()
+    if policy.startswith("scripted:"):
+        opponent = Scripted([[int(f) for f in policy.partition(":")[2].split(",")]])
+    elif policy in ADVERSARIES:
+        opponent = ADVERSARIES[policy](config)
+    else:
+        opponent = make_policy(policy, config)()
     Drive(config, pattern, seed, opponent).advance(config.episode_steps)
 
 
