@@ -22,11 +22,13 @@ from .results import evaluate_model
 # Rows are relative to the recipe they were run against: most against the recipe before DAgger
 # became part of the default (dagger off; the first batch also validated on 3 seeds per pattern,
 # the later ones on 5), so each override list is explicit and reruns what the table reports.
-PRE = {"dagger": False, "validate_episodes": 3}
-PRE5 = {"dagger": False}
+OLD = {"update_every": 2, "batch_size": 64}  # the update cadence before the last change
+PRE = {**OLD, "dagger": False, "validate_episodes": 3}
+PRE5 = {**OLD, "dagger": False}
 VARIANTS = {  # name -> (preset, overrides)
     "best (the default preset)": ("best", {}),
-    "margin weight 0.3": ("best", {"margin_weight": 0.3}),
+    "update every 2, batch 64 (DAgger)": ("best", OLD),
+    "margin weight 0.3": ("best", {**OLD, "margin_weight": 0.3}),
     "no DAgger": ("best", PRE),
     "no DAgger, imitation only (no DQN episodes)": ("best", {**PRE, "episodes": 0}),
     "no DAgger, n-step 1": ("best", {**PRE, "n_step": 1}),
@@ -40,7 +42,7 @@ VARIANTS = {  # name -> (preset, overrides)
         "best", {**PRE, "demo_episodes": 0, "pretrain_steps": 0, "eps_start": 1.0, "eps_decay": 0.98}),
     "no DAgger, 400 demos, 15k pretraining steps": (
         "best", {**PRE5, "demo_episodes": 400, "replay_size": 200_000, "pretrain_steps": 15_000}),
-    "no DAgger, update every 4, batch 128": ("best", {**PRE5, "update_every": 4, "batch_size": 128}),
+    "no DAgger, update every 4, batch 128": ("best", {"dagger": False}),
     "no DAgger, lr 1e-4": ("best", {**PRE5, "lr": 1e-4}),
     "seed (the chapter)": ("seed", {}),
 }

@@ -82,10 +82,11 @@ PRESETS: dict[str, TrainConfig] = {
     # eps 1.0 -> 0.01 (x0.995 per episode), target copy every 100 steps.
     "seed": TrainConfig(),
     # Imitation warm start of ETD, then double n-step DQN fine-tuning with a small epsilon, ETD
-    # labelling the states the learner visits (DAgger). docs/training.md has the ablations.
+    # labelling the states the learner visits (DAgger); a batch of 128 every 4th step is as good
+    # as 64 every 2nd and twice as fast. docs/training.md has the ablations.
     "best": TrainConfig(
         episodes=1000, dagger=True, double_dqn=True, n_step=3, huber=True, reward_scale=0.1, grad_clip=10.0,
-        update_every=2, target_update_steps=500, lr=2.5e-4, eps_start=0.05, eps_end=0.01,
+        update_every=4, batch_size=128, target_update_steps=500, lr=2.5e-4, eps_start=0.05, eps_end=0.01,
         eps_decay=0.995, demo_episodes=200, pretrain_steps=8000, replay_size=100_000,
         validate_every=50, validate_episodes=5),
 }
