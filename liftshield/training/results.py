@@ -58,8 +58,12 @@ def verdict(records: list[dict]) -> list[str]:
         gap = 100.0 * (m["avg_wait_s"] - bw) / bw
         target = "lower than every heuristic" if pattern in BUSY else "within 5% of the best heuristic"
         met = m["avg_wait_s"] < bw if pattern in BUSY else gap <= 5.0
+        # A lead smaller than both confidence intervals is a tie, whatever its sign: say so.
+        noise = max(m["avg_wait_ci95_s"], heur[best_h]["avg_wait_ci95_s"])
+        tie = pattern in BUSY and met and bw - m["avg_wait_s"] < noise
+        word = "met, but a tie within the 95% CI" if tie else "met" if met else "missed"
         lines.append(f"- {pattern}: model (shield {on}) {m['avg_wait_s']:.2f} s vs best heuristic "
-                     f"{best_h} {bw:.2f} s ({gap:+.1f}%); target {target}: **{'met' if met else 'missed'}**; "
+                     f"{best_h} {bw:.2f} s ({gap:+.1f}%); target {target}: **{word}**; "
                      f"violations {m['violations_total']}; served/spawned {m['served']:.1f}/{m['spawned']:.1f} "
                      f"(etd {heur['etd']['served']:.1f})")
     return lines
