@@ -12,14 +12,21 @@ from .sim.config import PATTERNS, BuildingConfig, load_config
 from .sim.evaluate import eval_seeds, evaluate
 from .sim.traffic import load_arrival_log
 
-COLUMNS = [  # (header, record key, format)
-    ("policy", "policy", "{:<14}"), ("shield", "shield", "{:<6}"),
-    ("avg wait s", "avg_wait_s", None), ("p95 s", "p95_wait_s", "{:>6.1f}"),
-    ("max s", "max_wait_s", "{:>6.1f}"), ("to dest s", "time_to_destination_s", "{:>9.1f}"),
-    ("served/spawned", "served", None), ("energy", "energy_floors", "{:>7.1f}"),
-    ("util", "utilisation", "{:>5.2f}"), ("starv", "starvation_total", "{:>6d}"),
-    ("viol", "violations_total", "{:>5d}"), ("interv/ep", "interventions", "{:>9.1f}"),
-    ("fallback", "fallback_steps_total", "{:>8d}"),
+# (header, width, cell): headers of the first two columns align left, the rest right.
+COLUMNS = [
+    ("policy", 14, lambda r: f"{r['policy']:<14}"),
+    ("shield", 6, lambda r: f"{r['shield']:<6}"),
+    ("avg wait s", 13, lambda r: f"{r['avg_wait_s']:>6.1f} ± {r['avg_wait_ci95_s']:>4.1f}"),
+    ("p95 s", 6, lambda r: f"{r['p95_wait_s']:>6.1f}"),
+    ("max s", 6, lambda r: f"{r['max_wait_s']:>6.1f}"),
+    ("to dest s", 9, lambda r: f"{r['time_to_destination_s']:>9.1f}"),
+    ("served/spawned", 14, lambda r: f"{r['served']:>6.1f}/{r['spawned']:<7.1f}"),
+    ("energy", 7, lambda r: f"{r['energy_floors']:>7.1f}"),
+    ("util", 5, lambda r: f"{r['utilisation']:>5.2f}"),
+    ("starv", 6, lambda r: f"{r['starvation_total']:>6d}"),
+    ("viol", 5, lambda r: f"{r['violations_total']:>5d}"),
+    ("interv/ep", 9, lambda r: f"{r['interventions']:>9.1f}"),
+    ("fallback", 8, lambda r: f"{r['fallback_steps_total']:>8d}"),
 ]
 
 
@@ -86,20 +93,10 @@ def format_table(records: list[dict], pattern: str) -> str:
     rows = [r for r in records if r["traffic"] == pattern]
     if not rows:
         return ""
-    head = ["policy        ", "shield", "   avg wait s", " p95 s", " max s", "to dest s",
-            "served/spawned", " energy", " util", " starv", " viol", "interv/ep", "fallback"]
+    head = [h.ljust(w) if i < 2 else h.rjust(w) for i, (h, w, _) in enumerate(COLUMNS)]
     lines = [f"{pattern} ({rows[0]['episodes']} episodes, seeds {rows[0]['seed']}.."
              f"{rows[0]['seed'] + rows[0]['episodes'] - 1})", "  ".join(head)]
-    for r in rows:
-        cells = []
-        for _h, key, fmt in COLUMNS:
-            if key == "avg_wait_s":
-                cells.append(f"{r['avg_wait_s']:>6.1f} ± {r['avg_wait_ci95_s']:>4.1f}")
-            elif key == "served":
-                cells.append(f"{r['served']:>6.1f}/{r['spawned']:<7.1f}")
-            else:
-                cells.append(fmt.format(r[key]))
-        lines.append("  ".join(cells))
+    lines += ["  ".join(cell(r) for _, _, cell in COLUMNS) for r in rows]
     return "\n".join(lines)
 
 
@@ -114,16 +111,12 @@ def run(args) -> int:
     shields = parse_shield(args.shield)
     log = load_arrival_log(args.arrivals, config) if args.arrivals else None
     if log is not None:
-        traffic = ["replay"]
+        traffic = ["replay"]  # a replayed log is its own traffic; the pattern name is a label
     try:
         seeds = eval_seeds(args.seed, args.episodes)
     except ValueError as err:
         raise UsageError(f"--seed: {err}") from None
-    records = run_eval(config, policies, traffic if log is None else ["morning_rush"], seeds,
-                       shields, log)
-    if log is not None:
-        for r in records:
-            r["traffic"] = "replay"
+    records = run_eval(config, policies, traffic, seeds, shields, log)
     out = sys.stderr if args.json == "-" else sys.stdout
     for pattern in traffic:
         print(format_table(records, pattern), end="\n\n", file=out)

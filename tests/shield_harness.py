@@ -56,7 +56,7 @@ class Drive:
             self.tick()
 
     def tick(self) -> None:
-        b, state, shield = self.building, self.state, self.shield
+        b, state = self.building, self.state
         targets = self.shielded.decide(state)
         # S1: valid output whatever the policy said.
         assert len(targets) == len(state.cars), f"S1: {len(targets)} targets for {len(state.cars)} cars"

@@ -99,7 +99,8 @@ class Hostage(_Adversary):
 
 
 class Garbage(_Adversary):
-    """Malformed output: NaN, inf, negative, out of range, wrong length, wrong type, missing."""
+    """Malformed output: NaN, inf, negative, out of range, wrong length, wrong type, missing.
+    Not in ADVERSARIES: unshielded, the building rightly refuses it, so only the tests use it."""
 
     def targets(self, state):
         n, nf = len(state.cars), state.n_floors
@@ -117,6 +118,4 @@ ADVERSARIES: dict[str, Callable[[BuildingConfig], _Adversary]] = {
     "decoy": Decoy,
     "hostage": Hostage,
 }
-# Not in ADVERSARIES: its output would crash an unshielded building, so it lives in the tests.
-INVALID = {"garbage": Garbage}
 DEFAULT_ADVERSARY = "always_top"  # most violations unshielded: 6149 in 80 episodes (docs)

@@ -70,7 +70,6 @@ class Shield:
         self._entries = 0
         self._last_entry = 0
         self._last_check: tuple[int, float] = (-10**9, 0.0)
-        self.forward_checks = 0
 
     def observe(self, state: BuildingState) -> None:
         """Update memory from a snapshot (once per snapshot; a step going back means a new episode)."""
@@ -263,7 +262,6 @@ class Shield:
         if (entering and not suspect and state.step - last_step < RECHECK_STEPS
                 and last_slack >= RECHECK_SLACK_S):
             return ""
-        self.forward_checks += 1
         rates = self.arrival_rates()
         hold = self.settings.suspect_hold_steps if suspect else self.settings.hold_steps
         res = self.forward.check(state, cand, limit, rates, hold_steps=hold)

@@ -9,7 +9,6 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 PATTERNS = ("morning_rush", "evening_rush", "lunch_time", "quiet")
-TrafficName = Literal["morning_rush", "evening_rush", "lunch_time", "quiet", "day"]
 
 
 class ConfigError(ValueError):
