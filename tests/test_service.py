@@ -7,6 +7,7 @@ import threading
 import time
 
 import pytest
+import zenoh
 
 from liftshield.controller import protocol as P
 from liftshield.controller.building_node import BuildingNode, BuildingOptions
@@ -140,7 +141,10 @@ class FakeController:
         self.script, self.id = script, building_id
         self.states: queue.Queue = queue.Queue()
         self.token = session.liveliness().declare_token(P.key(building_id, P.TOKEN))
-        self.pub = session.declare_publisher(P.key(building_id, P.COMMAND))
+        # BLOCK, not zenoh's default DROP: the script puts a 64 KiB payload and a good command
+        # back to back, and on a loaded machine DROP can lose the good one in the send queue.
+        self.pub = session.declare_publisher(P.key(building_id, P.COMMAND),
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
         self.sub = session.declare_subscriber(P.key(building_id, P.STATE),
                                               lambda s: self.states.put(s.payload.to_bytes()))
         self.stop = threading.Event()
