@@ -12,7 +12,8 @@ from pettingzoo.test import parallel_api_test
 from liftshield.sim.adapters import LiftGymEnv, LiftParallelEnv
 from liftshield.sim.config import BuildingConfig
 from liftshield.sim.env import LiftEnv
-from liftshield.sim.observation import obs_dim
+from liftshield.sim.dispatch import ETDDispatcher
+from liftshield.sim.observation import Observer, obs_dim
 
 SMALL = BuildingConfig(episode_steps=40)
 
@@ -61,3 +62,22 @@ def test_gym_env_rejects_out_of_range_action():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="outside"):
         env.step(np.array([0, 0, 12]))
+
+
+def test_layout_v2_is_v1_plus_etds_advice_as_a_one_hot():
+    config = BuildingConfig()
+    assert obs_dim(10, 3, version=2) == 56 and obs_dim(20, 5, version=2) == 84 + 20
+    env, etd = LiftEnv(config, "evening_rush", obs_version=2), ETDDispatcher(config)
+    v1 = Observer(config, version=1)
+    obs = env.reset(3)
+    for _ in range(120):
+        advice = etd.decide(env.state)
+        np.testing.assert_array_equal(obs[:, :46], v1.observe(env.state))
+        np.testing.assert_array_equal(obs[:, 46:].argmax(axis=1), advice)
+        assert obs[:, 46:].sum() == 3
+        obs, *_ = env.step(advice)
+    # A new episode on the same observer starts ETD's memory and the context afresh.
+    fresh = LiftEnv(config, "evening_rush", obs_version=2)
+    np.testing.assert_array_equal(env.reset(5), fresh.reset(5))
+    with pytest.raises(ValueError, match="layout v3 is unknown"):
+        Observer(config, version=3)

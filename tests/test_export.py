@@ -1,5 +1,6 @@
 """Export: the ONNX file passes the full checker, carries its metadata, takes any batch size and
-agrees with torch (1e-5, same action) on 10,000 random and 10,000 simulator observations."""
+agrees with torch (1e-5, same action) on 10,000 random and 10,000 simulator observations, for
+each observation layout."""
 
 from __future__ import annotations
 
@@ -12,10 +13,9 @@ import torch
 
 from liftshield.controller.onnx_policy import OnnxPolicy
 from liftshield.sim.config import BuildingConfig
-from liftshield.sim.context import ContextEstimator
 from liftshield.sim.dispatch import ETDDispatcher, RandomDispatcher
 from liftshield.sim.building import Building
-from liftshield.sim.observation import OBS_VERSION, encode
+from liftshield.sim.observation import Observer
 from liftshield.training import checkpoint
 from liftshield.training.config import TrainConfig
 from liftshield.training.dqn import Trainer
@@ -24,11 +24,11 @@ from liftshield.training.export import export, manifest_path, sha256, write_mani
 N = 10_000
 
 
-@pytest.fixture(scope="module")
-def exported(tmp_path_factory):
+@pytest.fixture(scope="module", params=[1, 2], ids=["obs-v1", "obs-v2"])
+def exported(tmp_path_factory, request):
     d = tmp_path_factory.mktemp("export")
     cfg = TrainConfig(episodes=2, learn_starts=64, batch_size=32, validate_every=0, checkpoint_every=0,
-                      replay_size=1000, dueling=True)
+                      replay_size=1000, dueling=True, obs_version=request.param)
     trainer = Trainer(cfg, BuildingConfig(episode_steps=100))
     trainer.train(d)  # a few hundred updates: weights away from their init
     checkpoint.save(trainer, d / "checkpoint.pt")
@@ -36,17 +36,17 @@ def exported(tmp_path_factory):
     return d / "model.onnx", trainer.net.eval(), meta
 
 
-def simulator_observations(n: int) -> np.ndarray:
+def simulator_observations(n: int, version: int) -> np.ndarray:
     config = BuildingConfig()
     out, seed = [], 0
     while len(out) < n:
         pattern = ("morning_rush", "evening_rush", "lunch_time", "quiet")[seed % 4]
-        building, context = Building(config, pattern), ContextEstimator(config)
+        building, observer = Building(config, pattern), Observer(config, version)
         state = building.reset(seed)
         policy = (ETDDispatcher if seed % 2 else RandomDispatcher)(config)
         policy.reset(seed)
         for _ in range(config.episode_steps):
-            out.append(encode(state, context.update(state)))
+            out.append(observer.observe(state))
             building.step(policy.decide(state))
             state = building.state()
         seed += 1
@@ -66,14 +66,15 @@ def check_parity(net, policy: OnnxPolicy, obs: np.ndarray) -> None:
 
 def test_parity_on_random_observations(exported):
     path, net, _ = exported
-    rng = np.random.default_rng(0)
-    obs = rng.uniform(-1.0, 2.0, size=(N, 3, 46)).astype(np.float32)
-    check_parity(net, OnnxPolicy(path, BuildingConfig()), obs)
+    policy = OnnxPolicy(path, BuildingConfig())
+    obs = np.random.default_rng(0).uniform(-1.0, 2.0, size=(N, 3, policy.observer.dim)).astype(np.float32)
+    check_parity(net, policy, obs)
 
 
 def test_parity_on_simulator_observations(exported):
     path, net, _ = exported
-    check_parity(net, OnnxPolicy(path, BuildingConfig()), simulator_observations(N))
+    policy = OnnxPolicy(path, BuildingConfig())
+    check_parity(net, policy, simulator_observations(N, policy.version))
 
 
 def test_file_passes_full_check_and_carries_metadata(exported):
@@ -81,15 +82,16 @@ def test_file_passes_full_check_and_carries_metadata(exported):
     model = onnx.load(str(path))
     onnx.checker.check_model(model, full_check=True)
     props = {p.key: p.value for p in model.metadata_props}
-    assert props["liftshield.obs_version"] == str(OBS_VERSION)
-    assert (props["liftshield.n_floors"], props["liftshield.n_elevators"], props["liftshield.obs_dim"]) == ("10", "3", "46")
+    version = int(props["liftshield.obs_version"])
+    dim = {1: 46, 2: 56}[version]
+    assert (props["liftshield.n_floors"], props["liftshield.n_elevators"], props["liftshield.obs_dim"]) == ("10", "3", str(dim))
     assert "target floor" in props["liftshield.action_meaning"]
     assert props["liftshield.train_config_digest"] == meta["train_config_digest"]
     batch = model.graph.input[0].type.tensor_type.shape.dim[0]
     assert batch.dim_param and not batch.dim_value  # a symbolic (dynamic) batch axis
     policy = OnnxPolicy(path, BuildingConfig())
     for b in (1, 7, 513):
-        assert policy.q_values(np.zeros((b, 3, 46), np.float32)).shape == (b, 3, 10)
+        assert policy.q_values(np.zeros((b, 3, dim), np.float32)).shape == (b, 3, 10)
 
 
 def test_manifest_records_the_file_hash(exported, tmp_path):

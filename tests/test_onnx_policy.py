@@ -82,7 +82,9 @@ def test_refuses_missing_corrupt_truncated_and_foreign_files(model, tmp_path):
         "garbage.onnx": "not a loadable ONNX model",
     }
     rewrite_meta(model, tmp_path / "old.onnx", obs_version="0")
-    cases["old.onnx"] = "obs_version 0"
+    cases["old.onnx"] = "observation layout v0, this build encodes v1 or v2"
+    rewrite_meta(model, tmp_path / "wrong_layout.onnx", obs_version="2")  # a v1 file claiming v2
+    cases["wrong_layout.onnx"] = "obs_dim 46 \\(building/build: 56\\)"
     rewrite_meta(model, tmp_path / "bare.onnx", obs_version=None, n_floors=None)
     cases["bare.onnx"] = "metadata lacks obs_version, n_floors"
     rewrite_meta(model, tmp_path / "bad.onnx", obs_dim="forty-six")

@@ -145,6 +145,7 @@ def test_cli_train_writes_checkpoint_and_prints_speed(tmp_path, capsys):
     (["train", "--set", "gamma"], "--set"),
     (["train", "--set", "double_dqn=maybe"], "expected a bool"),
     (["train", "--episodes", "-1"], "--episodes"),
+    (["train", "--set", "obs_version=3"], "obs_version must be one of 1, 2"),
 ])
 def test_cli_train_bad_flags(argv, message, capsys):
     assert main(argv) == 2

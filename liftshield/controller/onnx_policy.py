@@ -1,9 +1,11 @@
 """The ONNX policy runner: onnxruntime on one CPU thread, no torch (a deployed controller installs
-without it). The file's metadata must match the building and this build's observation layout;
-a mismatch is refused with one line, never guessed."""
+without it). The file's metadata must match the building and name an observation layout this
+build encodes (the runner then builds exactly that layout); a mismatch is refused with one line,
+never guessed."""
 
 from __future__ import annotations
 
+import copy
 import hashlib
 from pathlib import Path
 
@@ -11,8 +13,7 @@ import numpy as np
 
 from ..errors import UsageError
 from ..sim.config import BuildingConfig
-from ..sim.context import ContextEstimator
-from ..sim.observation import OBS_VERSION, encode, obs_dim
+from ..sim.observation import OBS_VERSIONS, Observer, obs_dim
 from ..sim.state import BuildingState
 
 INPUT, OUTPUT = "obs", "q_values"
@@ -48,11 +49,11 @@ class OnnxPolicy:
         self.session = _session(data, self.path)
         raw = self.session.get_modelmeta().custom_metadata_map
         self.metadata = {k[len(META_PREFIX):]: v for k, v in raw.items() if k.startswith(META_PREFIX)}
-        self._check(config)
+        self.version = self._check(config)
         self.config = config
-        self.context = ContextEstimator(config)
+        self.observer = Observer(config, self.version)
 
-    def _check(self, config: BuildingConfig) -> None:
+    def _check(self, config: BuildingConfig) -> int:
         missing = [k for k in REQUIRED if k not in self.metadata]
         if missing:
             raise UsageError(f"{self.path}: not a liftshield policy (metadata lacks {', '.join(missing)})")
@@ -60,17 +61,28 @@ class OnnxPolicy:
             have = {k: int(self.metadata[k]) for k in REQUIRED}
         except ValueError:
             raise UsageError(f"{self.path}: malformed liftshield metadata") from None
-        want = {"obs_version": OBS_VERSION, "n_floors": config.n_floors,
-                "n_elevators": config.n_elevators, "obs_dim": obs_dim(config.n_floors, config.n_elevators)}
+        version = have["obs_version"]
+        if version not in OBS_VERSIONS:
+            raise UsageError(f"{self.path}: model uses observation layout v{version}, this build encodes "
+                             + " or ".join(f"v{v}" for v in OBS_VERSIONS))
+        want = {"obs_version": version, "n_floors": config.n_floors, "n_elevators": config.n_elevators,
+                "obs_dim": obs_dim(config.n_floors, config.n_elevators, version)}
         bad = [f"{k} {have[k]} (building/build: {want[k]})" for k in REQUIRED if have[k] != want[k]]
         if bad:
             raise UsageError(f"{self.path}: model does not match the building: {'; '.join(bad)}")
         inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
         if [i.name for i in inputs] != [INPUT] or [o.name for o in outputs] != [OUTPUT]:
             raise UsageError(f"{self.path}: expected one input {INPUT!r} and one output {OUTPUT!r}")
+        return version
+
+    def fresh(self) -> "OnnxPolicy":
+        """The same session with its own memory (one per building served)."""
+        twin = copy.copy(self)
+        twin.observer = Observer(self.config, self.version)
+        return twin
 
     def reset(self, seed: int = 0) -> None:
-        self.context.reset()
+        self.observer.reset()
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Q-values for (batch, n_elevators, obs_dim) or one (n_elevators, obs_dim) observation."""
@@ -78,12 +90,11 @@ class OnnxPolicy:
         single = x.ndim == 2
         if single:
             x = x[None]
-        n, d = self.config.n_elevators, obs_dim(self.config.n_floors, self.config.n_elevators)
+        n, d = self.config.n_elevators, self.observer.dim
         if x.ndim != 3 or x.shape[1:] != (n, d):
             raise UsageError(f"q_values: expected observations of shape (batch, {n}, {d}), got {obs.shape}")
         q = self.session.run([OUTPUT], {INPUT: np.ascontiguousarray(x)})[0]
         return q[0] if single else q
 
     def decide(self, state: BuildingState) -> list[int]:
-        obs = encode(state, self.context.update(state))
-        return [int(a) for a in self.q_values(obs).argmax(axis=1)]
+        return [int(a) for a in self.q_values(self.observer.observe(state)).argmax(axis=1)]

@@ -1,5 +1,5 @@
 """Where the controller's policies come from: one dispatcher per served building, each with its own
-memory (ContextEstimator, shield), all checked against that building's config.
+memory (observer, shield), all checked against that building's config.
 
 An ONNX file is loaded (and its metadata checked) once per distinct building config; buildings
 sharing a config share the onnxruntime session but never the traffic-context estimate.
@@ -7,14 +7,12 @@ sharing a config share the onnxruntime session but never the traffic-context est
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 
 from .manifest import check_manifest
 from ..errors import UsageError
 from ..policies import make_policy
 from ..sim.config import BuildingConfig
-from ..sim.context import ContextEstimator
 from ..sim.dispatch.collective import collective_targets
 from ..shield.records import Decision
 
@@ -53,8 +51,7 @@ class PolicySource:
                 self._loaded[k] = OnnxPolicy(self.spec, config)
             shared = self._loaded[k]
             self.model_id = getattr(shared, "model_id", self.model_id)
-            policy = copy.copy(shared)  # the session is shared, the memory is not
-            policy.context = ContextEstimator(config)
+            policy = shared.fresh()  # the session is shared, the memory is not
         else:
             policy = make_policy(self.spec, config)()
         if self.shield:

@@ -7,9 +7,8 @@ import numpy as np
 
 from .building import Building, StepResult
 from .config import BuildingConfig
-from .context import ContextEstimator
 from .metrics import EpisodeMetrics, episode_metrics
-from .observation import encode, obs_dim
+from .observation import OBS_VERSION, Observer
 
 
 class LiftEnv:
@@ -20,23 +19,23 @@ class LiftEnv:
     """
 
     def __init__(self, config: BuildingConfig | None = None, traffic: str = "morning_rush",
-                 log: dict | None = None):
+                 log: dict | None = None, obs_version: int = OBS_VERSION):
         self.config = config or BuildingConfig()
         self.building = Building(self.config, traffic, log)
-        self.context = ContextEstimator(self.config)
+        self.observer = Observer(self.config, obs_version)
         self.n_cars = self.config.n_elevators
-        self.obs_dim = obs_dim(self.config.n_floors, self.n_cars)
+        self.obs_dim = self.observer.dim
         self.state = self.building.state()
 
     def reset(self, seed: int = 0) -> np.ndarray:
         self.state = self.building.reset(seed)
-        self.context.reset()
-        return encode(self.state, self.context.update(self.state))
+        self.observer.reset()
+        return self.observer.observe(self.state)
 
     def step(self, targets) -> tuple[np.ndarray, float, bool, bool, StepResult]:
         result = self.building.step(targets)
         self.state = self.building.state()
-        obs = encode(self.state, self.context.update(self.state))
+        obs = self.observer.observe(self.state)
         return obs, result.reward, False, self.building.done, result
 
     def metrics(self, **stats) -> EpisodeMetrics:

@@ -13,7 +13,7 @@ import torch
 
 from ..errors import UsageError
 from ..sim.config import BuildingConfig, ConfigError, make_config
-from ..sim.observation import OBS_VERSION, obs_dim
+from ..sim.observation import OBS_VERSIONS, obs_dim
 from .config import TrainConfig
 from .dqn import Trainer, make_net
 
@@ -22,10 +22,11 @@ FORMAT_VERSION = 1
 
 
 def save(trainer: Trainer, path: Path) -> None:
-    b = trainer.building
+    b, version = trainer.building, trainer.cfg.obs_version
     data = {
-        "format": FORMAT, "format_version": FORMAT_VERSION, "obs_version": OBS_VERSION,
-        "n_floors": b.n_floors, "n_elevators": b.n_elevators, "obs_dim": obs_dim(b.n_floors, b.n_elevators),
+        "format": FORMAT, "format_version": FORMAT_VERSION, "obs_version": version,
+        "n_floors": b.n_floors, "n_elevators": b.n_elevators,
+        "obs_dim": obs_dim(b.n_floors, b.n_elevators, version),
         "train_config": json.dumps(trainer.cfg.to_dict()), "building": b.model_dump_json(),
         "model": trainer.net.state_dict(), "target": trainer.target.state_dict(),
         "best": trainer.best_state, "best_score": trainer.best_score,
@@ -53,9 +54,10 @@ def load(path: str | Path) -> dict:
                          f"{type(err).__name__})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise UsageError(f"{p}: not a liftshield checkpoint")
-    if data.get("format_version") != FORMAT_VERSION or data.get("obs_version") != OBS_VERSION:
+    if data.get("format_version") != FORMAT_VERSION or data.get("obs_version") not in OBS_VERSIONS:
         raise UsageError(f"{p}: checkpoint format {data.get('format_version')} / observation v"
-                         f"{data.get('obs_version')}, this build reads format {FORMAT_VERSION} / v{OBS_VERSION}")
+                         f"{data.get('obs_version')}, this build reads format {FORMAT_VERSION} / "
+                         + " or ".join(f"v{v}" for v in OBS_VERSIONS))
     try:
         data["building"] = make_config(json.loads(data["building"]))
         data["train_config"] = TrainConfig.from_dict(json.loads(data["train_config"]))
@@ -64,6 +66,8 @@ def load(path: str | Path) -> dict:
     b = data["building"]
     if (data["n_floors"], data["n_elevators"]) != (b.n_floors, b.n_elevators):
         raise UsageError(f"{p}: checkpoint header and building config disagree on the shape")
+    if data["obs_version"] != data["train_config"].obs_version:
+        raise UsageError(f"{p}: checkpoint header and training config disagree on the observation layout")
     return data
 
 

@@ -12,6 +12,7 @@ import json
 from dataclasses import asdict, dataclass, fields, replace
 
 from ..errors import UsageError
+from ..sim.observation import OBS_VERSIONS
 
 
 @dataclass(frozen=True)
@@ -19,6 +20,7 @@ class TrainConfig:
     episodes: int = 1000
     traffic: str = "mix"  # a pattern name, "day", or "mix" (the four patterns in turn)
     seed: int = 0
+    obs_version: int = 1  # observation layout (liftshield.sim.observation): 1, or 2 with ETD's advice
     # Network: one MLP per car (obs_dim -> hidden -> hidden -> n_floors), run as one batched module.
     hidden: int = 128
     dueling: bool = False
@@ -74,6 +76,9 @@ class TrainConfig:
             raise UsageError(f"--seed must be non-negative, got {self.seed}")
         if not 0 < self.gamma <= 1 or self.n_step < 1 or self.batch_size < 1 or self.replay_size < self.batch_size:
             raise UsageError("training config: need 0 < gamma <= 1, n_step >= 1, replay_size >= batch_size >= 1")
+        if self.obs_version not in OBS_VERSIONS:
+            raise UsageError(f"training config: obs_version must be one of {', '.join(map(str, OBS_VERSIONS))},"
+                             f" got {self.obs_version}")
         return self
 
 
@@ -81,14 +86,14 @@ PRESETS: dict[str, TrainConfig] = {
     # The chapter: independent DQN, shared replay 50k, batch 64, Adam 1e-3, gamma 0.99,
     # eps 1.0 -> 0.01 (x0.995 per episode), target copy every 100 steps.
     "seed": TrainConfig(),
-    # Imitation warm start of ETD, then double n-step DQN fine-tuning with a small epsilon, ETD
-    # labelling the states the learner visits (DAgger); a batch of 128 every 4th step is as good
-    # as 64 every 2nd and twice as fast. docs/training.md has the ablations.
+    # Observation v2 (ETD's advice as an input), an imitation warm start of ETD with a light
+    # margin, then double n-step DQN fine-tuning with a small epsilon; a batch of 128 every 4th
+    # step is as good as 64 every 2nd and twice as fast. docs/training.md has the ablations.
     "best": TrainConfig(
-        episodes=1000, dagger=True, double_dqn=True, n_step=3, huber=True, reward_scale=0.1, grad_clip=10.0,
+        episodes=1000, obs_version=2, double_dqn=True, n_step=3, huber=True, reward_scale=0.1, grad_clip=10.0,
         update_every=4, batch_size=128, target_update_steps=500, lr=2.5e-4, eps_start=0.05, eps_end=0.01,
-        eps_decay=0.995, demo_episodes=200, pretrain_steps=8000, replay_size=100_000,
-        validate_every=50, validate_episodes=5),
+        eps_decay=0.995, demo_episodes=200, pretrain_steps=8000, margin=0.1, replay_size=100_000,
+        validate_every=50, validate_episodes=8),
 }
 
 

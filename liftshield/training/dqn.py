@@ -21,11 +21,10 @@ import torch
 import torch.nn.functional as F
 
 from ..sim.config import PATTERNS, BuildingConfig
-from ..sim.context import ContextEstimator
 from ..sim.dispatch import ETDDispatcher, NearestCarDispatcher
 from ..sim.env import LiftEnv
 from ..sim.evaluate import TRAIN_SEED_BASE, run_episode
-from ..sim.observation import encode, obs_dim
+from ..sim.observation import Observer, obs_dim
 from .config import TrainConfig
 from .qnet import CarsQNet
 from .replay import NStep, Replay
@@ -34,7 +33,7 @@ DEMO_SEEDS, PREFILL_SEEDS, VALIDATION_SEEDS = 500_000, 600_000, 900_000
 
 
 def make_net(cfg: TrainConfig, building: BuildingConfig) -> CarsQNet:
-    return CarsQNet(building.n_elevators, obs_dim(building.n_floors, building.n_elevators),
+    return CarsQNet(building.n_elevators, obs_dim(building.n_floors, building.n_elevators, cfg.obs_version),
                     building.n_floors, cfg.hidden, cfg.dueling)
 
 
@@ -42,14 +41,14 @@ class GreedyPolicy:
     """A torch network as a dispatcher (validation during training; the ONNX runner is the
     deployed twin of this class)."""
 
-    def __init__(self, net: CarsQNet, building: BuildingConfig):
-        self.net, self.context = net, ContextEstimator(building)
+    def __init__(self, net: CarsQNet, building: BuildingConfig, obs_version: int):
+        self.net, self.observer = net, Observer(building, obs_version)
 
     def reset(self, seed: int = 0) -> None:
-        self.context.reset()
+        self.observer.reset()
 
     def decide(self, state) -> list[int]:
-        obs = encode(state, self.context.update(state))
+        obs = self.observer.observe(state)
         with torch.no_grad():
             q = self.net(torch.from_numpy(obs[None]))[0]
         return q.argmax(dim=1).tolist()
@@ -85,8 +84,8 @@ class Trainer:
         self.target = copy.deepcopy(self.net)
         self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
         self.n_cars, self.n_actions = building.n_elevators, building.n_floors
-        self.replay = Replay(cfg.replay_size, self.n_cars, obs_dim(building.n_floors, self.n_cars),
-                             self.n_actions)
+        self.replay = Replay(cfg.replay_size, self.n_cars,
+                             obs_dim(building.n_floors, self.n_cars, cfg.obs_version), self.n_actions)
         self.episode = 0  # episodes completed
         self.env_steps = self.updates = 0
         self.warm = False  # demonstrations / pre-fill done
@@ -106,7 +105,7 @@ class Trainer:
 
     def env(self, pattern: str) -> LiftEnv:
         if pattern not in self._envs:
-            self._envs[pattern] = LiftEnv(self.building, pattern)
+            self._envs[pattern] = LiftEnv(self.building, pattern, obs_version=self.cfg.obs_version)
         return self._envs[pattern]
 
     def epsilon(self, i: int) -> float:
@@ -130,7 +129,7 @@ class Trainer:
         return safe_actions(state, self.shield)
 
     def validation_policy(self):
-        policy = GreedyPolicy(self.net, self.building)
+        policy = GreedyPolicy(self.net, self.building, self.cfg.obs_version)
         if self.shield is None:
             return policy
         from ..shield import ShieldedDispatcher

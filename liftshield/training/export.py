@@ -17,19 +17,19 @@ import onnx
 import torch
 
 from ..controller.onnx_policy import INPUT, META_PREFIX, OUTPUT
-from ..sim.observation import OBS_VERSION, obs_dim
+from ..sim.observation import obs_dim
 from .checkpoint import load, load_net
 
 ACTION_MEANING = "per car: target floor index (0 = lobby) = argmax of q_values[b, car, :]"
 
 
 def metadata(data: dict, which: str) -> dict[str, str]:
-    b = data["building"]
+    b, version = data["building"], data["obs_version"]
     return {
-        "obs_version": str(OBS_VERSION), "n_floors": str(b.n_floors), "n_elevators": str(b.n_elevators),
-        "obs_dim": str(obs_dim(b.n_floors, b.n_elevators)), "n_actions": str(b.n_floors),
+        "obs_version": str(version), "n_floors": str(b.n_floors), "n_elevators": str(b.n_elevators),
+        "obs_dim": str(obs_dim(b.n_floors, b.n_elevators, version)), "n_actions": str(b.n_floors),
         "action_meaning": ACTION_MEANING,
-        "input": f"{INPUT}: float32 [batch, n_elevators, obs_dim] (liftshield.sim.observation v{OBS_VERSION})",
+        "input": f"{INPUT}: float32 [batch, n_elevators, obs_dim] (liftshield.sim.observation v{version})",
         "output": f"{OUTPUT}: float32 [batch, n_elevators, n_floors]",
         "train_config_digest": data["train_config"].digest(),
         "train_config": json.dumps(data["train_config"].to_dict(), sort_keys=True),
@@ -43,7 +43,7 @@ def export(checkpoint: str | Path, out: str | Path, which: str = "best") -> dict
     data = load(checkpoint)
     net = load_net(data, checkpoint, which)
     b = data["building"]
-    example = torch.zeros(2, b.n_elevators, obs_dim(b.n_floors, b.n_elevators))
+    example = torch.zeros(2, b.n_elevators, obs_dim(b.n_floors, b.n_elevators, data["obs_version"]))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     logging.getLogger("torch.onnx").setLevel(logging.ERROR)  # optional-op notes, not our concern
