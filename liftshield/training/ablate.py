@@ -19,16 +19,23 @@ from .dqn import Trainer
 from .export import export
 from .results import evaluate_model
 
-# Rows are relative to the recipe they were run against: most against the recipe before DAgger
-# became part of the default (dagger off; the first batch also validated on 3 seeds per pattern,
-# the later ones on 5), so each override list is explicit and reruns what the table reports.
-OLD = {"update_every": 2, "batch_size": 64}  # the update cadence before the last change
+# Rows are relative to the recipe they were run against, so each override list is explicit and
+# reruns what the table reports. V1 is the recipe before observation layout v2 (DAgger, margin 0.8,
+# validation on 5 seeds per pattern); most of its rows ran against the recipe before DAgger joined
+# it (the first batch also validated on 3 seeds per pattern).
+V1 = {"obs_version": 1, "margin": 0.8, "dagger": True, "validate_episodes": 5}
+OLD = {**V1, "update_every": 2, "batch_size": 64}  # the update cadence before that change
 PRE = {**OLD, "dagger": False, "validate_episodes": 3}
 PRE5 = {**OLD, "dagger": False}
 VARIANTS = {  # name -> (preset, overrides)
     "best (the default preset)": ("best", {}),
-    "update every 2, batch 64 (DAgger)": ("best", OLD),
-    "margin weight 0.3": ("best", {**OLD, "margin_weight": 0.3}),
+    "v2, DAgger": ("best", {"dagger": True}),
+    "v2, margin 0.8": ("best", {"margin": 0.8}),
+    "v2, margin 0.8, weight 0.1": ("best", {"margin": 0.8, "margin_weight": 0.1}),
+    "v2, imitation only (no DQN episodes)": ("best", {"episodes": 0}),
+    "v1 recipe (the default before layout v2)": ("best", V1),
+    "v1, update every 2, batch 64 (DAgger)": ("best", OLD),
+    "v1, margin weight 0.3": ("best", {**OLD, "margin_weight": 0.3}),
     "no DAgger": ("best", PRE),
     "no DAgger, imitation only (no DQN episodes)": ("best", {**PRE, "episodes": 0}),
     "no DAgger, n-step 1": ("best", {**PRE, "n_step": 1}),
@@ -42,7 +49,7 @@ VARIANTS = {  # name -> (preset, overrides)
         "best", {**PRE, "demo_episodes": 0, "pretrain_steps": 0, "eps_start": 1.0, "eps_decay": 0.98}),
     "no DAgger, 400 demos, 15k pretraining steps": (
         "best", {**PRE5, "demo_episodes": 400, "replay_size": 200_000, "pretrain_steps": 15_000}),
-    "no DAgger, update every 4, batch 128": ("best", {"dagger": False}),
+    "no DAgger, update every 4, batch 128": ("best", {**V1, "dagger": False}),
     "no DAgger, lr 1e-4": ("best", {**PRE5, "lr": 1e-4}),
     "seed (the chapter)": ("seed", {}),
 }
