@@ -34,25 +34,26 @@ class _ExpectedArrivals:
 
     def set(self, up: list[float], down: list[float], start: int) -> None:
         self.up, self.down, self.start = up, down, start
-        self.acc = [[0.5] * self.n_floors, [0.5] * self.n_floors]  # half a passenger banked
-        self.count = [[0] * self.n_floors, [0] * self.n_floors]
+        top = self.n_floors - 1
+        # Only queues with a positive rate ever produce anyone: one entry each, up floors then
+        # down floors, [rate, passengers banked (half a one to start), spawned so far, floor,
+        # direction, floors beyond it in that direction].
+        self._queues = [[r, 0.5, 0, f, d, (top - f) if d == UP else f]
+                        for rates, d in ((up, UP), (down, DOWN)) for f, r in enumerate(rates) if r > 0]
 
     def arrivals(self, step: int) -> list[tuple[int, int]]:
         out = []
-        top = self.n_floors - 1
-        for k, (rates, d) in enumerate(((self.up, UP), (self.down, DOWN))):
-            acc, count = self.acc[k], self.count[k]
-            for f, r in enumerate(rates):
-                if r <= 0:
+        for q in self._queues:
+            q[1] += q[0]
+            if q[1] < 1.0:
+                continue
+            _r, _acc, _n, f, d, span = q
+            while q[1] >= 1.0:
+                q[1] -= 1.0
+                if span <= 0:
                     continue
-                acc[f] += r
-                while acc[f] >= 1.0:
-                    acc[f] -= 1.0
-                    span = (top - f) if d == UP else f
-                    if span <= 0:
-                        continue
-                    j = count[f] = count[f] + 1
-                    out.append((f, f + d * (1 + (j * 7919) % span)))  # spread destinations
+                j = q[2] = q[2] + 1
+                out.append((f, f + d * (1 + (j * 7919) % span)))  # spread destinations
         return out
 
 
@@ -130,9 +131,14 @@ class ForwardModel:
         horizon = int((horizon_s if horizon_s is not None else 1.5 * limit_s) / step_s)
         worst = 0.0
         steps = 0
-        while steps < horizon and not all(p.board >= 0 for p in b.passengers[:known]):
-            targets = first if steps < hold_steps else nearest_car_targets(b.state())
-            b.step(targets)
+        passengers = b.passengers
+        pending = 0  # passengers[:pending] have boarded (a boarded passenger stays boarded)
+        while steps < horizon:
+            while pending < known and passengers[pending].board >= 0:
+                pending += 1
+            if pending == known:
+                break
+            b.advance(first if steps < hold_steps else nearest_car_targets(b.state()))
             steps += 1
         heads = [q[0].arrival for floor in b.queues for q in floor.values() if q]
         if heads:

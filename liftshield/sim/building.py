@@ -91,6 +91,11 @@ class Building:
 
     # -- the step -----------------------------------------------------------------------------
     def step(self, targets) -> StepResult:
+        return self._account(*self.advance(targets))
+
+    def advance(self, targets) -> tuple[int, int, float]:
+        """Phases 1-4 of the step, without the reward accounting (the shield's forward model
+        needs only the passengers' fate): (delivered, boarded, floors moved) this step."""
         self._arrive()
         self._apply_targets(targets)
         delivered = boarded = 0
@@ -105,7 +110,7 @@ class Building:
         floors_moved = moved_ticks / self.tpf
         self.energy_floors += floors_moved
         self.t += 1
-        return self._account(delivered, boarded, floors_moved)
+        return delivered, boarded, floors_moved
 
     def _arrive(self) -> None:
         for origin, dest in self.traffic.arrivals(self.t):
@@ -123,7 +128,11 @@ class Building:
             raise ValueError(f"targets must be a sequence of {n} floors, got {targets!r}") from None
         if len(seq) != n:
             raise ValueError(f"targets must hold one floor per car ({n}), got {len(seq)}")
+        tpf = self.tpf
         for i, (car, f) in enumerate(zip(self.cars, seq)):
+            if type(f) is int and 0 <= f < nf:  # the common case, checked cheaply (not bool)
+                car.target = f * tpf
+                continue
             if not _is_integral(f):
                 raise ValueError(f"target of car {i} must be an integer floor, got {f!r}")
             f = int(f)
@@ -136,15 +145,16 @@ class Building:
         if car.dwell > 0:  # doors still open from a stop: stay and keep exchanging
             car.dwell -= 1
             return 0, True
-        if car.tick == car.target:  # parked at its target floor: doors open to anyone there
-            q = self.queues[car.tick // self.tpf]
+        tick, target = car.tick, car.target
+        if tick == target:  # parked at its target floor: doors open to anyone there
+            q = self.queues[tick // self.tpf]
             car.doors = bool(q[UP] or q[DOWN] or car.riders)
             return 0, car.doors
-        car.direction = UP if car.target > car.tick else DOWN
-        car.tick += car.direction
+        car.direction = d = UP if target > tick else DOWN
+        car.tick = tick = tick + d
         car.moved_steps += 1
         car.load_moving += len(car.riders)
-        if car.tick % self.tpf == 0 and self._should_stop(car):
+        if tick % self.tpf == 0 and self._should_stop(car):
             car.dwell = self.config.dwell_steps
             return 1, True
         car.doors = False
@@ -177,11 +187,13 @@ class Building:
     def _exchange(self, car: Car) -> tuple[int, int]:
         f = car.tick // self.tpf
         t = self.t
-        stay = [p for p in car.riders if p.dest != f]
-        delivered = len(car.riders) - len(stay)
+        stay = []
         for p in car.riders:
             if p.dest == f:
                 p.alight = t
+            else:
+                stay.append(p)
+        delivered = len(car.riders) - len(stay)
         car.riders = stay
         d = self._service_direction(car, f)
         boarded = 0
@@ -218,12 +230,18 @@ class Building:
         c, t, step_s, tpf = self.config, self.t, self.config.step_s, self.tpf
         nf = c.n_floors
         cars = []
+        no_calls = (False,) * nf
         for car in self.cars:
-            calls = [False] * nf
-            for p in car.riders:
-                calls[p.dest] = True
+            riders = car.riders
+            if riders:
+                calls = [False] * nf
+                for p in riders:
+                    calls[p.dest] = True
+                calls = tuple(calls)
+            else:
+                calls = no_calls
             cars.append(CarState(car.tick / tpf, car.direction, car.doors or car.dwell > 0,
-                                 len(car.riders), tuple(calls)))
+                                 len(riders), calls))
         ups, downs = self._ups, self._downs
         return BuildingState(
             t, t * step_s, step_s, nf, c.capacity, tuple(cars),
