@@ -4,6 +4,10 @@ Each policy drives whole episodes through the shield; every `filter` call is tim
 every forward simulation (the backup window) inside it. Figures: the whole filter, the cheap rules
 alone (the filter minus its forward simulations) and the forward simulation per run, as p50/p99,
 plus how often the forward simulation ran. One core, wall-clock time.
+
+On a shared machine other processes preempt the bench and the p99 then measures the scheduler:
+`--repeat N` runs every row N times (decisions are deterministic, so run k is the same decision
+each time) and keeps each decision's fastest time.
 """
 
 from __future__ import annotations
@@ -63,27 +67,41 @@ def measure(config: BuildingConfig, policy: str, traffic: str, episodes: int) ->
             "cheap": cheap, "forward": forward_times, "with_forward": with_forward}
 
 
+def measure_best(config: BuildingConfig, policy: str, traffic: str, episodes: int, repeat: int) -> dict:
+    """`measure` `repeat` times; per decision (and per forward run) the fastest time."""
+    runs = [measure(config, policy, traffic, episodes) for _ in range(repeat)]
+    best = dict(runs[0])
+    for key in ("total", "cheap", "forward"):
+        best[key] = [min(times) for times in zip(*(r[key] for r in runs))]
+    return best
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="liftshield bench shield")
     p.add_argument("--policy", default="etd,adversarial,random", help="comma list of policies")
     p.add_argument("--traffic", default="morning_rush,evening_rush")
     p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--repeat", type=int, default=1,
+                   help="run each row N times, keep each decision's fastest time (shared machines)")
     args = p.parse_args(argv)
     if args.episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
+    if args.repeat < 1:
+        raise UsageError(f"--repeat must be at least 1, got {args.repeat}")
     traffic = [t.strip() for t in args.traffic.split(",") if t.strip()]
     for t in traffic:
         if t not in PATTERNS:
             raise UsageError(f"--traffic: unknown pattern {t!r} (known: {', '.join(PATTERNS)})")
     config = BuildingConfig()
     print(f"Shield.filter per decision, default building ({config.n_floors} floors, "
-          f"{config.n_elevators} cars), {args.episodes} episodes each; p50 / p99")
+          f"{config.n_elevators} cars), {args.episodes} episodes each"
+          + (f", fastest of {args.repeat} runs per decision" if args.repeat > 1 else "") + "; p50 / p99")
     print(f"{'policy':<12} {'traffic':<13} {'filter (all)':>22} {'cheap rules':>22} "
           f"{'forward sim, per run':>22} {'runs/decision':>14}")
     everything: list[float] = []
     for policy in [q.strip() for q in args.policy.split(",") if q.strip()]:
         for t in traffic:
-            r = measure(config, policy, t, args.episodes)
+            r = measure_best(config, policy, t, args.episodes, args.repeat)
             everything += r["total"]
             share = r["with_forward"] / r["decisions"]
             print(f"{policy:<12} {t:<13} {_pcts(r['total']):>22} {_pcts(r['cheap']):>22} "

@@ -26,14 +26,22 @@ from ..sim.state import DOWN, UP, BuildingState
 
 
 class _ExpectedArrivals:
-    """Deterministic arrivals at given per-step rates per (floor, direction)."""
+    """Deterministic arrivals at given per-step rates per (floor, direction).
+
+    The shield checks one snapshot twice with the same rates (the proposal, then nearest-car
+    from now): each step's arrivals are kept and replayed while the rates and start stay the same."""
 
     def __init__(self, n_floors: int):
         self.n_floors = n_floors
+        self._key = None
         self.set([0.0] * n_floors, [0.0] * n_floors, 0)
 
     def set(self, up: list[float], down: list[float], start: int) -> None:
-        self.up, self.down, self.start = up, down, start
+        key = (tuple(up), tuple(down), start)
+        if key == self._key:
+            return  # same schedule: replay what is computed, extend from where it stopped
+        self._key, self.start = key, start
+        self._steps: list[list[tuple[int, int]]] = []  # arrivals of step start + i
         top = self.n_floors - 1
         # Only queues with a positive rate ever produce anyone: one entry each, up floors then
         # down floors, [rate, passengers banked (half a one to start), spawned so far, floor,
@@ -42,6 +50,13 @@ class _ExpectedArrivals:
                         for rates, d in ((up, UP), (down, DOWN)) for f, r in enumerate(rates) if r > 0]
 
     def arrivals(self, step: int) -> list[tuple[int, int]]:
+        """Steps are asked in order from `start` (the forward loop); the list is not to be changed."""
+        steps = self._steps
+        while len(steps) <= step - self.start:
+            steps.append(self._next())
+        return steps[step - self.start]
+
+    def _next(self) -> list[tuple[int, int]]:
         out = []
         for q in self._queues:
             q[1] += q[0]
@@ -70,28 +85,27 @@ class ForwardModel:
         self.sim = Building(config, "quiet")
         self.arrivals = _ExpectedArrivals(config.n_floors)
         self.sim.traffic = self.arrivals
+        self._layout_of: BuildingState | None = None
+        self._layout_cache: tuple[list[tuple], list[tuple]] = ([], [])
 
-    def _load(self, state: BuildingState) -> None:
-        c, b = self.config, self.sim
+    def _layout(self, state: BuildingState) -> tuple[list[tuple], list[tuple]]:
+        """The assumed cars and queues behind a snapshot, as plain values: per car (tick,
+        direction, dwell, doors, far call, rider destinations) and per waiting passenger
+        (arrival, floor, direction, destination) in pid order. The last snapshot's is kept: the
+        shield checks one snapshot twice (the proposal, then nearest-car from now)."""
+        if state is self._layout_of:
+            return self._layout_cache
+        c = self.config
         tpf, now = c.ticks_per_floor, state.step
-        b.t = now
-        b.passengers = []
-        b.energy_floors = 0.0
-        b.registered = {UP: list(state.registered_up), DOWN: list(state.registered_down)}
-        b.cars = []
+        cars = []
         for cs in state.cars:
-            car = Car(round(cs.position * tpf))
-            car.direction = cs.direction
-            car.dwell = c.dwell_steps if cs.doors_open else 0
-            car.doors = cs.doors_open
             calls = car_call_floors(cs)
+            far, dests = -1, []
             if calls:
                 far = max(calls, key=lambda f: (abs(f - cs.position), f))
                 dests = calls + [far] * max(0, cs.load - len(calls))
-                car.riders = [Passenger(-1, far, f, now) for f in dests]
-                for p in car.riders:
-                    p.board = now
-            b.cars.append(car)
+            cars.append((round(cs.position * tpf), cs.direction,
+                         c.dwell_steps if cs.doors_open else 0, cs.doors_open, far, dests))
         pending = []  # (arrival, floor, direction, destination)
         top = state.n_floors - 1
         for f in range(state.n_floors):
@@ -109,13 +123,34 @@ class ForwardModel:
                     dest = f + d * (1 + (j * span) // k) if span else f
                     pending.append((arrival, f, d, min(top, max(0, dest))))
         pending.sort()
+        self._layout_of, self._layout_cache = state, (cars, pending)
+        return cars, pending
+
+    def _load(self, state: BuildingState) -> None:
+        b = self.sim
+        now = state.step
+        b.t = now
+        b.passengers = []
+        b.energy_floors = 0.0
+        b.registered = {UP: list(state.registered_up), DOWN: list(state.registered_down)}
+        b.cars = []
+        cars, pending = self._layout(state)
+        for tick, direction, dwell, doors, far, dests in cars:
+            car = Car(tick)
+            car.direction, car.dwell, car.doors = direction, dwell, doors
+            if dests:
+                car.riders = [Passenger(-1, far, f, now) for f in dests]
+                for p in car.riders:
+                    p.board = now
+            b.cars.append(car)
         for floor in b.queues:  # cleared in place: the building keeps views of these deques
             floor[UP].clear()
             floor[DOWN].clear()
+        queues, passengers = b.queues, b.passengers
         for pid, (arrival, f, d, dest) in enumerate(pending):
             p = Passenger(pid, f, dest, arrival)
-            b.passengers.append(p)
-            b.queues[f][d].append(p)
+            passengers.append(p)
+            queues[f][d].append(p)
 
     def check(self, state: BuildingState, first: list[int], limit_s: float,
               rates: tuple[list[float], list[float]] | None = None, hold_steps: int = 2,
@@ -138,7 +173,7 @@ class ForwardModel:
                 pending += 1
             if pending == known:
                 break
-            b.advance(first if steps < hold_steps else nearest_car_targets(b.state()))
+            b.advance(first if steps < hold_steps else nearest_car_targets(b.scratch_state()))
             steps += 1
         heads = [q[0].arrival for floor in b.queues for q in floor.values() if q]
         if heads:

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from operator import add
 
 from .config import BuildingConfig
-from .state import DOWN, IDLE, UP, BuildingState, CarState
+from .state import (DOWN, IDLE, UP, BuildingState, CarState, ScratchBuildingState,
+                    ScratchCarState)
 from .traffic import Traffic
 
 # Reward of the source chapter, per step.
@@ -227,6 +228,14 @@ class Building:
 
     # -- the snapshot -------------------------------------------------------------------------
     def state(self) -> BuildingState:
+        return self._snapshot(BuildingState, CarState)
+
+    def scratch_state(self) -> ScratchBuildingState:
+        """The same snapshot as mutable look-alikes, cheaper to build: for the shield's forward
+        model, which builds one per simulated step, reads it at once and keeps none."""
+        return self._snapshot(ScratchBuildingState, ScratchCarState)
+
+    def _snapshot(self, state_cls, car_cls):
         c, t, step_s, tpf = self.config, self.t, self.config.step_s, self.tpf
         nf = c.n_floors
         cars = []
@@ -240,10 +249,10 @@ class Building:
                 calls = tuple(calls)
             else:
                 calls = no_calls
-            cars.append(CarState(car.tick / tpf, car.direction, car.doors or car.dwell > 0,
+            cars.append(car_cls(car.tick / tpf, car.direction, car.doors or car.dwell > 0,
                                  len(riders), calls))
         ups, downs = self._ups, self._downs
-        return BuildingState(
+        return state_cls(
             t, t * step_s, step_s, nf, c.capacity, tuple(cars),
             tuple(map(bool, ups)), tuple(map(bool, downs)),
             tuple([(t - q[0].arrival) * step_s if q else 0.0 for q in ups]),

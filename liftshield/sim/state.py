@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, make_dataclass
+from types import FunctionType
 
 UP, IDLE, DOWN = 1, 0, -1
 
@@ -53,3 +54,19 @@ class BuildingState:
         calls += [(f, DOWN, self.wait_down[f]) for f in range(self.n_floors) if self.hall_down[f]]
         calls.sort(key=lambda c: (-c[2], c[0], -c[1]))
         return calls
+
+
+def _scratch(cls: type, name: str) -> type:
+    """A mutable look-alike of a frozen snapshot class: the same fields in the same order and the
+    same methods and properties, but about 4x cheaper to build (a frozen dataclass sets each field
+    through object.__setattr__). Only for hot loops that read a snapshot at once and keep none:
+    the shield's forward model builds one per simulated step. Everything else gets the contract types."""
+    namespace = {k: v for k, v in vars(cls).items()
+                 if not k.startswith("__") and isinstance(v, (property, FunctionType))}
+    namespace["__module__"] = __name__
+    return make_dataclass(name, [(f.name, f.type) for f in fields(cls)], namespace=namespace,
+                          slots=True)
+
+
+ScratchCarState = _scratch(CarState, "ScratchCarState")
+ScratchBuildingState = _scratch(BuildingState, "ScratchBuildingState")
