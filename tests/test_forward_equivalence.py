@@ -147,3 +147,14 @@ def test_scratch_snapshot_is_the_snapshot():
             assert x.hall_calls() == s.hall_calls() and x.n_elevators == s.n_elevators
             assert nearest_car_targets(x) == nearest_car_targets(s)
             b.step(dispatcher.decide(s))
+
+
+def test_bench_shield_repeat_keeps_the_fastest(capsys):
+    from liftshield import cli
+
+    args = ["bench", "shield", "--episodes", "1", "--policy", "nearest", "--traffic", "evening_rush"]
+    assert cli.main([*args, "--repeat", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "fastest of 2 runs" in out and "two forward runs in" in out
+    assert cli.main([*args, "--repeat", "0"]) == 2
+    assert "--repeat" in capsys.readouterr().err

@@ -44,7 +44,7 @@ def measure(config: BuildingConfig, policy: str, traffic: str, episodes: int) ->
         return out
 
     shield.forward.check = timed_check  # instance attribute: this bench's shield only
-    total, cheap, with_forward = [], [], 0
+    total, cheap, with_forward, twice = [], [], 0, 0
     for seed in range(episodes):
         building = Building(config, traffic)
         state = building.reset(seed)
@@ -61,10 +61,12 @@ def measure(config: BuildingConfig, policy: str, traffic: str, episodes: int) ->
             total.append(dt)
             cheap.append(dt - spent)
             with_forward += len(forward_times) > n_before
+            twice += len(forward_times) > n_before + 1  # the proposal failed: nearest-car checked too
             building.step(decision.targets)
             state = building.state()
     return {"policy": policy, "traffic": traffic, "decisions": len(total), "total": total,
-            "cheap": cheap, "forward": forward_times, "with_forward": with_forward}
+            "cheap": cheap, "forward": forward_times, "with_forward": with_forward,
+            "twice": twice}
 
 
 def measure_best(config: BuildingConfig, policy: str, traffic: str, episodes: int, repeat: int) -> dict:
@@ -99,14 +101,17 @@ def main(argv: list[str]) -> int:
     print(f"{'policy':<12} {'traffic':<13} {'filter (all)':>22} {'cheap rules':>22} "
           f"{'forward sim, per run':>22} {'runs/decision':>14}")
     everything: list[float] = []
+    twice = 0
     for policy in [q.strip() for q in args.policy.split(",") if q.strip()]:
         for t in traffic:
             r = measure_best(config, policy, t, args.episodes, args.repeat)
             everything += r["total"]
+            twice += r["twice"]
             share = r["with_forward"] / r["decisions"]
             print(f"{policy:<12} {t:<13} {_pcts(r['total']):>22} {_pcts(r['cheap']):>22} "
                   f"{_pcts(r['forward']):>22} {share:>13.1%}")
     a = np.array(everything) * 1e3
     print(f"all decisions: p50 {np.percentile(a, 50):.3f} ms, p99 {np.percentile(a, 99):.3f} ms "
-          f"(target p99 < 1 ms), max {a.max():.2f} ms")
+          f"(target p99 < 1 ms), max {a.max():.2f} ms; two forward runs in {twice / len(a):.1%} "
+          f"of decisions")
     return 0

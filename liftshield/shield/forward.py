@@ -10,8 +10,11 @@ under these stated assumptions (docs/shield.md):
 - new passengers keep arriving at each floor and direction at the rate the kiosks registered
   over the recent past (`rates`), spaced evenly, with destinations spread as above; they matter
   because they fill cars that would otherwise stop for the known passengers.
-The simulation itself is the real step (`Building`), so stops, boarding and capacity follow the
-building's rules exactly.
+The simulation itself is the real step (`Building.advance`: the step without its reward
+accounting), so stops, boarding and capacity follow the building's rules exactly, and nearest-car
+decides on the building's own snapshot (`scratch_state`, the same fields as mutable look-alikes).
+It runs on 12-22% of decisions, sometimes twice, so it is written for speed; tests/
+test_forward_equivalence.py holds it to a plain reference, check by check.
 """
 
 from __future__ import annotations
