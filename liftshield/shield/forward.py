@@ -169,14 +169,14 @@ class ForwardModel:
         horizon = int((horizon_s if horizon_s is not None else 1.5 * limit_s) / step_s)
         worst = 0.0
         steps = 0
-        passengers = b.passengers
+        passengers, advance, snapshot = b.passengers, b.advance, b.scratch_state
         pending = 0  # passengers[:pending] have boarded (a boarded passenger stays boarded)
         while steps < horizon:
             while pending < known and passengers[pending].board >= 0:
                 pending += 1
             if pending == known:
                 break
-            b.advance(first if steps < hold_steps else nearest_car_targets(b.scratch_state()))
+            advance(first if steps < hold_steps else nearest_car_targets(snapshot()))
             steps += 1
         heads = [q[0].arrival for floor in b.queues for q in floor.values() if q]
         if heads:
