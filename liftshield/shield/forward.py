@@ -10,8 +10,11 @@ under these stated assumptions (docs/shield.md):
 - new passengers keep arriving at each floor and direction at the rate the kiosks registered
   over the recent past (`rates`), spaced evenly, with destinations spread as above; they matter
   because they fill cars that would otherwise stop for the known passengers.
-The simulation itself is the real step (`Building`), so stops, boarding and capacity follow the
-building's rules exactly.
+The simulation itself is the real step (`Building.advance`: the step without its reward
+accounting), so stops, boarding and capacity follow the building's rules exactly, and nearest-car
+decides on the building's own snapshot (`scratch_state`, the same fields as mutable look-alikes).
+It runs on 12-22% of decisions, sometimes twice, so it is written for speed; tests/
+test_forward_equivalence.py holds it to a plain reference, check by check.
 """
 
 from __future__ import annotations
@@ -26,33 +29,49 @@ from ..sim.state import DOWN, UP, BuildingState
 
 
 class _ExpectedArrivals:
-    """Deterministic arrivals at given per-step rates per (floor, direction)."""
+    """Deterministic arrivals at given per-step rates per (floor, direction).
+
+    The shield checks one snapshot twice with the same rates (the proposal, then nearest-car
+    from now): each step's arrivals are kept and replayed while the rates and start stay the same."""
 
     def __init__(self, n_floors: int):
         self.n_floors = n_floors
+        self._key = None
         self.set([0.0] * n_floors, [0.0] * n_floors, 0)
 
     def set(self, up: list[float], down: list[float], start: int) -> None:
-        self.up, self.down, self.start = up, down, start
-        self.acc = [[0.5] * self.n_floors, [0.5] * self.n_floors]  # half a passenger banked
-        self.count = [[0] * self.n_floors, [0] * self.n_floors]
+        key = (tuple(up), tuple(down), start)
+        if key == self._key:
+            return  # same schedule: replay what is computed, extend from where it stopped
+        self._key, self.start = key, start
+        self._steps: list[list[tuple[int, int]]] = []  # arrivals of step start + i
+        top = self.n_floors - 1
+        # Only queues with a positive rate ever produce anyone: one entry each, up floors then
+        # down floors, [rate, passengers banked (half a one to start), spawned so far, floor,
+        # direction, floors beyond it in that direction].
+        self._queues = [[r, 0.5, 0, f, d, (top - f) if d == UP else f]
+                        for rates, d in ((up, UP), (down, DOWN)) for f, r in enumerate(rates) if r > 0]
 
     def arrivals(self, step: int) -> list[tuple[int, int]]:
+        """Steps are asked in order from `start` (the forward loop); the list is not to be changed."""
+        steps = self._steps
+        while len(steps) <= step - self.start:
+            steps.append(self._next())
+        return steps[step - self.start]
+
+    def _next(self) -> list[tuple[int, int]]:
         out = []
-        top = self.n_floors - 1
-        for k, (rates, d) in enumerate(((self.up, UP), (self.down, DOWN))):
-            acc, count = self.acc[k], self.count[k]
-            for f, r in enumerate(rates):
-                if r <= 0:
+        for q in self._queues:
+            q[1] += q[0]
+            if q[1] < 1.0:
+                continue
+            _r, _acc, _n, f, d, span = q
+            while q[1] >= 1.0:
+                q[1] -= 1.0
+                if span <= 0:
                     continue
-                acc[f] += r
-                while acc[f] >= 1.0:
-                    acc[f] -= 1.0
-                    span = (top - f) if d == UP else f
-                    if span <= 0:
-                        continue
-                    j = count[f] = count[f] + 1
-                    out.append((f, f + d * (1 + (j * 7919) % span)))  # spread destinations
+                j = q[2] = q[2] + 1
+                out.append((f, f + d * (1 + (j * 7919) % span)))  # spread destinations
         return out
 
 
@@ -69,28 +88,27 @@ class ForwardModel:
         self.sim = Building(config, "quiet")
         self.arrivals = _ExpectedArrivals(config.n_floors)
         self.sim.traffic = self.arrivals
+        self._layout_of: BuildingState | None = None
+        self._layout_cache: tuple[list[tuple], list[tuple]] = ([], [])
 
-    def _load(self, state: BuildingState) -> None:
-        c, b = self.config, self.sim
+    def _layout(self, state: BuildingState) -> tuple[list[tuple], list[tuple]]:
+        """The assumed cars and queues behind a snapshot, as plain values: per car (tick,
+        direction, dwell, doors, far call, rider destinations) and per waiting passenger
+        (arrival, floor, direction, destination) in pid order. The last snapshot's is kept: the
+        shield checks one snapshot twice (the proposal, then nearest-car from now)."""
+        if state is self._layout_of:
+            return self._layout_cache
+        c = self.config
         tpf, now = c.ticks_per_floor, state.step
-        b.t = now
-        b.passengers = []
-        b.energy_floors = 0.0
-        b.registered = {UP: list(state.registered_up), DOWN: list(state.registered_down)}
-        b.cars = []
+        cars = []
         for cs in state.cars:
-            car = Car(round(cs.position * tpf))
-            car.direction = cs.direction
-            car.dwell = c.dwell_steps if cs.doors_open else 0
-            car.doors = cs.doors_open
             calls = car_call_floors(cs)
+            far, dests = -1, []
             if calls:
                 far = max(calls, key=lambda f: (abs(f - cs.position), f))
                 dests = calls + [far] * max(0, cs.load - len(calls))
-                car.riders = [Passenger(-1, far, f, now) for f in dests]
-                for p in car.riders:
-                    p.board = now
-            b.cars.append(car)
+            cars.append((round(cs.position * tpf), cs.direction,
+                         c.dwell_steps if cs.doors_open else 0, cs.doors_open, far, dests))
         pending = []  # (arrival, floor, direction, destination)
         top = state.n_floors - 1
         for f in range(state.n_floors):
@@ -108,13 +126,34 @@ class ForwardModel:
                     dest = f + d * (1 + (j * span) // k) if span else f
                     pending.append((arrival, f, d, min(top, max(0, dest))))
         pending.sort()
+        self._layout_of, self._layout_cache = state, (cars, pending)
+        return cars, pending
+
+    def _load(self, state: BuildingState) -> None:
+        b = self.sim
+        now = state.step
+        b.t = now
+        b.passengers = []
+        b.energy_floors = 0.0
+        b.registered = {UP: list(state.registered_up), DOWN: list(state.registered_down)}
+        b.cars = []
+        cars, pending = self._layout(state)
+        for tick, direction, dwell, doors, far, dests in cars:
+            car = Car(tick)
+            car.direction, car.dwell, car.doors = direction, dwell, doors
+            if dests:
+                car.riders = [Passenger(-1, far, f, now) for f in dests]
+                for p in car.riders:
+                    p.board = now
+            b.cars.append(car)
         for floor in b.queues:  # cleared in place: the building keeps views of these deques
             floor[UP].clear()
             floor[DOWN].clear()
+        queues, passengers = b.queues, b.passengers
         for pid, (arrival, f, d, dest) in enumerate(pending):
             p = Passenger(pid, f, dest, arrival)
-            b.passengers.append(p)
-            b.queues[f][d].append(p)
+            passengers.append(p)
+            queues[f][d].append(p)
 
     def check(self, state: BuildingState, first: list[int], limit_s: float,
               rates: tuple[list[float], list[float]] | None = None, hold_steps: int = 2,
@@ -130,9 +169,14 @@ class ForwardModel:
         horizon = int((horizon_s if horizon_s is not None else 1.5 * limit_s) / step_s)
         worst = 0.0
         steps = 0
-        while steps < horizon and not all(p.board >= 0 for p in b.passengers[:known]):
-            targets = first if steps < hold_steps else nearest_car_targets(b.state())
-            b.step(targets)
+        passengers, advance, snapshot = b.passengers, b.advance, b.scratch_state
+        pending = 0  # passengers[:pending] have boarded (a boarded passenger stays boarded)
+        while steps < horizon:
+            while pending < known and passengers[pending].board >= 0:
+                pending += 1
+            if pending == known:
+                break
+            advance(first if steps < hold_steps else nearest_car_targets(snapshot()))
             steps += 1
         heads = [q[0].arrival for floor in b.queues for q in floor.values() if q]
         if heads:
