@@ -75,6 +75,14 @@ def ci95(values: list[float]) -> float:
     return float(q * np.std(values, ddof=1) / math.sqrt(n))
 
 
+def paired_difference(a: list[float], b: list[float]) -> tuple[float, float]:
+    """Mean of a - b over matched episodes (same seeds) and the half-width of its 95% CI."""
+    if len(a) != len(b) or not a:
+        raise ValueError("paired_difference: need two equally long, non-empty episode lists")
+    d = [x - y for x, y in zip(a, b)]
+    return float(np.mean(d)), ci95(d)
+
+
 def aggregate(episodes: list[EpisodeMetrics]) -> dict:
     """Means over episodes; counts are per-episode means too, except max_wait_s (the worst)."""
     rows = [asdict(e) for e in episodes]
@@ -83,6 +91,9 @@ def aggregate(episodes: list[EpisodeMetrics]) -> dict:
         vals = [r[key] for r in rows]
         out[key] = float(max(vals)) if key == "max_wait_s" else float(np.mean(vals))
     out["avg_wait_ci95_s"] = ci95([r["avg_wait_s"] for r in rows])
+    # Per episode, in seed order: two policies on the same seeds face the same passengers, so
+    # their paired difference is far tighter than either interval (see paired_difference).
+    out["episode_avg_wait_s"] = [float(r["avg_wait_s"]) for r in rows]
     # Totals over all episodes: a violation anywhere must show, not average away.
     for key in ("served", "spawned", "starvation", "violations", "interventions", "fallback_steps"):
         out[key + "_total"] = int(sum(r[key] for r in rows))

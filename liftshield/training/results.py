@@ -12,6 +12,7 @@ from ..errors import UsageError
 from ..evaluation import format_table, run_eval
 from ..sim.config import PATTERNS, BuildingConfig
 from ..sim.evaluate import eval_seeds
+from ..sim.metrics import paired_difference
 
 HEURISTICS = ["random", "nearest", "scan", "etd"]
 BUSY = ("morning_rush", "evening_rush", "lunch_time")
@@ -58,14 +59,15 @@ def verdict(records: list[dict]) -> list[str]:
         gap = 100.0 * (m["avg_wait_s"] - bw) / bw
         target = "lower than every heuristic" if pattern in BUSY else "within 5% of the best heuristic"
         met = m["avg_wait_s"] < bw if pattern in BUSY else gap <= 5.0
-        # A lead smaller than both confidence intervals is a tie, whatever its sign: say so.
-        noise = max(m["avg_wait_ci95_s"], heur[best_h]["avg_wait_ci95_s"])
-        tie = pattern in BUSY and met and bw - m["avg_wait_s"] < noise
-        word = "met, but a tie within the 95% CI" if tie else "met" if met else "missed"
+        # Same seeds, same passengers: the paired difference tells a lead from noise. A lead
+        # whose paired interval still reaches zero is a tie, and is called one.
+        diff, half = paired_difference(m["episode_avg_wait_s"], heur[best_h]["episode_avg_wait_s"])
+        tie = pattern in BUSY and met and diff + half >= 0
+        word = "met, but a tie within the paired 95% CI" if tie else "met" if met else "missed"
         lines.append(f"- {pattern}: model (shield {on}) {m['avg_wait_s']:.2f} s vs best heuristic "
-                     f"{best_h} {bw:.2f} s ({gap:+.1f}%); target {target}: **{word}**; "
-                     f"violations {m['violations_total']}; served/spawned {m['served']:.1f}/{m['spawned']:.1f} "
-                     f"(etd {heur['etd']['served']:.1f})")
+                     f"{best_h} {bw:.2f} s ({gap:+.1f}%; paired difference {diff:+.2f} ± {half:.2f} s); "
+                     f"target {target}: **{word}**; violations {m['violations_total']}; "
+                     f"served/spawned {m['served']:.1f}/{m['spawned']:.1f} (etd {heur['etd']['served']:.1f})")
     return lines
 
 
@@ -90,7 +92,8 @@ def write_results(model: str | Path, out: str | Path, episodes: int) -> None:
         f"after {policy.metadata.get('episodes', '?')} episodes). Default building: 10 floors, 3 cars.",
         f"Evaluation seeds 0..{episodes - 1} (training uses seeds >= 1,000,000); avg wait is the mean "
         "over episodes with its 95% confidence interval; counts are per-episode means, "
-        "starv/viol are totals.",
+        "starv/viol are totals; a paired difference is the mean over the same seeds of the model's "
+        "episode average minus the heuristic's, with its 95% confidence interval.",
         "",
     ]
     if training:
