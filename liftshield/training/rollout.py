@@ -32,10 +32,11 @@ Measure against ETD on tuning seeds (never the evaluation seeds 0..49, never tra
 from __future__ import annotations
 
 import argparse
-import math
+import json
 import sys
 import time
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 
@@ -312,7 +313,8 @@ def measure(config: BuildingConfig, patterns: list[str], seeds: list[int], out=s
                      "etd": float(np.mean(etd_w)), "etd_ci": ci95(etd_w),
                      "teacher": float(np.mean(tea_w)), "teacher_ci": ci95(tea_w),
                      "diff": d, "diff_ci": ci, "ms_per_step": float(np.mean(ms)),
-                     "decision_frac": float(np.mean(frac)), "deviations": float(np.mean(dev))})
+                     "decision_frac": float(np.mean(frac)), "deviations": float(np.mean(dev)),
+                     "episode_etd_s": etd_w, "episode_teacher_s": tea_w, "episode_ms_per_step": ms})
     print(f"\nRolloutETD {teacher_kw} vs ETD, average wait s (paired on the same seeds)\n", file=out)
     print("| pattern | episodes | seeds | ETD | teacher | teacher - ETD (95% CI) | ms/step |"
           " rollout steps | deviations/episode |", file=out)
@@ -337,13 +339,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--margin", type=float, default=2.0)
     ap.add_argument("--max-candidates", type=int, default=3)
     ap.add_argument("--stay-steps", type=int, default=4)
+    ap.add_argument("--json", help="also write the rows (with per-episode waits) to this file")
     a = ap.parse_args(argv)
     seeds = list(range(a.seed, a.seed + a.episodes))
     if any(s in EVAL_SEEDS for s in seeds) or seeds[-1] >= 1_000_000:
         ap.error("tuning seeds must avoid the evaluation seeds 0..49 and the training seeds >= 1,000,000")
     patterns = list(PATTERNS) if a.traffic == "all" else a.traffic.split(",")
-    measure(BuildingConfig(), patterns, seeds, horizon=a.horizon, futures=a.futures,
-            margin=a.margin, max_candidates=a.max_candidates, stay_steps=a.stay_steps)
+    unknown = [p for p in patterns if p not in PATTERNS]
+    if unknown:
+        ap.error(f"--traffic: unknown pattern {unknown[0]!r} (known: {', '.join(PATTERNS)}, all)")
+    kw = dict(horizon=a.horizon, futures=a.futures, margin=a.margin,
+              max_candidates=a.max_candidates, stay_steps=a.stay_steps)
+    rows = measure(BuildingConfig(), patterns, seeds, **kw)
+    if a.json:
+        Path(a.json).write_text(json.dumps({"settings": kw, "rows": rows}, indent=1))
     return 0
 
 
