@@ -121,8 +121,8 @@ def waiting_count(b: Building) -> int:
 class RolloutETD:
     """ETD improved by rollouts (see the module docstring). Privileged: needs the Building."""
 
-    def __init__(self, config: BuildingConfig | None = None, horizon: int = 30, futures: int = 2,
-                 margin: float = 2.0, max_candidates: int = 3, stay_steps: int = 4,
+    def __init__(self, config: BuildingConfig | None = None, horizon: int = 40, futures: int = 4,
+                 margin: float = 4.0, max_candidates: int = 3, stay_steps: int = 4,
                  hold_cap: int | None = None):
         self.config = config or BuildingConfig()
         self.horizon, self.futures, self.margin = horizon, futures, margin
@@ -294,6 +294,8 @@ def measure(config: BuildingConfig, patterns: list[str], seeds: list[int], out=s
     rows = []
     for pattern in patterns:
         etd_w, tea_w, ms, frac, dev = [], [], [], [], []
+        extra = {k: [] for k in ("etd_p95", "teacher_p95", "etd_max", "teacher_max", "etd_ttd",
+                                 "teacher_ttd", "etd_viol", "teacher_viol")}
         for seed in seeds:
             e, _ = run_etd_episode(config, pattern, seed)
             teacher = RolloutETD(config, **teacher_kw)
@@ -305,6 +307,11 @@ def measure(config: BuildingConfig, patterns: list[str], seeds: list[int], out=s
             ms.append(1000 * wall / teacher.n_steps)
             frac.append(teacher.n_decisions / teacher.n_steps)
             dev.append(teacher.n_deviations)
+            for who, x in (("etd", e), ("teacher", m)):
+                extra[who + "_p95"].append(x.p95_wait_s)
+                extra[who + "_max"].append(x.max_wait_s)
+                extra[who + "_ttd"].append(x.time_to_destination_s)
+                extra[who + "_viol"].append(x.violations)
             print(f"  {pattern} seed {seed}: ETD {e.avg_wait_s:.2f} s, teacher {m.avg_wait_s:.2f} s"
                   f" ({m.avg_wait_s - e.avg_wait_s:+.2f}), {ms[-1]:.1f} ms/step,"
                   f" {teacher.n_deviations} deviations", file=sys.stderr, flush=True)
@@ -314,6 +321,10 @@ def measure(config: BuildingConfig, patterns: list[str], seeds: list[int], out=s
                      "teacher": float(np.mean(tea_w)), "teacher_ci": ci95(tea_w),
                      "diff": d, "diff_ci": ci, "ms_per_step": float(np.mean(ms)),
                      "decision_frac": float(np.mean(frac)), "deviations": float(np.mean(dev)),
+                     "p95": (float(np.mean(extra["etd_p95"])), float(np.mean(extra["teacher_p95"]))),
+                     "max": (float(max(extra["etd_max"])), float(max(extra["teacher_max"]))),
+                     "ttd": (float(np.mean(extra["etd_ttd"])), float(np.mean(extra["teacher_ttd"]))),
+                     "violations": (int(sum(extra["etd_viol"])), int(sum(extra["teacher_viol"]))),
                      "episode_etd_s": etd_w, "episode_teacher_s": tea_w, "episode_ms_per_step": ms})
     print(f"\nRolloutETD {teacher_kw} vs ETD, average wait s (paired on the same seeds)\n", file=out)
     print("| pattern | episodes | seeds | ETD | teacher | teacher - ETD (95% CI) | ms/step |"
@@ -324,6 +335,14 @@ def measure(config: BuildingConfig, patterns: list[str], seeds: list[int], out=s
               f" | {r['teacher']:.2f} ± {r['teacher_ci']:.2f} | {r['diff']:+.2f} ± {r['diff_ci']:.2f}"
               f" | {r['ms_per_step']:.1f} | {100 * r['decision_frac']:.0f}% | {r['deviations']:.1f} |",
               file=out)
+    print("\nOther figures, ETD / teacher: mean p95 wait s, worst max wait s, mean time to "
+          "destination s, violations (>120 s) in all episodes\n", file=out)
+    print("| pattern | p95 wait | max wait | time to destination | violations |", file=out)
+    print("|---|---|---|---|---|", file=out)
+    for r in rows:
+        print(f"| {r['pattern']} | {r['p95'][0]:.1f} / {r['p95'][1]:.1f} | {r['max'][0]:.0f} / "
+              f"{r['max'][1]:.0f} | {r['ttd'][0]:.1f} / {r['ttd'][1]:.1f} | {r['violations'][0]} / "
+              f"{r['violations'][1]} |", file=out)
     out.flush()
     return rows
 
@@ -334,9 +353,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=500)
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--traffic", default="all", help="a pattern, a comma list, or all")
-    ap.add_argument("--horizon", type=int, default=30)
-    ap.add_argument("--futures", type=int, default=2)
-    ap.add_argument("--margin", type=float, default=2.0)
+    ap.add_argument("--horizon", type=int, default=40)
+    ap.add_argument("--futures", type=int, default=4)
+    ap.add_argument("--margin", type=float, default=4.0)
     ap.add_argument("--max-candidates", type=int, default=3)
     ap.add_argument("--stay-steps", type=int, default=4)
     ap.add_argument("--json", help="also write the rows (with per-episode waits) to this file")
