@@ -27,6 +27,20 @@ is done. With `max_candidates=0` (or `horizon=0`) the teacher is ETD exactly.
 Measure against ETD on tuning seeds (never the evaluation seeds 0..49, never training seeds):
 
     python -m liftshield.training.rollout --seed 500 --episodes 10 --traffic all
+
+Measured (shared 2-core machine). Settings were chosen on seeds 500..509 (H=30/M=2/margin 2,
+H=40/M=4/margin 4, H=60/M=4/margin 4); the defaults (H=40, M=4, margin 4) were then confirmed on
+seeds 510..539 (`--seed 510 --episodes 30`), average wait s, paired teacher - ETD with 95% CI:
+morning 14.86 -> 13.49 (-1.37 +- 0.83), evening 16.42 -> 15.00 (-1.42 +- 0.78), lunch
+11.34 -> 10.74 (-0.60 +- 0.52), quiet 7.64 -> 7.33 (-0.31 +- 0.39, not significant);
+11-52 ms per step (rollouts on ~21-27% of the steps). On seeds 540..549 the same direction
+(-1.52, -1.69, -0.53, -0.23 s, each CI crossing 0 at 10 episodes), p95 wait and time to destination
+a little lower, no violations, but the worst wait can rise (evening: 120 s against ETD's 86 s):
+the cost is the mean wait only, it does not protect the tail (the shield's job).
+
+The teacher knows the traffic pattern in force (its distribution, as the simulator's config
+states it), not the arrivals drawn from it. Building copies: `clone_building` takes ~0.025 ms
+against ~1.6 ms for `copy.deepcopy`; an ETD decision (~0.3 ms under load) dominates a rollout.
 """
 
 from __future__ import annotations
