@@ -1,0 +1,65 @@
+"""The shield's broad sweep on fresh seeds: every adversary plus random x patterns x seeds, shield
+on, standard rates. Counts the episodes with a violation (a wait over 120 s) and the worst wait.
+
+    .venv/bin/python tests/shield_sweep.py --seed 1000 --seeds 40 --jobs 2
+    .venv/bin/python tests/shield_sweep.py --policy decoy --traffic evening_rush --seed 1018 --seeds 1
+
+Seeds 0..49 tuned the shield; use seeds from 1000 up for an honest rate (docs/shield.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+from liftshield.policies import make_policy, shielded
+from liftshield.shield.adversaries import ADVERSARIES
+from liftshield.sim.config import PATTERNS, BuildingConfig
+from liftshield.sim.evaluate import run_episode
+
+POLICIES = [*ADVERSARIES, "random"]
+
+
+def _factory(name: str, config: BuildingConfig):
+    return make_policy(name if name in ("random", "etd", "nearest", "scan") or name.endswith(".onnx")
+                       else f"adversarial:{name}", config)
+
+
+def one(job: tuple[str, str, int]) -> tuple[str, str, int, int, float]:
+    name, pattern, seed = job
+    config = BuildingConfig()
+    m, _b = run_episode(config, pattern, seed, shielded(_factory(name, config), config)())
+    return name, pattern, seed, m.violations, m.max_wait_s
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", default=",".join(POLICIES), help="comma list (default: all adversaries, random)")
+    p.add_argument("--traffic", default=",".join(PATTERNS))
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--seeds", type=int, default=40)
+    p.add_argument("--jobs", type=int, default=2)
+    a = p.parse_args(argv)
+    policies, patterns = a.policy.split(","), a.traffic.split(",")
+    jobs = [(n, t, s) for t in patterns for n in policies for s in range(a.seed, a.seed + a.seeds)]
+    t0 = time.time()
+    with ProcessPoolExecutor(a.jobs) as pool:
+        results = list(pool.map(one, jobs, chunksize=4))
+    bad = [r for r in results if r[3]]
+    for t in patterns:
+        rows = [r for r in results if r[1] == t]
+        nb = sum(1 for r in rows if r[3])
+        print(f"{t:13s} {len(rows):4d} episodes  {nb:3d} with a violation  "
+              f"{sum(r[3] for r in rows):3d} passengers  worst {max(r[4] for r in rows):5.0f} s")
+    print(f"{'all':13s} {len(results):4d} episodes  {len(bad):3d} with a violation  "
+          f"{sum(r[3] for r in results):3d} passengers  worst {max(r[4] for r in results):5.0f} s"
+          f"  ({time.time() - t0:.0f} s wall)")
+    for name, t, s, v, w in bad:
+        print(f"  violation: {name} {t} seed {s}: {v} passenger(s), worst {w:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
