@@ -14,7 +14,8 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 
-from liftshield.policies import make_policy, shielded
+from liftshield.policies import make_policy
+from liftshield.shield import ShieldConfig, ShieldedDispatcher
 from liftshield.shield.adversaries import ADVERSARIES
 from liftshield.sim.config import PATTERNS, BuildingConfig
 from liftshield.sim.evaluate import run_episode
@@ -27,10 +28,11 @@ def _factory(name: str, config: BuildingConfig):
                        else f"adversarial:{name}", config)
 
 
-def one(job: tuple[str, str, int]) -> tuple[str, str, int, int, float]:
-    name, pattern, seed = job
+def one(job: tuple[str, str, int, dict]) -> tuple[str, str, int, int, float]:
+    name, pattern, seed, overrides = job
     config = BuildingConfig()
-    m, _b = run_episode(config, pattern, seed, shielded(_factory(name, config), config)())
+    dispatcher = ShieldedDispatcher(_factory(name, config)(), config, ShieldConfig(**overrides))
+    m, _b = run_episode(config, pattern, seed, dispatcher)
     return name, pattern, seed, m.violations, m.max_wait_s
 
 
@@ -41,9 +43,21 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--seeds", type=int, default=40)
     p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a ShieldConfig field (repeatable), e.g. --set hold_steps=4")
+    p.add_argument("--top", type=int, default=5, help="list this many worst episodes")
     a = p.parse_args(argv)
     policies, patterns = a.policy.split(","), a.traffic.split(",")
-    jobs = [(n, t, s) for t in patterns for n in policies for s in range(a.seed, a.seed + a.seeds)]
+    fields = ShieldConfig.model_fields
+    overrides = {}
+    for item in a.set:
+        key, _, value = item.partition("=")
+        if key not in fields:
+            p.error(f"--set: no ShieldConfig field {key!r}")
+        overrides[key] = fields[key].annotation(value) if fields[key].annotation is not bool \
+            else value.lower() in ("1", "true", "yes", "on")
+    ShieldConfig(**overrides)  # fail fast on a bad value
+    jobs = [(n, t, s, overrides) for t in patterns for n in policies for s in range(a.seed, a.seed + a.seeds)]
     t0 = time.time()
     with ProcessPoolExecutor(a.jobs) as pool:
         results = list(pool.map(one, jobs, chunksize=4))
@@ -58,6 +72,8 @@ def main(argv=None) -> int:
           f"  ({time.time() - t0:.0f} s wall)")
     for name, t, s, v, w in bad:
         print(f"  violation: {name} {t} seed {s}: {v} passenger(s), worst {w:.0f} s")
+    top = sorted(results, key=lambda r: -r[4])[:a.top]
+    print("  worst episodes: " + ", ".join(f"{n} {t} {s} {w:.0f} s" for n, t, s, _v, w in top))
     return 0
 
 

@@ -30,6 +30,10 @@ class ShieldConfig(BaseModel):
     exit_margin_s: float = Field(40.0, ge=0)  # stricter check before handing control back
     check_wait_s: float = Field(16.0, ge=0)  # run the forward check once the oldest call is this old
     check_ride_s: float = Field(60.0, ge=0)  # ... or a rider has been aboard this long
+    # A trusted policy whose last window passed with recheck_slack_s to spare is re-checked only
+    # every recheck_steps steps (waits grow 2 s a step; new arrivals can move the prediction more).
+    recheck_steps: int = Field(4, ge=1)
+    recheck_slack_s: float = Field(20.0, ge=0)
     fallback_dwell_steps: int = Field(15, ge=1)  # minimum stay in fallback mode
     invalid_limit: int = Field(3, ge=1)  # this many bad proposals ...
     invalid_window: int = Field(10, ge=1)  # ... within this many steps: fallback mode

@@ -30,7 +30,6 @@ from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, MODE, POLICY_MODE, RIDE
 from .validity import check_proposal
 
 
-RECHECK_STEPS, RECHECK_SLACK_S = 4, 20.0
 RATE_WINDOW_STEPS = 60  # the arrival rates the backup window assumes: the last two minutes
 
 
@@ -259,8 +258,8 @@ class Shield:
         # A trusted policy whose last window passed with room to spare is re-checked every few
         # steps only (waits grow 2 s a step); a suspect one every step.
         last_step, last_slack = self._last_check
-        if (entering and not suspect and state.step - last_step < RECHECK_STEPS
-                and last_slack >= RECHECK_SLACK_S):
+        if (entering and not suspect and state.step - last_step < self.settings.recheck_steps
+                and last_slack >= self.settings.recheck_slack_s):
             return ""
         rates = self.arrival_rates()
         hold = self.settings.suspect_hold_steps if suspect else self.settings.hold_steps
