@@ -129,6 +129,30 @@ def test_fallback_dwell_doubles_for_a_policy_caught_again():
     assert shield.dwell_steps() == 4 * shield.settings.fallback_dwell_steps
 
 
+def test_call_left_waiting_beside_an_idle_car_gets_that_car():
+    """A policy that parks its empty cars while a call waits: at idle_guard_s the call is
+    committed to an idle car, which is driven to it (not at the 56 s guard, when a capture or a
+    fill can already make the single committed car late; docs/shield.md, G2)."""
+    shield = Shield(CONFIG, ShieldConfig(enable_fallback=False))
+    b = Building(CONFIG, "quiet")
+    state = b.reset(5)
+    for _ in range(CONFIG.episode_steps):
+        stay = [int(c.position) if c.at_floor else int(c.position) + (c.direction > 0) for c in state.cars]
+        d = shield.filter(state, stay)
+        idle = [i for i, c in enumerate(state.cars) if c.load == 0 and c.at_floor]
+        calls = state.hall_calls()
+        if idle and calls and calls[0][2] >= shield.settings.idle_guard_s:
+            f, way, w = calls[0]
+            k = shield.calls.get((f, way))
+            assert k is not None and k.car in idle, (f, way, w, shield.calls)
+            assert w < shield.guard_s
+            assert d.targets[k.car] == f and any(r.car == k.car and r.rule == "max_wait" for r in d.interventions)
+            return
+        b.step(d.targets)
+        state = b.state()
+    pytest.fail("no call reached the idle guard")
+
+
 @given(pattern=st.sampled_from(PATTERNS), seed=st.integers(0, 500), steps=st.integers(0, 200))
 def test_safe_actions_mask(pattern, seed, steps):
     shield = Shield(CONFIG)

@@ -14,6 +14,8 @@ class ShieldConfig(BaseModel):
     max_wait_s: float = Field(120.0, gt=0)  # rule 2: no passenger waits longer
     service_interval_s: float = Field(90.0, gt=0)  # rule 3: a floor with demand gets a stop with room
     guard_margin_s: float = Field(8.0, ge=0)  # slack on top of a commitment's ETA estimate
+    # A call this old with no car on its way is committed early to a car the controller leaves idle.
+    idle_guard_s: float = Field(30.0, ge=0)
     ride_guard_s: float = Field(100.0, gt=0)  # rule 4: a car call this old forces the car to it
     # Rule 5: the backup window (implicit Simplex). In policy mode the proposal is checked by
     # simulating nearest-car forward from the state it leads to; every waiting passenger must

@@ -163,6 +163,23 @@ class Shield:
                     f, d, best, self._oldest_arrival(state, f, d), state.time_s,
                     f"call {f} {way} waited {w:.0f} s, car {best} boards it in ~{w + e * step_s:.0f} s")
                 busy.add(best)
+            # A call the controller leaves waiting while a car stands idle (empty, parked where it
+            # is told to stay) is given that car early: waiting for the guard would only let a
+            # capture (a new call the other way at the floor) or a fill make it late.
+            idle = [i for i in range(n) if i not in busy and _idle(state.cars[i], base[i])]
+            for f, d, w in state.hall_calls():
+                if w < s.idle_guard_s or not idle:
+                    break
+                if (f, d) in self.calls or any(route_eta(state, c, i, base[i], f, d) is not None
+                                               for i in range(n)):
+                    continue
+                e, best = min((eta_steps(state, c, i, f, d), i) for i in idle)
+                way = "up" if d == UP else "down"
+                self.calls[(f, d)] = Commitment(
+                    f, d, best, self._oldest_arrival(state, f, d), state.time_s,
+                    f"call {f} {way} waited {w:.0f} s with car {best} idle, it boards it in ~{w + e * step_s:.0f} s")
+                busy.add(best)
+                idle.remove(best)
         if s.enable_service_interval:
             covered = {f for f, _d in self.calls} | set(self.floors)
             gaps = sorted(((self._floor_gap(state, f), f) for f in range(state.n_floors)
@@ -336,6 +353,11 @@ class Shield:
         records = [Intervention(rule, i, _proposed(proposed, i), targets[i], reason, state.time_s)
                    for i, (rule, reason) in sorted(why.items()) if targets[i] != raw[i]]
         return Decision(list(targets), events + records, self.mode)
+
+
+def _idle(car, target: int) -> bool:
+    """An empty car parked at a floor and told to stay there."""
+    return car.load == 0 and car.at_floor and target == int(car.position)
 
 
 def _passes(car, floor: int, capacity: int) -> bool:
