@@ -19,6 +19,7 @@ import math
 from collections import deque
 
 from ..sim.config import BuildingConfig
+from ..sim.dispatch.base import car_call_floors
 from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import IDLE, UP, BuildingState
 from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps,
@@ -121,6 +122,19 @@ class Shield:
         demand_since = state.time_s - max(state.wait_up[f], state.wait_down[f])
         return state.time_s - max(self._last_service[f], demand_since)
 
+    def _eta(self, state: BuildingState, i: int, f: int, d: int) -> float:
+        """eta_steps, plus a round trip of the shaft when the car must carry riders away from
+        their floors to get there and the oldest of them reaches the ride guard first: rule 3
+        would then turn the car back to them and the call would be left behind."""
+        e = eta_steps(state, self.config, i, f, d)
+        car = state.cars[i]
+        ages = [t for t in self._call_since[i] if t is not None]
+        if ages and state.time_s - min(ages) + e * state.step_s >= self.settings.ride_guard_s:
+            lo, hi = sorted((car.position, f))
+            if any(not lo <= g <= hi for g in car_call_floors(car)):
+                e += 2 * (state.n_floors - 1) * self.config.ticks_per_floor
+        return e
+
     def plan(self, state: BuildingState, base: list[int]) -> None:
         """Make and move commitments (once per snapshot). `base` is what the controller in charge
         (the policy, or nearest-car in fallback mode) sends each car to: a new commitment goes to
@@ -135,13 +149,13 @@ class Shield:
         if s.enable_max_wait:
             for (f, d), k in self.calls.items():  # a held car that would now be late may move
                 w = state.wait_up[f] if d == UP else state.wait_down[f]
-                e = eta_steps(state, c, k.car, f, d)
+                e = self._eta(state, k.car, f, d)
                 late = w + e * step_s + s.guard_margin_s > s.max_wait_s
                 if not late and can_board(state.cars[k.car], f, d, state.capacity):
                     continue
                 free = [i for i in range(n) if i not in busy]
                 if free:
-                    e2, j = min((eta_steps(state, c, i, f, d), i) for i in free)
+                    e2, j = min((self._eta(state, i, f, d), i) for i in free)
                     if e2 + REASSIGN_GAIN_STEPS <= e:
                         busy.discard(k.car)
                         busy.add(j)
@@ -157,7 +171,7 @@ class Shield:
                 if not free:
                     break
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, d) is not None]
-                e, best = min((eta_steps(state, c, i, f, d), i) for i in (sent or free))
+                e, best = min((self._eta(state, i, f, d), i) for i in (sent or free))
                 way = "up" if d == UP else "down"
                 self.calls[(f, d)] = Commitment(
                     f, d, best, self._oldest_arrival(state, f, d), state.time_s,
@@ -173,7 +187,7 @@ class Shield:
                 if (f, d) in self.calls or any(route_eta(state, c, i, base[i], f, d) is not None
                                                for i in range(n)):
                     continue
-                e, best = min((eta_steps(state, c, i, f, d), i) for i in idle)
+                e, best = min((self._eta(state, i, f, d), i) for i in idle)
                 way = "up" if d == UP else "down"
                 self.calls[(f, d)] = Commitment(
                     f, d, best, self._oldest_arrival(state, f, d), state.time_s,
