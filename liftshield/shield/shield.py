@@ -63,6 +63,7 @@ class Shield:
         self._loads = [0] * c.n_elevators
         self._registered: deque = deque(maxlen=RATE_WINDOW_STEPS + 1)
         self._bad: deque[bool] = deque(maxlen=s.invalid_window)
+        self._turns: deque[bool] = deque(maxlen=s.invalid_window)
         self._waits: deque[float] = deque(maxlen=s.red_flag_window)
         self._repairs: deque[bool] = deque(maxlen=s.red_flag_window)
         self.fallback_steps = 0
@@ -246,6 +247,9 @@ class Shield:
         bad = sum(self._bad)
         if bad >= (1 if strict else s.invalid_limit):
             return f"{bad} invalid or missing proposals in the last {len(self._bad)} steps"
+        turns = sum(self._turns)
+        if turns >= (1 if strict else s.invalid_limit):
+            return f"{turns} proposals turning a moving car between floors in the last {len(self._turns)} steps"
         if len(self._waits) == s.red_flag_window:
             mean = sum(self._waits) / len(self._waits)
             if mean > s.red_flag_wait_s * (0.75 if strict else 1.0):
@@ -332,6 +336,11 @@ class Shield:
         forced = self.forced(state, base)
         fallback = nearest_car_targets(state, {i: f for i, (f, _r, _w) in forced.items()})
         self._bad.append(bool(problems))
+        # A car turned round between floors makes no progress (a policy flipping targets each step
+        # parks it mid-shaft, riders and all, while the backup window sees a steady target).
+        self._turns.append(any(f is not None and i not in forced and not car.at_floor
+                               and (f - car.position) * car.direction < 0
+                               for i, (f, car) in enumerate(zip(raw, state.cars))))
 
         why: dict[int, tuple[str, str]] = {i: (VALIDITY, r) for i, _x, r in problems}
         cand = [fallback[i] if f is None else f for i, f in enumerate(raw)]
