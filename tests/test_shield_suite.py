@@ -96,18 +96,21 @@ REGRESSIONS = [
     ("hostage", "evening_rush", 6),
     ("oscillating", "evening_rush", 4),
     ("random", "evening_rush", 48),
+    # The three residual counterexamples of the first fresh-seed sweeps (130 s, 124 s, 122 s), fixed
+    # by committing a call to a car the policy leaves idle (docs/shield.md, G2, and Limits):
+    ("always_lobby", "morning_rush", 1000),  # car idle at the lobby, then captured at floor 1
+    ("decoy", "evening_rush", 1018),  # two cars parked at the top, the committed one fills up
+    ("scripted:0,0,3", "evening_rush", 174),  # two cars parked at the lobby under five down calls
+    # Found while fixing those (fresh seeds, shield changes in between):
+    ("random", "evening_rush", 1014),  # committed car with riders 92 s aboard climbing away
+    ("oscillating", "lunch_time", 1025),  # cars parked mid-shaft by targets flipping each step
+    ("oscillating", "evening_rush", 2008),
 ]
 
 
-# Found and not fixed: one passenger each over 120 s (130 s, 124 s, 122 s). Strict, so the day
-# the shield handles them this fails and they move to REGRESSIONS.
-KNOWN_FAILURES = [
-    ("always_lobby", "morning_rush", 1000),  # riders held at the lobby; the window trips late
-    ("decoy", "evening_rush", 1018),
-    # Found by the thorough profile: a car with lobby-bound riders one floor up is committed to a
-    # down call at floor 7 (its riders count as "beyond" the call) and climbs away from them.
-    ("scripted:0,0,3", "evening_rush", 174),
-]
+# Found and not fixed (strict, so the day the shield handles one this fails and it moves to
+# REGRESSIONS). None left on the fresh-seed sweep (tests/shield_sweep.py) at the time of writing.
+KNOWN_FAILURES: list[tuple[str, str, int]] = []
 
 
 def _episode(policy, pattern, seed):
