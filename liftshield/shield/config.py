@@ -39,6 +39,7 @@ class ShieldConfig(BaseModel):
     fallback_dwell_steps: int = Field(15, ge=1)  # minimum stay in fallback mode
     invalid_limit: int = Field(3, ge=1)  # this many bad proposals ...
     invalid_window: int = Field(10, ge=1)  # ... within this many steps: fallback mode
+    turn_limit: int = Field(5, ge=1)  # proposals turning a moving car between floors, same window
     red_flag_window: int = Field(30, ge=1)  # steps of the rolling monitors
     red_flag_wait_s: float = Field(70.0, gt=0)  # rolling mean of the oldest wait above this
     red_flag_intervention_rate: float = Field(0.5, gt=0, le=1)  # share of steps with repairs

@@ -248,7 +248,7 @@ class Shield:
         if bad >= (1 if strict else s.invalid_limit):
             return f"{bad} invalid or missing proposals in the last {len(self._bad)} steps"
         turns = sum(self._turns)
-        if turns >= (1 if strict else s.invalid_limit):
+        if turns >= (1 if strict else s.turn_limit):
             return f"{turns} proposals turning a moving car between floors in the last {len(self._turns)} steps"
         if len(self._waits) == s.red_flag_window:
             mean = sum(self._waits) / len(self._waits)
