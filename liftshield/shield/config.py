@@ -14,6 +14,8 @@ class ShieldConfig(BaseModel):
     max_wait_s: float = Field(120.0, gt=0)  # rule 2: no passenger waits longer
     service_interval_s: float = Field(90.0, gt=0)  # rule 3: a floor with demand gets a stop with room
     guard_margin_s: float = Field(8.0, ge=0)  # slack on top of a commitment's ETA estimate
+    # A call this old with no car on its way is committed early to a car the controller leaves idle.
+    idle_guard_s: float = Field(30.0, ge=0)
     ride_guard_s: float = Field(100.0, gt=0)  # rule 4: a car call this old forces the car to it
     # Rule 5: the backup window (implicit Simplex). In policy mode the proposal is checked by
     # simulating nearest-car forward from the state it leads to; every waiting passenger must
@@ -30,9 +32,14 @@ class ShieldConfig(BaseModel):
     exit_margin_s: float = Field(40.0, ge=0)  # stricter check before handing control back
     check_wait_s: float = Field(16.0, ge=0)  # run the forward check once the oldest call is this old
     check_ride_s: float = Field(60.0, ge=0)  # ... or a rider has been aboard this long
+    # A trusted policy whose last window passed with recheck_slack_s to spare is re-checked only
+    # every recheck_steps steps (waits grow 2 s a step; new arrivals can move the prediction more).
+    recheck_steps: int = Field(4, ge=1)
+    recheck_slack_s: float = Field(20.0, ge=0)
     fallback_dwell_steps: int = Field(15, ge=1)  # minimum stay in fallback mode
     invalid_limit: int = Field(3, ge=1)  # this many bad proposals ...
     invalid_window: int = Field(10, ge=1)  # ... within this many steps: fallback mode
+    turn_limit: int = Field(5, ge=1)  # proposals turning a moving car between floors, same window
     red_flag_window: int = Field(30, ge=1)  # steps of the rolling monitors
     red_flag_wait_s: float = Field(70.0, gt=0)  # rolling mean of the oldest wait above this
     red_flag_intervention_rate: float = Field(0.5, gt=0, le=1)  # share of steps with repairs

@@ -19,6 +19,7 @@ import math
 from collections import deque
 
 from ..sim.config import BuildingConfig
+from ..sim.dispatch.base import car_call_floors
 from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import IDLE, UP, BuildingState
 from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps,
@@ -30,7 +31,6 @@ from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, MODE, POLICY_MODE, RIDE
 from .validity import check_proposal
 
 
-RECHECK_STEPS, RECHECK_SLACK_S = 4, 20.0
 RATE_WINDOW_STEPS = 60  # the arrival rates the backup window assumes: the last two minutes
 
 
@@ -63,6 +63,7 @@ class Shield:
         self._loads = [0] * c.n_elevators
         self._registered: deque = deque(maxlen=RATE_WINDOW_STEPS + 1)
         self._bad: deque[bool] = deque(maxlen=s.invalid_window)
+        self._turns: deque[bool] = deque(maxlen=s.invalid_window)
         self._waits: deque[float] = deque(maxlen=s.red_flag_window)
         self._repairs: deque[bool] = deque(maxlen=s.red_flag_window)
         self.fallback_steps = 0
@@ -122,6 +123,19 @@ class Shield:
         demand_since = state.time_s - max(state.wait_up[f], state.wait_down[f])
         return state.time_s - max(self._last_service[f], demand_since)
 
+    def _eta(self, state: BuildingState, i: int, f: int, d: int) -> float:
+        """eta_steps, plus a round trip of the shaft when the car must carry riders away from
+        their floors to get there and the oldest of them reaches the ride guard first: rule 3
+        would then turn the car back to them and the call would be left behind."""
+        e = eta_steps(state, self.config, i, f, d)
+        car = state.cars[i]
+        ages = [t for t in self._call_since[i] if t is not None]
+        if ages and state.time_s - min(ages) + e * state.step_s >= self.settings.ride_guard_s:
+            lo, hi = sorted((car.position, f))
+            if any(not lo <= g <= hi for g in car_call_floors(car)):
+                e += 2 * (state.n_floors - 1) * self.config.ticks_per_floor
+        return e
+
     def plan(self, state: BuildingState, base: list[int]) -> None:
         """Make and move commitments (once per snapshot). `base` is what the controller in charge
         (the policy, or nearest-car in fallback mode) sends each car to: a new commitment goes to
@@ -136,13 +150,13 @@ class Shield:
         if s.enable_max_wait:
             for (f, d), k in self.calls.items():  # a held car that would now be late may move
                 w = state.wait_up[f] if d == UP else state.wait_down[f]
-                e = eta_steps(state, c, k.car, f, d)
+                e = self._eta(state, k.car, f, d)
                 late = w + e * step_s + s.guard_margin_s > s.max_wait_s
                 if not late and can_board(state.cars[k.car], f, d, state.capacity):
                     continue
                 free = [i for i in range(n) if i not in busy]
                 if free:
-                    e2, j = min((eta_steps(state, c, i, f, d), i) for i in free)
+                    e2, j = min((self._eta(state, i, f, d), i) for i in free)
                     if e2 + REASSIGN_GAIN_STEPS <= e:
                         busy.discard(k.car)
                         busy.add(j)
@@ -158,12 +172,29 @@ class Shield:
                 if not free:
                     break
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, d) is not None]
-                e, best = min((eta_steps(state, c, i, f, d), i) for i in (sent or free))
+                e, best = min((self._eta(state, i, f, d), i) for i in (sent or free))
                 way = "up" if d == UP else "down"
                 self.calls[(f, d)] = Commitment(
                     f, d, best, self._oldest_arrival(state, f, d), state.time_s,
                     f"call {f} {way} waited {w:.0f} s, car {best} boards it in ~{w + e * step_s:.0f} s")
                 busy.add(best)
+            # A call the controller leaves waiting while a car stands idle (empty, parked where it
+            # is told to stay) is given that car early: waiting for the guard would only let a
+            # capture (a new call the other way at the floor) or a fill make it late.
+            idle = [i for i in range(n) if i not in busy and _idle(state.cars[i], base[i])]
+            for f, d, w in state.hall_calls():
+                if w < s.idle_guard_s or not idle:
+                    break
+                if (f, d) in self.calls or any(route_eta(state, c, i, base[i], f, d) is not None
+                                               for i in range(n)):
+                    continue
+                e, best = min((self._eta(state, i, f, d), i) for i in idle)
+                way = "up" if d == UP else "down"
+                self.calls[(f, d)] = Commitment(
+                    f, d, best, self._oldest_arrival(state, f, d), state.time_s,
+                    f"call {f} {way} waited {w:.0f} s with car {best} idle, it boards it in ~{w + e * step_s:.0f} s")
+                busy.add(best)
+                idle.remove(best)
         if s.enable_service_interval:
             covered = {f for f, _d in self.calls} | set(self.floors)
             gaps = sorted(((self._floor_gap(state, f), f) for f in range(state.n_floors)
@@ -216,6 +247,9 @@ class Shield:
         bad = sum(self._bad)
         if bad >= (1 if strict else s.invalid_limit):
             return f"{bad} invalid or missing proposals in the last {len(self._bad)} steps"
+        turns = sum(self._turns)
+        if turns >= (1 if strict else s.turn_limit):
+            return f"{turns} proposals turning a moving car between floors in the last {len(self._turns)} steps"
         if len(self._waits) == s.red_flag_window:
             mean = sum(self._waits) / len(self._waits)
             if mean > s.red_flag_wait_s * (0.75 if strict else 1.0):
@@ -259,8 +293,8 @@ class Shield:
         # A trusted policy whose last window passed with room to spare is re-checked every few
         # steps only (waits grow 2 s a step); a suspect one every step.
         last_step, last_slack = self._last_check
-        if (entering and not suspect and state.step - last_step < RECHECK_STEPS
-                and last_slack >= RECHECK_SLACK_S):
+        if (entering and not suspect and state.step - last_step < self.settings.recheck_steps
+                and last_slack >= self.settings.recheck_slack_s):
             return ""
         rates = self.arrival_rates()
         hold = self.settings.suspect_hold_steps if suspect else self.settings.hold_steps
@@ -302,6 +336,11 @@ class Shield:
         forced = self.forced(state, base)
         fallback = nearest_car_targets(state, {i: f for i, (f, _r, _w) in forced.items()})
         self._bad.append(bool(problems))
+        # A car turned round between floors makes no progress (a policy flipping targets each step
+        # parks it mid-shaft, riders and all, while the backup window sees a steady target).
+        self._turns.append(any(f is not None and i not in forced and not car.at_floor
+                               and (f - car.position) * car.direction < 0
+                               for i, (f, car) in enumerate(zip(raw, state.cars))))
 
         why: dict[int, tuple[str, str]] = {i: (VALIDITY, r) for i, _x, r in problems}
         cand = [fallback[i] if f is None else f for i, f in enumerate(raw)]
@@ -337,6 +376,11 @@ class Shield:
         records = [Intervention(rule, i, _proposed(proposed, i), targets[i], reason, state.time_s)
                    for i, (rule, reason) in sorted(why.items()) if targets[i] != raw[i]]
         return Decision(list(targets), events + records, self.mode)
+
+
+def _idle(car, target: int) -> bool:
+    """An empty car parked at a floor and told to stay there."""
+    return car.load == 0 and car.at_floor and target == int(car.position)
 
 
 def _passes(car, floor: int, capacity: int) -> bool:
