@@ -84,6 +84,25 @@ def test_imitation_warm_start_keeps_demonstrations_and_moves_toward_etd(tmp_path
     assert np.isfinite(records[1]["loss"]) and trainer.best_state is not None
 
 
+def test_rollout_teacher_demonstrations_are_the_teachers_own_episodes(tmp_path):
+    from liftshield.training.rollout import teacher_actions
+
+    cfg = replace(TINY, episodes=0, demo_episodes=2, pretrain_steps=5, teacher="rollout", demo_workers=2,
+                  validate_every=0)
+    trainer = Trainer(cfg, SHORT)
+    trainer.train(tmp_path)
+    assert trainer.replay.reserved == 2 * 60
+    # Replayed from the pool's actions, the stored transitions are what the teacher itself does
+    # on that seed, and each demonstration labels itself.
+    first = teacher_actions((SHORT.model_dump_json(), trainer.pattern(0), trainer.seed_base + 500_000))
+    np.testing.assert_array_equal(trainer.replay.actions[:60], np.array(first))
+    np.testing.assert_array_equal(trainer.replay.expert[:60], trainer.replay.actions[:60])
+    phases = [json.loads(line)["phase"] for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert "teacher" in phases
+    with pytest.raises(UsageError, match="teacher must be etd or rollout"):
+        preset("best", teacher="oracle")
+
+
 def test_nstep_folds_rewards_and_discounts():
     ns = NStep(2, 0.5)
     o = [np.full((1, 1), i, np.float32) for i in range(4)]

@@ -45,6 +45,8 @@ class TrainConfig:
     # Warm start by imitation of ETD (DQfD-style): demonstrations kept in the buffer for good,
     # a large-margin loss pulls the greedy action toward ETD's while the TD loss fits the values.
     demo_episodes: int = 0
+    teacher: str = "etd"  # who demonstrates: "etd", or "rollout" (ETD improved by rollouts, training/rollout.py)
+    demo_workers: int = 2  # processes generating rollout-teacher demonstrations
     pretrain_steps: int = 0
     margin: float = 0.8
     margin_weight: float = 1.0
@@ -76,6 +78,8 @@ class TrainConfig:
             raise UsageError(f"--seed must be non-negative, got {self.seed}")
         if not 0 < self.gamma <= 1 or self.n_step < 1 or self.batch_size < 1 or self.replay_size < self.batch_size:
             raise UsageError("training config: need 0 < gamma <= 1, n_step >= 1, replay_size >= batch_size >= 1")
+        if self.teacher not in ("etd", "rollout"):
+            raise UsageError(f"training config: teacher must be etd or rollout, got {self.teacher!r}")
         if self.obs_version not in OBS_VERSIONS:
             raise UsageError(f"training config: obs_version must be one of {', '.join(map(str, OBS_VERSIONS))},"
                              f" got {self.obs_version}")
@@ -86,13 +90,15 @@ PRESETS: dict[str, TrainConfig] = {
     # The chapter: independent DQN, shared replay 50k, batch 64, Adam 1e-3, gamma 0.99,
     # eps 1.0 -> 0.01 (x0.995 per episode), target copy every 100 steps.
     "seed": TrainConfig(),
-    # Observation v2 (ETD's advice as an input), an imitation warm start of ETD with a light
-    # margin, then double n-step DQN fine-tuning with a small epsilon; a batch of 128 every 4th
-    # step is as good as 64 every 2nd and twice as fast. docs/training.md has the ablations.
+    # Observation v2 (ETD's advice as an input), an imitation warm start from the rollout
+    # teacher (ETD improved by rollouts, training/rollout.py), then double n-step DQN fine-tuning
+    # with a small epsilon; a batch of 128 every 4th step is as good as 64 every 2nd and twice as
+    # fast. docs/training.md has the ablations.
     "best": TrainConfig(
         episodes=1000, obs_version=2, double_dqn=True, n_step=3, huber=True, reward_scale=0.1, grad_clip=10.0,
         update_every=4, batch_size=128, target_update_steps=500, lr=2.5e-4, eps_start=0.05, eps_end=0.01,
-        eps_decay=0.995, demo_episodes=200, pretrain_steps=8000, margin=0.1, replay_size=100_000,
+        eps_decay=0.995, demo_episodes=80, teacher="rollout", pretrain_steps=8000, margin=0.8,
+        replay_size=100_000,
         validate_every=50, validate_episodes=8),
 }
 

@@ -232,11 +232,24 @@ class Trainer:
                 self._play(self.env(self.pattern(j)), self.seed_base + PREFILL_SEEDS + j,
                            lambda state, _obs, _mask: nearest.decide(state), learn=False)
         if c.demo_episodes:
-            etd = ETDDispatcher(self.building)
-            for j in range(c.demo_episodes):
-                etd.reset()
-                self._play(self.env(self.pattern(j)), self.seed_base + DEMO_SEEDS + j,
-                           lambda state, _obs, _mask: etd.decide(state), learn=False)
+            jobs = [(self.pattern(j), self.seed_base + DEMO_SEEDS + j) for j in range(c.demo_episodes)]
+            if c.teacher == "rollout":
+                # The rollout teacher needs the true building and ~25 ms a step: its episodes run
+                # on a process pool and come back as actions, replayed here (same seed, same
+                # actions, same states), so the transitions are the teacher's own.
+                from .rollout import teacher_demonstrations
+
+                t0 = time.perf_counter()
+                plans = teacher_demonstrations(self.building, jobs, c.demo_workers)
+                log({"phase": "teacher", "episodes": len(plans), "wall_s": time.perf_counter() - t0})
+                for (traffic, seed), plan in zip(jobs, plans):
+                    steps = iter(plan)
+                    self._play(self.env(traffic), seed, lambda _state, _obs, _mask: next(steps), learn=False)
+            else:
+                etd = ETDDispatcher(self.building)
+                for traffic, seed in jobs:
+                    etd.reset()
+                    self._play(self.env(traffic), seed, lambda state, _obs, _mask: etd.decide(state), learn=False)
             n = self.replay.size
             self.replay.expert[:n] = self.replay.actions[:n]  # a demonstration labels itself
             self.replay.reserve()

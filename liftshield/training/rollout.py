@@ -391,3 +391,36 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+# -- demonstrations for the trainer ----------------------------------------------------------
+def teacher_actions(job: tuple[str, str, int]) -> list[list[int]]:
+    """The teacher's targets for every step of one episode: (building config JSON, traffic, seed).
+
+    A module-level function so a process pool can run it; the trainer replays the actions in its
+    own environment (same seed, same actions: the same states), so only the actions travel."""
+    from ..sim.config import make_config
+
+    config_json, traffic, seed = job
+    config = make_config(json.loads(config_json))
+    building = Building(config, traffic)
+    building.reset(seed)
+    teacher = RolloutETD(config)
+    teacher.reset(seed)
+    actions = []
+    for _ in range(config.episode_steps):
+        targets = teacher.decide_from(building)
+        actions.append(list(targets))
+        building.step(targets)
+    return actions
+
+
+def teacher_demonstrations(config: BuildingConfig, jobs: list[tuple[str, int]], workers: int) -> list[list[list[int]]]:
+    """teacher_actions for each (traffic, seed), on `workers` processes (the rollouts dominate)."""
+    args = [(config.model_dump_json(), traffic, seed) for traffic, seed in jobs]
+    if workers <= 1:
+        return [teacher_actions(a) for a in args]
+    import multiprocessing
+
+    with multiprocessing.get_context("fork").Pool(workers) as pool:
+        return pool.map(teacher_actions, args, chunksize=1)
