@@ -240,6 +240,8 @@ class Trainer:
                 from .rollout import teacher_demonstrations
 
                 t0 = time.perf_counter()
+                print(f"rollout teacher: {len(jobs)} demonstration episodes on {c.demo_workers} processes",
+                      file=sys.stderr, flush=True)
                 plans = teacher_demonstrations(self.building, jobs, c.demo_workers)
                 log({"phase": "teacher", "episodes": len(plans), "wall_s": time.perf_counter() - t0})
                 for (traffic, seed), plan in zip(jobs, plans):
