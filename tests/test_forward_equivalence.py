@@ -98,9 +98,10 @@ def reference_check(config, state, first, limit_s, rates=None, hold_steps=2, hor
 
 @pytest.mark.parametrize("policy,traffic,config", [
     ("adversarial", "morning_rush", BuildingConfig()),
-    ("random", "evening_rush", BuildingConfig()),
+    ("adversarial:always_lobby", "evening_rush", BuildingConfig()),
     ("etd", "evening_rush", BuildingConfig()),
-    ("adversarial:decoy", "lunch_time", BuildingConfig().with_shape(20, 5)),
+    # (random and decoy at lunch now spend most steps in the fallback, where the window rarely runs)
+    ("adversarial:decoy", "evening_rush", BuildingConfig().with_shape(20, 5)),
 ])
 def test_forward_check_matches_reference(policy, traffic, config):
     sd = ShieldedDispatcher(make_policy(policy, config)(), config)
