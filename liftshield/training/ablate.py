@@ -23,18 +23,17 @@ from .results import evaluate_model
 # reruns what the table reports. V1 is the recipe before observation layout v2 (DAgger, margin 0.8,
 # validation on 5 seeds per pattern); most of its rows ran against the recipe before DAgger joined
 # it (the first batch also validated on 3 seeds per pattern).
-V2 = {"teacher": "etd", "demo_episodes": 200, "margin": 0.1}  # v2 before the rollout teacher
-V1 = {**V2, "obs_version": 1, "margin": 0.8, "dagger": True, "validate_episodes": 5}
+V1 = {"obs_version": 1, "margin": 0.8, "dagger": True, "validate_episodes": 5}
+ROLLOUT = {"teacher": "rollout", "demo_episodes": 80, "margin": 0.8}  # 80: ~25 ms a teacher step
 OLD = {**V1, "update_every": 2, "batch_size": 64}  # the update cadence before that change
 PRE = {**OLD, "dagger": False, "validate_episodes": 3}
 PRE5 = {**OLD, "dagger": False}
 VARIANTS = {  # name -> (preset, overrides)
     "best (the default preset)": ("best", {}),
-    "rollout teacher, imitation only (no DQN episodes)": ("best", {"episodes": 0}),
-    "v2, ETD teacher (the default before the rollout teacher)": ("best", V2),
-    "v2, ETD teacher, DAgger": ("best", {**V2, "dagger": True}),
-    "v2, ETD teacher, margin 0.8": ("best", {**V2, "margin": 0.8}),
-    "v2, ETD teacher, imitation only (no DQN episodes)": ("best", {**V2, "episodes": 0}),
+    "v2, rollout teacher (80 demos, margin 0.8)": ("best", ROLLOUT),
+    "v2, DAgger": ("best", {"dagger": True}),
+    "v2, margin 0.8": ("best", {"margin": 0.8}),
+    "v2, imitation only (no DQN episodes)": ("best", {"episodes": 0}),
     "v1 recipe (the default before layout v2)": ("best", V1),
     "v1, update every 2, batch 64 (DAgger)": ("best", OLD),
     "v1, margin weight 0.3": ("best", {**OLD, "margin_weight": 0.3}),

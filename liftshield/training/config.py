@@ -90,15 +90,14 @@ PRESETS: dict[str, TrainConfig] = {
     # The chapter: independent DQN, shared replay 50k, batch 64, Adam 1e-3, gamma 0.99,
     # eps 1.0 -> 0.01 (x0.995 per episode), target copy every 100 steps.
     "seed": TrainConfig(),
-    # Observation v2 (ETD's advice as an input), an imitation warm start from the rollout
-    # teacher (ETD improved by rollouts, training/rollout.py), then double n-step DQN fine-tuning
-    # with a small epsilon; a batch of 128 every 4th step is as good as 64 every 2nd and twice as
-    # fast. docs/training.md has the ablations.
+    # Observation v2 (ETD's advice as an input), an imitation warm start of ETD with a light
+    # margin, then double n-step DQN fine-tuning with a small epsilon; a batch of 128 every 4th
+    # step is as good as 64 every 2nd and twice as fast. The rollout teacher (teacher="rollout")
+    # is better than ETD but its student was not. docs/training.md has the ablations.
     "best": TrainConfig(
         episodes=1000, obs_version=2, double_dqn=True, n_step=3, huber=True, reward_scale=0.1, grad_clip=10.0,
         update_every=4, batch_size=128, target_update_steps=500, lr=2.5e-4, eps_start=0.05, eps_end=0.01,
-        eps_decay=0.995, demo_episodes=80, teacher="rollout", pretrain_steps=8000, margin=0.8,
-        replay_size=100_000,
+        eps_decay=0.995, demo_episodes=200, pretrain_steps=8000, margin=0.1, replay_size=100_000,
         validate_every=50, validate_episodes=8),
 }
 
