@@ -1,7 +1,8 @@
 """The training loop, top to bottom: independent DQN over a shared replay, one Q-network per car
-(batched), global reward. Optional parts, each a TrainConfig field: nearest-car pre-fill, an ETD
-imitation warm start (DQfD: demonstrations kept in the buffer with a large-margin loss), double
-DQN, n-step returns, dueling heads, the shield in the loop.
+(batched), global reward. Optional parts, each a TrainConfig field: the observation layout,
+nearest-car pre-fill, an imitation warm start from ETD or the rollout teacher (DQfD:
+demonstrations kept in the buffer with a large-margin loss), DAgger, double DQN, n-step returns,
+dueling heads, the shield in the loop and its safe-action mask.
 
 Seeds: every episode the trainer plays uses a seed >= TRAIN_SEED_BASE (evaluation seeds are
 below it): episodes base+i, demonstrations base+500000+j, pre-fill base+600000+j, validation
