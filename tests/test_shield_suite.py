@@ -52,8 +52,9 @@ class ShieldMachine(RuleBasedStateMachine):
 
 MACHINE_SETTINGS = dict(stateful_step_count=8, deadline=None,
                         suppress_health_check=[HealthCheck.too_slow])
-# CI replays a fixed set of examples (the promise has a measured residual failure rate, see
-# KNOWN_FAILURES, and CI must not flake on it); the thorough profile explores freely.
+# CI replays a fixed set of examples (the promise is measured, not proven: a new counterexample
+# found by free exploration belongs in REGRESSIONS or KNOWN_FAILURES, not in a flaky CI run); the
+# thorough profile explores freely.
 CI_FIXED = settings().max_examples <= 100
 
 
