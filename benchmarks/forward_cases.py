@@ -20,8 +20,8 @@ import numpy as np
 from liftshield.policies import make_policy
 from liftshield.shield import ShieldedDispatcher
 from liftshield.shield.forward import ForwardModel
-from liftshield.sim.building import Building
 from liftshield.sim.config import BuildingConfig
+from liftshield.sim.evaluate import run_episode
 
 
 def capture(config: BuildingConfig, episodes: int) -> list[tuple]:
@@ -37,12 +37,7 @@ def capture(config: BuildingConfig, episodes: int) -> list[tuple]:
 
             sd.shield.forward.check = recorded
             for seed in range(episodes):
-                building = Building(config, traffic)
-                state = building.reset(seed)
-                sd.reset(seed)
-                for _ in range(config.episode_steps):
-                    building.step(sd.decide(state))
-                    state = building.state()
+                run_episode(config, traffic, seed, sd)
     return cases
 
 

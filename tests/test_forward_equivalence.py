@@ -20,6 +20,7 @@ from liftshield.sim.building import Building, Car, Passenger
 from liftshield.sim.config import BuildingConfig
 from liftshield.sim.dispatch.base import car_call_floors
 from liftshield.sim.dispatch.nearest import nearest_car_targets
+from liftshield.sim.evaluate import run_episode
 from liftshield.sim.state import DOWN, UP
 
 
@@ -117,12 +118,7 @@ def test_forward_check_matches_reference(policy, traffic, config):
 
     sd.shield.forward.check = both
     for seed in range(2):
-        building = Building(config, traffic)
-        state = building.reset(seed)
-        sd.reset(seed)
-        for _ in range(config.episode_steps):
-            building.step(sd.decide(state))
-            state = building.state()
+        run_episode(config, traffic, seed, sd)
     assert len(compared) > 50  # the window ran, failing and passing
     assert {r.ok for r in compared} == {True, False}
 

@@ -51,27 +51,33 @@ class Observer:
 
     def __init__(self, config: BuildingConfig, version: int = OBS_VERSION):
         self.config, self.version = config, check_version(version)
-        self.context = ContextEstimator(config)
+        # v2's advising ETD keeps its own context estimate of this same stream: use that one.
         self.advisor = ETDDispatcher(config) if version == 2 else None
+        self._context = None if self.advisor else ContextEstimator(config)
         self.dim = obs_dim(config.n_floors, config.n_elevators, version)
         self._last_step = -1
 
+    @property
+    def context(self) -> ContextEstimator:
+        return self.advisor.context if self.advisor else self._context
+
     def reset(self) -> None:
-        self.context.reset()
         if self.advisor is not None:
             self.advisor.reset()
+        else:
+            self._context.reset()
         self._last_step = -1
 
     def observe(self, state: BuildingState) -> np.ndarray:
         if state.step <= self._last_step:
             self.reset()
         self._last_step = state.step
-        obs = encode(state, self.context.update(state))
         if self.advisor is None:
-            return obs
+            return encode(state, self.context.update(state))
+        targets = self.advisor.decide(state)  # updates the advisor's context first
         advice = np.zeros((len(state.cars), state.n_floors), np.float32)
-        advice[np.arange(len(state.cars)), self.advisor.decide(state)] = 1.0
-        return np.concatenate([obs, advice], axis=1)
+        advice[np.arange(len(state.cars)), targets] = 1.0
+        return np.concatenate([encode(state, self.context.onehot()), advice], axis=1)
 
 
 def encode(state: BuildingState, context: np.ndarray) -> np.ndarray:

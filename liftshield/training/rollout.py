@@ -58,6 +58,7 @@ from ..sim.building import Building, Car, Passenger
 from ..sim.config import PATTERNS, BuildingConfig
 from ..sim.context import ContextEstimator
 from ..sim.dispatch.etd import ETDDispatcher
+from ..sim.evaluate import run_episode
 from ..sim.metrics import ci95, episode_metrics, paired_difference
 from ..sim.state import DOWN, UP, BuildingState
 from ..sim.traffic import _pairs
@@ -282,24 +283,17 @@ def _expire(commits: dict, b: Building) -> None:
 
 # -- measurement ------------------------------------------------------------------------------
 def run_teacher_episode(config: BuildingConfig, traffic: str, seed: int, teacher: RolloutETD,
-                        steps: int | None = None):
-    """The evaluation loop of sim/evaluate.py, handing the teacher the building itself."""
+                        steps: int | None = None, record: list | None = None):
+    """The evaluation loop of sim/evaluate.py, handing the teacher the building itself; `record`
+    collects the targets of every step."""
     building = Building(config, traffic)
     building.reset(seed)
     teacher.reset(seed)
     for _ in range(steps or config.episode_steps):
-        building.step(teacher.decide_from(building))
-    return episode_metrics(building), building
-
-
-def run_etd_episode(config: BuildingConfig, traffic: str, seed: int):
-    building = Building(config, traffic)
-    state = building.reset(seed)
-    etd = ETDDispatcher(config)
-    etd.reset(seed)
-    for _ in range(config.episode_steps):
-        building.step(etd.decide(state))
-        state = building.state()
+        targets = teacher.decide_from(building)
+        if record is not None:
+            record.append(list(targets))
+        building.step(targets)
     return episode_metrics(building), building
 
 
@@ -311,7 +305,7 @@ def measure(config: BuildingConfig, patterns: list[str], seeds: list[int], out=s
         extra = {k: [] for k in ("etd_p95", "teacher_p95", "etd_max", "teacher_max", "etd_ttd",
                                  "teacher_ttd", "etd_viol", "teacher_viol")}
         for seed in seeds:
-            e, _ = run_etd_episode(config, pattern, seed)
+            e, _ = run_episode(config, pattern, seed, ETDDispatcher(config))
             teacher = RolloutETD(config, **teacher_kw)
             t0 = time.perf_counter()
             m, _ = run_teacher_episode(config, pattern, seed, teacher)
@@ -403,15 +397,8 @@ def teacher_actions(job: tuple[str, str, int]) -> list[list[int]]:
 
     config_json, traffic, seed = job
     config = make_config(json.loads(config_json))
-    building = Building(config, traffic)
-    building.reset(seed)
-    teacher = RolloutETD(config)
-    teacher.reset(seed)
-    actions = []
-    for _ in range(config.episode_steps):
-        targets = teacher.decide_from(building)
-        actions.append(list(targets))
-        building.step(targets)
+    actions: list[list[int]] = []
+    run_teacher_episode(config, traffic, seed, RolloutETD(config), record=actions)
     return actions
 
 
