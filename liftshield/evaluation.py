@@ -9,7 +9,7 @@ from pathlib import Path
 from .errors import UsageError
 from .policies import make_policy, shielded
 from .sim.config import PATTERNS, BuildingConfig, load_config
-from .sim.evaluate import eval_seeds, evaluate
+from .sim.evaluate import MAX_DRAIN_S, eval_seeds, evaluate
 from .sim.traffic import load_arrival_log
 
 # (header, width, cell): headers of the first two columns align left, the rest right.
@@ -97,7 +97,20 @@ def format_table(records: list[dict], pattern: str) -> str:
     lines = [f"{pattern} ({rows[0]['episodes']} episodes, seeds {rows[0]['seed']}.."
              f"{rows[0]['seed'] + rows[0]['episodes'] - 1})", "  ".join(head)]
     lines += ["  ".join(cell(r) for _, _, cell in COLUMNS) for r in rows]
+    lines.append(drain_note(rows))
     return "\n".join(lines)
+
+
+def drain_note(rows: list[dict]) -> str:
+    """The line that says the waits are complete (or how many are not)."""
+    longest = max(r["drain_steps_max"] for r in rows)
+    censored = sum(r["censored_total"] for r in rows)
+    note = (f"waits uncensored: each episode ran on past its end, no new arrivals, until all its "
+            f"passengers boarded (longest drain {longest} steps)")
+    if censored:
+        note += (f"; {censored} passengers still waiting at the {MAX_DRAIN_S:.0f} s drain bound "
+                 "count with their wait so far")
+    return note
 
 
 def run(args) -> int:

@@ -54,7 +54,7 @@ def test_runs_an_episode_with_valid_targets(model):
     policy = OnnxPolicy(model, config)
     assert policy.metadata["n_floors"] == "10" and len(policy.model_id) == 12
     metrics, building = run_episode(config, "lunch_time", 3, policy)
-    assert metrics.spawned > 0 and building.t == config.episode_steps
+    assert metrics.spawned > 0 and building.t == config.episode_steps + metrics.drain_steps
     q = policy.q_values(np.zeros((5, 3, 46), np.float32))
     assert q.shape == (5, 3, 10) and policy.q_values(np.zeros((3, 46), np.float32)).shape == (3, 10)
     with pytest.raises(UsageError, match="shape"):

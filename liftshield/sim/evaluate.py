@@ -3,18 +3,29 @@
 Every policy meets the same seeds, so the same passengers (arrivals depend on the seed alone).
 Evaluation seeds are `seed, seed+1, ...`; training draws its seeds from TRAIN_SEED_BASE upward,
 so the two never meet.
+
+Waits are uncensored: after the episode's last step `run_episode` drains the building (no new
+arrivals, the dispatcher and its shield keep deciding) until every passenger of the episode has
+boarded, for at most MAX_DRAIN_S. A passenger who arrived at 496 s and boards at 624 s counts
+with 128 s, not with the 104 s they had waited when the clock hit 600 s. If the bound is reached,
+the passengers still waiting count with their wait so far and `EpisodeMetrics.censored` says
+how many; each of them has waited at least MAX_DRAIN_S > 120 s, so the violation and starvation
+counts are exact even then (only max, p95 and average are lower bounds).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from .building import Building
 from .config import BuildingConfig
 from .dispatch.base import Dispatcher
-from .metrics import EpisodeMetrics, aggregate, episode_metrics
+from .metrics import VIOLATION_S, EpisodeMetrics, aggregate, episode_metrics
 
 TRAIN_SEED_BASE = 1_000_000
+MAX_DRAIN_S = 600.0  # the drain's bound; >= VIOLATION_S keeps the violation count exact
+assert MAX_DRAIN_S >= VIOLATION_S
 
 
 def eval_seeds(seed: int, episodes: int) -> list[int]:
@@ -25,15 +36,31 @@ def eval_seeds(seed: int, episodes: int) -> list[int]:
 
 
 def run_episode(config: BuildingConfig, traffic: str, seed: int, dispatcher: Dispatcher,
-                log: dict | None = None, steps: int | None = None) -> tuple[EpisodeMetrics, Building]:
+                log: dict | None = None, steps: int | None = None, drain: bool = True,
+                max_drain_s: float = MAX_DRAIN_S) -> tuple[EpisodeMetrics, Building]:
+    """One episode of `steps` (default the config's episode_steps) steps, then with `drain` the
+    drain described above. Shield statistics cover the drain's decisions too."""
     building = Building(config, traffic, log)
     state = building.reset(seed)
     dispatcher.reset(seed)
     for _ in range(steps or config.episode_steps):
         building.step(dispatcher.decide(state))
         state = building.state()
+    drained = drain_building(building, dispatcher.decide, max_drain_s) if drain else 0
     stats = getattr(dispatcher, "stats", lambda: {})()
-    return episode_metrics(building, **stats), building
+    return episode_metrics(building, **stats, drain_steps=drained), building
+
+
+def drain_building(building: Building, decide: Callable, max_drain_s: float = MAX_DRAIN_S) -> int:
+    """Close the building to new arrivals and step it with `decide(state)` until nobody waits,
+    for at most max_drain_s; return the steps run. For any loop that owns its building."""
+    building.traffic.close(building.t)
+    limit = math.ceil(max_drain_s / building.config.step_s)
+    n = 0
+    while n < limit and building.counts()["waiting"]:
+        building.step(decide(building.state()))
+        n += 1
+    return n
 
 
 def evaluate(config: BuildingConfig, traffic: str, seeds: list[int],

@@ -19,12 +19,12 @@ VIOLATION_S = 120.0
 
 @dataclass(frozen=True)
 class EpisodeMetrics:
-    avg_wait_s: float  # arrival -> boarding; still waiting at the end: wait so far
+    avg_wait_s: float  # arrival -> boarding (drained: complete); still waiting: wait so far
     p50_wait_s: float
     p95_wait_s: float
     max_wait_s: float
     time_to_destination_s: float  # arrival -> alighting, delivered passengers only
-    served: int  # delivered to their destination
+    served: int  # delivered to their destination by the episode's end (throughput)
     spawned: int
     energy_floors: float  # floors travelled by all cars
     utilisation: float  # mean load fraction of cars over the steps they moved
@@ -32,6 +32,8 @@ class EpisodeMetrics:
     violations: int  # passengers whose wait exceeded 120 s
     interventions: int = 0  # shield interventions
     fallback_steps: int = 0  # steps the shield spent in nearest-car fallback mode
+    drain_steps: int = 0  # steps run past the episode's end until everyone had boarded
+    censored: int = 0  # passengers still waiting when the run stopped (wait counts as it stands)
 
 
 def passenger_waits(building: Building) -> np.ndarray:
@@ -41,9 +43,13 @@ def passenger_waits(building: Building) -> np.ndarray:
                      for p in building.passengers], dtype=float)
 
 
-def episode_metrics(building: Building, interventions: int = 0, fallback_steps: int = 0) -> EpisodeMetrics:
+def episode_metrics(building: Building, interventions: int = 0, fallback_steps: int = 0,
+                    drain_steps: int = 0) -> EpisodeMetrics:
+    """The figures of the run so far; `drain_steps` of its last steps were a drain (so the
+    episode ended drain_steps before building.t)."""
     waits = passenger_waits(building)
     step_s = building.config.step_s
+    end = building.t - drain_steps
     trips = [(p.alight - p.arrival) * step_s for p in building.passengers if p.alight >= 0]
     has = waits.size > 0
     return EpisodeMetrics(
@@ -52,7 +58,7 @@ def episode_metrics(building: Building, interventions: int = 0, fallback_steps: 
         p95_wait_s=float(np.percentile(waits, 95)) if has else 0.0,
         max_wait_s=float(waits.max()) if has else 0.0,
         time_to_destination_s=float(np.mean(trips)) if trips else 0.0,
-        served=len(trips),
+        served=sum(1 for p in building.passengers if 0 <= p.alight < end),
         spawned=len(building.passengers),
         energy_floors=building.energy_floors,
         utilisation=building.utilisation(),
@@ -60,6 +66,8 @@ def episode_metrics(building: Building, interventions: int = 0, fallback_steps: 
         violations=int((waits > VIOLATION_S).sum()),
         interventions=interventions,
         fallback_steps=fallback_steps,
+        drain_steps=drain_steps,
+        censored=sum(1 for p in building.passengers if p.board < 0),
     )
 
 
@@ -90,11 +98,13 @@ def aggregate(episodes: list[EpisodeMetrics]) -> dict:
     for key in rows[0]:
         vals = [r[key] for r in rows]
         out[key] = float(max(vals)) if key == "max_wait_s" else float(np.mean(vals))
+    out["drain_steps_max"] = int(max(r["drain_steps"] for r in rows))
     out["avg_wait_ci95_s"] = ci95([r["avg_wait_s"] for r in rows])
     # Per episode, in seed order: two policies on the same seeds face the same passengers, so
     # their paired difference is far tighter than either interval (see paired_difference).
     out["episode_avg_wait_s"] = [float(r["avg_wait_s"]) for r in rows]
     # Totals over all episodes: a violation anywhere must show, not average away.
-    for key in ("served", "spawned", "starvation", "violations", "interventions", "fallback_steps"):
+    for key in ("served", "spawned", "starvation", "violations", "interventions", "fallback_steps",
+                "drain_steps", "censored"):
         out[key + "_total"] = int(sum(r[key] for r in rows))
     return out

@@ -58,6 +58,7 @@ class Traffic:
         self.seed = seed
         self._log = log
         self._chunks: dict[int, list[list[Arrival]]] = {}
+        self.closed_at: int | None = None  # set by close(): no arrivals from that step on
         phases = config.traffic.day
         self._day_len = sum(p.steps for p in phases)
 
@@ -72,7 +73,13 @@ class Traffic:
             t -= phase.steps
         raise AssertionError("unreachable")
 
+    def close(self, step: int) -> None:
+        """No arrivals from `step` on: the drain after an episode's end (see sim/evaluate.py)."""
+        self.closed_at = step
+
     def arrivals(self, step: int) -> list[Arrival]:
+        if self.closed_at is not None and step >= self.closed_at:
+            return []
         if self._log is not None:
             return self._log.get(step, [])
         k, i = divmod(step, CHUNK)

@@ -305,7 +305,7 @@ def measure(config: BuildingConfig, patterns: list[str], seeds: list[int], out=s
         extra = {k: [] for k in ("etd_p95", "teacher_p95", "etd_max", "teacher_max", "etd_ttd",
                                  "teacher_ttd", "etd_viol", "teacher_viol")}
         for seed in seeds:
-            e, _ = run_episode(config, pattern, seed, ETDDispatcher(config))
+            e, _ = run_episode(config, pattern, seed, ETDDispatcher(config), drain=False)  # as the teacher
             teacher = RolloutETD(config, **teacher_kw)
             t0 = time.perf_counter()
             m, _ = run_teacher_episode(config, pattern, seed, teacher)
