@@ -73,14 +73,17 @@ def parse_shield(value: str) -> list[bool]:
 
 
 def run_eval(config: BuildingConfig, policies: list[str], traffic: list[str], seeds: list[int],
-             shields: list[bool], log: dict | None = None, progress=None) -> list[dict]:
+             shields: list[bool], log: dict | None = None, progress=None,
+             drain: bool = True) -> list[dict]:
+    """One record per (pattern, policy, shield). `drain=False` cuts waits at the episode end, to
+    compare with a loop that cannot drain (the building node over zenoh)."""
     factories = {name: make_policy(name, config) for name in policies}  # fail fast on a bad name
     records = []
     for pattern in traffic:
         for name, factory in factories.items():
             for on in shields:
                 make = shielded(factory, config) if on else factory
-                agg = evaluate(config, pattern, seeds, make, log)
+                agg = evaluate(config, pattern, seeds, make, log, drain)
                 record = {"policy": name, "traffic": pattern, "shield": "on" if on else "off",
                           "seed": seeds[0], **agg}
                 records.append(record)
@@ -103,8 +106,11 @@ def format_table(records: list[dict], pattern: str) -> str:
 
 def drain_note(rows: list[dict]) -> str:
     """The line that says the waits are complete (or how many are not)."""
-    longest = max(r["drain_steps_max"] for r in rows)
     censored = sum(r["censored_total"] for r in rows)
+    if not all(r.get("uncensored") for r in rows):
+        return (f"waits censored at the episode end ({censored} passengers still waiting count "
+                "with their wait so far)")
+    longest = max(r["drain_steps_max"] for r in rows)
     note = (f"waits uncensored: each episode ran on past its end, no new arrivals, until all its "
             f"passengers boarded (longest drain {longest} steps)")
     if censored:

@@ -234,10 +234,10 @@ def test_one_controller_serves_several_buildings_each_with_its_own_memory(sessio
     for bid, seed in seeds.items():
         b, records = results[bid]
         assert b.applied == CONFIG.episode_steps and not b.fallback, (bid, b.summary())
-        expected = run_eval(CONFIG, ["etd"], ["lunch_time"], [seed], [True])[0]
+        expected = run_eval(CONFIG, ["etd"], ["lunch_time"], [seed], [True], drain=False)[0]
         got = records[0]
         for k, v in expected.items():
-            if k not in ("policy",):
+            if k not in ("policy", "uncensored"):
                 assert got[k] == v, (bid, k)
 
 

@@ -105,10 +105,10 @@ def run(args) -> int:
         r["policy"] = f"zenoh:{Path(policy).stem}"
     t0 = time.monotonic()
     # The same policy and shield in-process (the wire must change nothing), then the baselines.
-    baselines = run_eval(config, [policy], traffic, seeds, [True])
+    baselines = run_eval(config, [policy], traffic, seeds, [True], drain=False)  # as the building
     for r in baselines:
         r["policy"] = f"proc:{Path(policy).stem}"
-    baselines += run_eval(config, BASELINES, traffic, seeds, [False])
+    baselines += run_eval(config, BASELINES, traffic, seeds, [False], drain=False)
     in_process = time.monotonic() - t0
     print()
     for pattern in traffic:

@@ -14,6 +14,7 @@ from ..errors import UsageError
 from ..policies import make_policy
 from ..sim.config import BuildingConfig
 from ..sim.dispatch.collective import collective_targets
+from ..sim.targets import target_floor
 from ..shield.records import Decision
 
 DEFAULT_MODEL = Path("models") / "default.onnx"
@@ -78,8 +79,8 @@ class Unshielded:
     def decide_with(self, state, proposed) -> list[int]:
         nf = self.config.n_floors
         ok = (proposed is not None and len(proposed) == len(state.cars)
-              and all(isinstance(t, int) and not isinstance(t, bool) and 0 <= t < nf for t in proposed))
-        self.last_decision = Decision(list(proposed) if ok else collective_targets(state))
+              and all(target_floor(t, nf)[0] is not None for t in proposed))  # sim/targets.py
+        self.last_decision = Decision([int(t) for t in proposed] if ok else collective_targets(state))
         return self.last_decision.targets
 
     def stats(self) -> dict:

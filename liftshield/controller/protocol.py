@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ..sim.config import BuildingConfig
 from ..sim.state import BuildingState, CarState
+from ..sim.targets import target_floor
 
 SCHEMA_VERSION = 1
 MAX_PAYLOAD_BYTES = 64 * 1024  # a 200-floor, 64-car state is well under this
@@ -234,7 +235,6 @@ def decode_command(raw: bytes, building_id: str, config: BuildingConfig) -> Comm
     if len(msg.targets) != config.n_elevators:
         raise Rejected("car_count", f"{len(msg.targets)} targets for {config.n_elevators} cars")
     for i, t in enumerate(msg.targets):
-        if not 0 <= t < config.n_floors:
-            raise Rejected("out_of_range", f"target of car {i} is floor {t}, "
-                                           f"outside 0..{config.n_floors - 1}")
+        if (why := target_floor(t, config.n_floors)[1]):  # the one target rule (sim/targets.py)
+            raise Rejected("out_of_range", f"car {i}: {why}")
     return msg

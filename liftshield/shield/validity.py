@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
+
+from ..sim.targets import target_floor
 
 Problem = tuple[int, object, str]  # (car, the value proposed for it, why it was refused)
 
@@ -36,16 +37,4 @@ def check_proposal(proposed, n_cars: int, n_floors: int) -> tuple[list[int | Non
 
 
 def _floor(x, n_floors: int) -> tuple[int | None, str]:
-    if isinstance(x, (bool, str, bytes)) or x is None:
-        return None, f"target {x!r} is not a floor number"
-    try:
-        f = float(x)
-    except Exception:  # noqa: BLE001
-        return None, f"target of type {type(x).__name__} is not a floor number"
-    if math.isnan(f) or math.isinf(f):
-        return None, f"target {f} is not finite"
-    if not f.is_integer():
-        return None, f"target {f} is not a whole floor"
-    if not 0 <= f < n_floors:
-        return None, f"target {int(f)} is outside 0..{n_floors - 1}"
-    return int(f), ""
+    return target_floor(x, n_floors)  # the one target rule, shared with the building

@@ -11,16 +11,9 @@ from pettingzoo import ParallelEnv
 
 from .config import BuildingConfig
 from .env import LiftEnv
+from .targets import check_target
 
 OBS_LOW, OBS_HIGH = -1.0, 3.0  # bounds of every observation value (see observation.py)
-
-
-def _check_action(a, n_floors: int, who: str) -> int:
-    if isinstance(a, (bool, np.bool_)) or not np.issubdtype(np.asarray(a).dtype, np.integer):
-        raise ValueError(f"action of {who} must be an integer floor, got {a!r}")
-    if not 0 <= int(a) < n_floors:
-        raise ValueError(f"action of {who} is floor {int(a)}, outside 0..{n_floors - 1}")
-    return int(a)
 
 
 class LiftParallelEnv(ParallelEnv):
@@ -52,7 +45,7 @@ class LiftParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"no action for {', '.join(missing)}")
-        targets = [_check_action(actions[a], nf, a) for a in self.agents]
+        targets = [check_target(actions[a], nf, a) for a in self.agents]
         obs, reward, terminated, truncated, _ = self.env.step(targets)
         agents = self.agents
         out = ({a: obs[i] for i, a in enumerate(agents)}, {a: float(reward) for a in agents},
@@ -88,7 +81,11 @@ class LiftGymEnv(gymnasium.Env):
 
     def step(self, action):
         nf = self.env.config.n_floors
-        targets = [_check_action(a, nf, f"car {i}") for i, a in enumerate(np.asarray(action).ravel())]
+        try:  # an array's own elements (np.asarray would turn [True, 0] into integers)
+            seq = list(action.ravel()) if isinstance(action, np.ndarray) else list(action)
+        except TypeError:
+            raise ValueError(f"action must be a sequence of {self.env.n_cars} floors, got {action!r}") from None
+        targets = [check_target(a, nf, f"car {i}") for i, a in enumerate(seq)]
         if len(targets) != self.env.n_cars:
             raise ValueError(f"action must hold {self.env.n_cars} floors, got {len(targets)}")
         obs, reward, terminated, truncated, result = self.env.step(targets)

@@ -1,7 +1,7 @@
 """The building and its step. The phases run in the order of docs/model.md (contract):
 
 1. arrivals      -> `_arrive`
-2. targets       -> `_apply_targets`
+2. targets       -> `advance` (checked by `_check_targets` before phase 1 changes anything)
 3. movement      -> `_move` (en-route stops decided in `_should_stop`)
 4. exchange      -> `_exchange` (alight first, then board in arrival order, car's way only)
 5. accounting    -> StepResult (reward parts) and the passenger ledger for metrics
@@ -18,6 +18,7 @@ from operator import add
 from .config import BuildingConfig
 from .state import (DOWN, IDLE, UP, BuildingState, CarState, ScratchBuildingState,
                     ScratchCarState)
+from .targets import check_target
 from .traffic import Traffic
 
 # Reward of the source chapter, per step.
@@ -96,9 +97,13 @@ class Building:
 
     def advance(self, targets) -> tuple[int, int, float]:
         """Phases 1-4 of the step, without the reward accounting (the shield's forward model
-        needs only the passengers' fate): (delivered, boarded, floors moved) this step."""
+        needs only the passengers' fate): (delivered, boarded, floors moved) this step.
+        Bad targets raise ValueError before anything changes, so a caller may catch and retry."""
+        floors = self._check_targets(targets)
         self._arrive()
-        self._apply_targets(targets)
+        tpf = self.tpf
+        for car, f in zip(self.cars, floors):
+            car.target = f * tpf
         delivered = boarded = 0
         moved_ticks = 0
         for car in self.cars:
@@ -121,7 +126,8 @@ class Building:
             self.queues[origin][d].append(p)
             self.registered[d][origin] += 1
 
-    def _apply_targets(self, targets) -> None:
+    def _check_targets(self, targets) -> list[int]:
+        """One floor per car by the one target rule (sim/targets.py), or ValueError."""
         n, nf = len(self.cars), self.config.n_floors
         try:
             seq = list(targets)
@@ -129,17 +135,10 @@ class Building:
             raise ValueError(f"targets must be a sequence of {n} floors, got {targets!r}") from None
         if len(seq) != n:
             raise ValueError(f"targets must hold one floor per car ({n}), got {len(seq)}")
-        tpf = self.tpf
-        for i, (car, f) in enumerate(zip(self.cars, seq)):
-            if type(f) is int and 0 <= f < nf:  # the common case, checked cheaply (not bool)
-                car.target = f * tpf
-                continue
-            if not _is_integral(f):
-                raise ValueError(f"target of car {i} must be an integer floor, got {f!r}")
-            f = int(f)
-            if not 0 <= f < nf:
-                raise ValueError(f"target of car {i} is floor {f}, outside 0..{nf - 1}")
-            car.target = f * self.tpf
+        for i, f in enumerate(seq):
+            if not (type(f) is int and 0 <= f < nf):  # the common case, checked cheaply
+                seq[i] = check_target(f, nf, f"car {i}")
+        return seq
 
     def _move(self, car: Car) -> tuple[int, bool]:
         """Advance one car; return (ticks moved, whether it is stopped at a floor to exchange)."""
@@ -273,12 +272,3 @@ class Building:
         load = sum(car.load_moving for car in self.cars)
         return load / (moved * self.config.capacity) if moved else 0.0
 
-
-def _is_integral(x) -> bool:
-    """An int, or a float/numpy scalar holding a whole number; never a bool, NaN or string."""
-    if isinstance(x, (bool, str, bytes)):
-        return False
-    try:
-        return float(x).is_integer()
-    except (TypeError, ValueError, OverflowError):
-        return False

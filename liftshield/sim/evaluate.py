@@ -64,7 +64,8 @@ def drain_building(building: Building, decide: Callable, max_drain_s: float = MA
 
 
 def evaluate(config: BuildingConfig, traffic: str, seeds: list[int],
-             make_dispatcher: Callable[[], Dispatcher], log: dict | None = None) -> dict:
+             make_dispatcher: Callable[[], Dispatcher], log: dict | None = None,
+             drain: bool = True) -> dict:
     dispatcher = make_dispatcher()
-    episodes = [run_episode(config, traffic, s, dispatcher, log)[0] for s in seeds]
-    return aggregate(episodes)
+    episodes = [run_episode(config, traffic, s, dispatcher, log, drain=drain)[0] for s in seeds]
+    return {**aggregate(episodes), "uncensored": drain}
