@@ -8,40 +8,51 @@ from pathlib import Path
 
 from .errors import UsageError
 from .policies import make_policy, shielded
-from .sim.config import PATTERNS, BuildingConfig, load_config
+from .sim.config import PATTERNS, BuildingConfig, config_digest, load_config
 from .sim.evaluate import MAX_DRAIN_S, eval_seeds, evaluate
-from .sim.traffic import load_arrival_log
+from .sim.traffic import arrival_log_source, load_arrival_log
 
-# (header, width, cell): headers of the first two columns align left, the rest right.
+def _ci(r: dict) -> str:
+    return f"{r['avg_wait_ci95_s']:>4.1f}" if r["episodes"] > 1 else " n/a"  # no interval from one
+
+
+# (header, width, cell): headers of the first two columns align left, the rest right. LEGEND says
+# which figures are per-episode means, which the worst episode's and which totals.
 COLUMNS = [
     ("policy", 14, lambda r: f"{r['policy']:<14}"),
     ("shield", 6, lambda r: f"{r['shield']:<6}"),
-    ("avg wait s", 13, lambda r: f"{r['avg_wait_s']:>6.1f} ± {r['avg_wait_ci95_s']:>4.1f}"),
+    ("avg wait s", 13, lambda r: f"{r['avg_wait_s']:>6.1f} ± {_ci(r)}"),
     ("p95 s", 6, lambda r: f"{r['p95_wait_s']:>6.1f}"),
     ("max s", 6, lambda r: f"{r['max_wait_s']:>6.1f}"),
     ("to dest s", 9, lambda r: f"{r['time_to_destination_s']:>9.1f}"),
     ("served/spawned", 14, lambda r: f"{r['served']:>6.1f}/{r['spawned']:<7.1f}"),
     ("energy", 7, lambda r: f"{r['energy_floors']:>7.1f}"),
     ("util", 5, lambda r: f"{r['utilisation']:>5.2f}"),
-    ("starv", 6, lambda r: f"{r['starvation_total']:>6d}"),
-    ("viol", 5, lambda r: f"{r['violations_total']:>5d}"),
     ("interv/ep", 9, lambda r: f"{r['interventions']:>9.1f}"),
-    ("fallback", 8, lambda r: f"{r['fallback_steps_total']:>8d}"),
+    ("starv tot", 9, lambda r: f"{r['starvation_total']:>9d}"),
+    ("viol tot", 8, lambda r: f"{r['violations_total']:>8d}"),
+    ("fallback steps tot", 18, lambda r: f"{r['fallback_steps_total']:>18d}"),
 ]
+LEGEND = ("per-episode means: avg wait (± 95% CI over episodes), p95, to dest (arrival to alighting,\n"
+          "  every passenger), served (delivered by the episode's end)/spawned, energy (floors), util,\n"
+          "  interv/ep; worst episode: max; totals over all episodes: starv (waits > 60 s), viol (> 120 s),\n"
+          "  fallback steps")
 
 
 def register(sub) -> None:
     p = sub.add_parser("eval", help="evaluate policies on fixed seeds, one table per pattern")
     p.add_argument("--policy", default="random,nearest,scan,etd",
                    help="comma list: random, nearest, scan, etd, adversarial[:NAME], PATH.onnx")
-    p.add_argument("--traffic", default="all", help=f"all, day, or a comma list of {', '.join(PATTERNS)}")
-    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--traffic", help=f"all (default), day (one full day profile per episode), "
+                                     f"or a comma list of {', '.join(PATTERNS)}")
+    p.add_argument("--episodes", type=int, help="episodes per policy (default 50; a replay runs 1)")
     p.add_argument("--seed", type=int, default=0, help="first evaluation seed (seeds seed..seed+N-1)")
     p.add_argument("--shield", default="off", help="on, off, or both")
     p.add_argument("--n-floors", type=int)
     p.add_argument("--n-elevators", type=int)
     p.add_argument("--config", help="building config TOML")
-    p.add_argument("--arrivals", help="replay an arrival log CSV (time_s,origin,destination)")
+    p.add_argument("--arrivals", help="replay an arrival log CSV (time_s,origin,destination) instead "
+                                      "of a pattern; every row must lie inside the episode")
     p.add_argument("--json", help="write the records to FILE ('-' for stdout)")
     p.set_defaults(run=run)
 
@@ -72,20 +83,44 @@ def parse_shield(value: str) -> list[bool]:
     return options[value]
 
 
+def day_steps(config: BuildingConfig) -> int:
+    return sum(phase.steps for phase in config.traffic.day)
+
+
+def traffic_source(config: BuildingConfig, pattern: str) -> str:
+    if pattern == "day":
+        phases = ", ".join(f"{p.pattern} {p.steps}" for p in config.traffic.day)
+        return f"day profile, one full day per episode ({day_steps(config)} steps: {phases})"
+    return f"pattern {pattern} ({config.traffic.rate(pattern):g} arrivals/step)"
+
+
+def provenance(config: BuildingConfig, config_source: str = "built-in defaults") -> dict:
+    """What every record says about where it came from: shape, config (digest and all) and source."""
+    return {"n_floors": config.n_floors, "n_elevators": config.n_elevators,
+            "config_digest": config_digest(config), "config_source": config_source,
+            "building_config": config.model_dump(mode="json")}
+
+
 def run_eval(config: BuildingConfig, policies: list[str], traffic: list[str], seeds: list[int],
              shields: list[bool], log: dict | None = None, progress=None,
-             drain: bool = True) -> list[dict]:
+             drain: bool = True, config_source: str = "built-in defaults",
+             log_source: str | None = None) -> list[dict]:
     """One record per (pattern, policy, shield). `drain=False` cuts waits at the episode end, to
-    compare with a loop that cannot drain (the building node over zenoh)."""
+    compare with a loop that cannot drain (the building node over zenoh). A `day` episode runs
+    one full day profile, whatever episode_steps says."""
     factories = {name: make_policy(name, config) for name in policies}  # fail fast on a bad name
+    meta = provenance(config, config_source)
     records = []
     for pattern in traffic:
+        steps = day_steps(config) if pattern == "day" and log is None else config.episode_steps
+        source = (log_source or "arrival log") if log is not None else traffic_source(config, pattern)
         for name, factory in factories.items():
             for on in shields:
                 make = shielded(factory, config) if on else factory
-                agg = evaluate(config, pattern, seeds, make, log, drain)
+                agg = evaluate(config, pattern, seeds, make, log, drain, steps)
                 record = {"policy": name, "traffic": pattern, "shield": "on" if on else "off",
-                          "seed": seeds[0], **agg}
+                          "seed": seeds[0], **meta, "traffic_source": source,
+                          "episode_steps": steps, **agg}
                 records.append(record)
                 if progress:
                     progress(record)
@@ -96,46 +131,72 @@ def format_table(records: list[dict], pattern: str) -> str:
     rows = [r for r in records if r["traffic"] == pattern]
     if not rows:
         return ""
+    r0 = rows[0]
+    seeds = (f"seed {r0['seed']}" if r0["episodes"] == 1
+             else f"seeds {r0['seed']}..{r0['seed'] + r0['episodes'] - 1}")
+    where = ""
+    if "n_floors" in r0:
+        where = (f", {r0['n_floors']} floors x {r0['n_elevators']} cars (config {r0['config_digest']}: "
+                 f"{r0['config_source']})")
     head = [h.ljust(w) if i < 2 else h.rjust(w) for i, (h, w, _) in enumerate(COLUMNS)]
-    lines = [f"{pattern} ({rows[0]['episodes']} episodes, seeds {rows[0]['seed']}.."
-             f"{rows[0]['seed'] + rows[0]['episodes'] - 1})", "  ".join(head)]
+    lines = [f"{pattern}{where}, {r0['episodes']} episode{'s' * (r0['episodes'] != 1)}, {seeds}"]
+    if "traffic_source" in r0:
+        lines.append(f"traffic: {r0['traffic_source']}")
+    lines.append("  ".join(head))
     lines += ["  ".join(cell(r) for _, _, cell in COLUMNS) for r in rows]
-    lines.append(drain_note(rows))
+    lines += [LEGEND, drain_note(rows)]
     return "\n".join(lines)
 
 
 def drain_note(rows: list[dict]) -> str:
-    """The line that says the waits are complete (or how many are not)."""
+    """The line that says whether the waits are complete (or how many are not)."""
+    if not all("censored_total" in r for r in rows):
+        return "waits as recorded (these records carry no drain information)"
     censored = sum(r["censored_total"] for r in rows)
+    undelivered = sum(r.get("undelivered_total", 0) for r in rows)
     if not all(r.get("uncensored") for r in rows):
-        return (f"waits censored at the episode end ({censored} passengers still waiting count "
-                "with their wait so far)")
+        return (f"waits censored at the episode end: {censored} passengers still waiting count with "
+                f"their wait so far, {undelivered} not delivered with their time so far")
     longest = max(r["drain_steps_max"] for r in rows)
     note = (f"waits uncensored: each episode ran on past its end, no new arrivals, until all its "
-            f"passengers boarded (longest drain {longest} steps)")
-    if censored:
-        note += (f"; {censored} passengers still waiting at the {MAX_DRAIN_S:.0f} s drain bound "
-                 "count with their wait so far")
+            f"passengers were delivered (longest drain {longest} steps)")
+    if undelivered:
+        note += (f"; at the {MAX_DRAIN_S:.0f} s drain bound {censored} passengers were still waiting "
+                 f"and {undelivered} not delivered: they count with their time so far (violations "
+                 "exact, max/p95/avg/to dest lower bounds)")
     return note
 
 
 def run(args) -> int:
-    if args.episodes < 1:
-        raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
     config = building_config(args)
     policies = [p.strip() for p in args.policy.split(",") if p.strip()]
     if not policies:
         raise UsageError("--policy: no policy given")
-    traffic = parse_traffic(args.traffic)
     shields = parse_shield(args.shield)
-    log = load_arrival_log(args.arrivals, config) if args.arrivals else None
-    if log is not None:
-        traffic = ["replay"]  # a replayed log is its own traffic; the pattern name is a label
+    log, log_source = None, None
+    if args.arrivals:
+        if args.traffic is not None:
+            raise UsageError("--traffic and --arrivals exclude each other: a replayed log is its own "
+                             "traffic")
+        if args.episodes is not None and args.episodes != 1:
+            raise UsageError(f"--episodes {args.episodes} with --arrivals: a replayed log is the same "
+                             "passengers every time, so a replay is one episode")
+        log = load_arrival_log(args.arrivals, config)
+        log_source = arrival_log_source(args.arrivals, log, config)
+        traffic, episodes = ["replay"], 1
+    else:
+        traffic, episodes = parse_traffic(args.traffic or "all"), 50 if args.episodes is None else args.episodes
+    if episodes < 1:
+        raise UsageError(f"--episodes must be at least 1, got {episodes}")
     try:
-        seeds = eval_seeds(args.seed, args.episodes)
+        seeds = eval_seeds(args.seed, episodes)
     except ValueError as err:
         raise UsageError(f"--seed: {err}") from None
-    records = run_eval(config, policies, traffic, seeds, shields, log)
+    config_source = args.config or "built-in defaults"
+    if args.n_floors is not None or args.n_elevators is not None:
+        config_source += " with --n-floors/--n-elevators"
+    records = run_eval(config, policies, traffic, seeds, shields, log,
+                       config_source=config_source, log_source=log_source)
     out = sys.stderr if args.json == "-" else sys.stdout
     for pattern in traffic:
         print(format_table(records, pattern), end="\n\n", file=out)

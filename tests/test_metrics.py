@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+import pytest
+
 from liftshield.sim.config import BuildingConfig
 from liftshield.sim.dispatch import NearestCarDispatcher
 from liftshield.sim.dispatch.nearest import nearest_car_targets
 from liftshield.sim.evaluate import MAX_DRAIN_S, run_episode
+from liftshield.sim.metrics import ci95, t_central, t_quantile
 
 CFG = BuildingConfig()
 LATE = {248: [(5, 0)]}  # one passenger at 496 s, floor 5 -> lobby
@@ -54,3 +58,49 @@ def test_the_drain_adds_no_arrivals_and_served_is_the_episodes_throughput():
     assert all(p.board >= 0 for p in b.passengers) and m.censored == 0
     assert m.served == undrained.served  # delivered by the episode's end, not during the drain
     assert m.max_wait_s >= undrained.max_wait_s and m.avg_wait_s >= undrained.avg_wait_s
+
+
+# Two-sided 95% quantiles of Student's t, from the regularized incomplete beta function at 40
+# digits (mpmath: 1 - betainc(df/2, 1/2, 0, df/(df+t^2)) = 0.95 solved by findroot).
+T95 = {1: 12.706204736174704646, 2: 4.3026527297494638523, 3: 3.1824463052837095927,
+       4: 2.7764451051977943578, 5: 2.5705818356363155147, 9: 2.2621571627982055426,
+       10: 2.2281388519862747484, 11: 2.2009851600916398679, 14: 2.1447866879178038287,
+       20: 2.0859634472658648427, 29: 2.0452296421327042982, 30: 2.04227245630123831,
+       49: 2.0095752371292396723, 100: 1.9839715185235522866, 1000: 1.962339080826408485}
+
+
+@pytest.mark.parametrize("df,t", T95.items())
+def test_t_quantile_is_exact(df, t):
+    assert t_quantile(0.95, df) == pytest.approx(t, rel=1e-12)
+    assert t_central(t, df) == pytest.approx(0.95, abs=1e-13)
+
+
+def test_t_central_against_the_density():
+    # An independent route: integrate the t density numerically (Simpson, fine grid).
+    for df in (1, 2, 7, 12, 40):
+        x = np.linspace(0.0, 2.5, 20001)
+        c = math.exp(math.lgamma((df + 1) / 2) - math.lgamma(df / 2)) / math.sqrt(df * math.pi)
+        pdf = c * (1 + x * x / df) ** (-(df + 1) / 2)
+        h = x[1] - x[0]
+        integral = h / 3 * (pdf[0] + pdf[-1] + 4 * pdf[1:-1:2].sum() + 2 * pdf[2:-1:2].sum())
+        assert t_central(2.5, df) == pytest.approx(2 * integral, abs=1e-12)
+    assert t_quantile(0.95, 10**6) == pytest.approx(1.959963984540054, abs=1e-5)  # -> normal
+
+
+def test_ci95_uses_the_exact_t_for_every_n():
+    # Before: a lookup table with gaps; n = 12 took n = 15's 2.14 instead of 2.2010.
+    values = [10.0, 12.0, 11.0, 14.0, 9.0, 13.0, 10.5, 12.5, 11.5, 9.5, 13.5, 12.0]
+    se = np.std(values, ddof=1) / math.sqrt(len(values))
+    assert ci95(values) == pytest.approx(T95[11] * se, rel=1e-12)
+    assert ci95([3.0]) == 0.0
+    with pytest.raises(ValueError):
+        t_quantile(1.0, 5)
+
+
+def test_a_trip_is_never_shorter_than_its_wait():
+    # Before: "to dest" covered delivered passengers only: a policy that delivers nobody read short.
+    from liftshield.shield.adversaries import ADVERSARIES
+
+    for make in (ADVERSARIES["always_top"], NearestCarDispatcher):
+        m, _ = run_episode(CFG, "morning_rush", 2, make(CFG))
+        assert m.time_to_destination_s >= m.avg_wait_s

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import tomllib
 from pathlib import Path
 from typing import Literal
@@ -81,6 +83,13 @@ class BuildingConfig(BaseModel):
         if n_elevators is not None:
             data["n_elevators"] = n_elevators
         return make_config(data)
+
+
+def config_digest(config: BuildingConfig) -> str:
+    """A short digest of every field (canonical JSON): two records with the same digest ran the
+    same building and arrival rates."""
+    text = json.dumps(config.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
 def _one_line(err: ValidationError) -> str:

@@ -6,10 +6,10 @@ so the two never meet.
 
 Waits are uncensored: after the episode's last step `run_episode` drains the building (no new
 arrivals, the dispatcher and its shield keep deciding) until every passenger of the episode has
-boarded, for at most MAX_DRAIN_S. A passenger who arrived at 496 s and boards at 624 s counts
+boarded and been delivered (so trips are complete too), for at most MAX_DRAIN_S. A passenger who arrived at 496 s and boards at 624 s counts
 with 128 s, not with the 104 s they had waited when the clock hit 600 s. If the bound is reached,
 the passengers still waiting count with their wait so far and `EpisodeMetrics.censored` says
-how many; each of them has waited at least MAX_DRAIN_S > 120 s, so the violation and starvation
+how many (`undelivered`: those whose trip is incomplete, counted with their time so far); each of them has waited at least MAX_DRAIN_S > 120 s, so the violation and starvation
 counts are exact even then (only max, p95 and average are lower bounds).
 """
 
@@ -29,6 +29,8 @@ assert MAX_DRAIN_S >= VIOLATION_S
 
 
 def eval_seeds(seed: int, episodes: int) -> list[int]:
+    if seed < 0:
+        raise ValueError(f"evaluation seeds must be non-negative, got {seed}")
     seeds = list(range(seed, seed + episodes))
     if seeds and seeds[-1] >= TRAIN_SEED_BASE:
         raise ValueError(f"evaluation seeds must stay below {TRAIN_SEED_BASE} (training seeds)")
@@ -52,12 +54,12 @@ def run_episode(config: BuildingConfig, traffic: str, seed: int, dispatcher: Dis
 
 
 def drain_building(building: Building, decide: Callable, max_drain_s: float = MAX_DRAIN_S) -> int:
-    """Close the building to new arrivals and step it with `decide(state)` until nobody waits,
-    for at most max_drain_s; return the steps run. For any loop that owns its building."""
+    """Close the building to new arrivals and step it with `decide(state)` until nobody waits or
+    rides, for at most max_drain_s; return the steps run. For any loop that owns its building."""
     building.traffic.close(building.t)
     limit = math.ceil(max_drain_s / building.config.step_s)
     n = 0
-    while n < limit and building.counts()["waiting"]:
+    while n < limit and (c := building.counts())["waiting"] + c["riding"]:
         building.step(decide(building.state()))
         n += 1
     return n
@@ -65,7 +67,7 @@ def drain_building(building: Building, decide: Callable, max_drain_s: float = MA
 
 def evaluate(config: BuildingConfig, traffic: str, seeds: list[int],
              make_dispatcher: Callable[[], Dispatcher], log: dict | None = None,
-             drain: bool = True) -> dict:
+             drain: bool = True, steps: int | None = None) -> dict:
     dispatcher = make_dispatcher()
-    episodes = [run_episode(config, traffic, s, dispatcher, log, drain=drain)[0] for s in seeds]
+    episodes = [run_episode(config, traffic, s, dispatcher, log, steps, drain)[0] for s in seeds]
     return {**aggregate(episodes), "uncensored": drain}

@@ -23,7 +23,7 @@ class EpisodeMetrics:
     p50_wait_s: float
     p95_wait_s: float
     max_wait_s: float
-    time_to_destination_s: float  # arrival -> alighting, delivered passengers only
+    time_to_destination_s: float  # arrival -> alighting; not yet delivered: time so far
     served: int  # delivered to their destination by the episode's end (throughput)
     spawned: int
     energy_floors: float  # floors travelled by all cars
@@ -34,6 +34,7 @@ class EpisodeMetrics:
     fallback_steps: int = 0  # steps the shield spent in nearest-car fallback mode
     drain_steps: int = 0  # steps run past the episode's end until everyone had boarded
     censored: int = 0  # passengers still waiting when the run stopped (wait counts as it stands)
+    undelivered: int = 0  # passengers not delivered when the run stopped (trip counts so far)
 
 
 def passenger_waits(building: Building) -> np.ndarray:
@@ -50,14 +51,15 @@ def episode_metrics(building: Building, interventions: int = 0, fallback_steps: 
     waits = passenger_waits(building)
     step_s = building.config.step_s
     end = building.t - drain_steps
-    trips = [(p.alight - p.arrival) * step_s for p in building.passengers if p.alight >= 0]
+    now = building.t
+    trips = [((p.alight if p.alight >= 0 else now) - p.arrival) * step_s for p in building.passengers]
     has = waits.size > 0
     return EpisodeMetrics(
         avg_wait_s=float(waits.mean()) if has else 0.0,
         p50_wait_s=float(np.percentile(waits, 50)) if has else 0.0,
         p95_wait_s=float(np.percentile(waits, 95)) if has else 0.0,
         max_wait_s=float(waits.max()) if has else 0.0,
-        time_to_destination_s=float(np.mean(trips)) if trips else 0.0,
+        time_to_destination_s=float(np.mean(trips)) if has else 0.0,
         served=sum(1 for p in building.passengers if 0 <= p.alight < end),
         spawned=len(building.passengers),
         energy_floors=building.energy_floors,
@@ -68,19 +70,54 @@ def episode_metrics(building: Building, interventions: int = 0, fallback_steps: 
         fallback_steps=fallback_steps,
         drain_steps=drain_steps,
         censored=sum(1 for p in building.passengers if p.board < 0),
+        undelivered=sum(1 for p in building.passengers if p.alight < 0),
     )
 
 
+def t_central(t: float, df: int) -> float:
+    """P(|T| <= t) for Student's t with an integer number of degrees of freedom, exactly: the
+    finite trigonometric series of Abramowitz & Stegun 26.7.3-4 (theta = atan(t / sqrt(df)))."""
+    if df < 1 or int(df) != df:
+        raise ValueError(f"degrees of freedom must be a whole number >= 1, got {df}")
+    theta = math.atan(t / math.sqrt(df))
+    c2, s = math.cos(theta) ** 2, math.sin(theta)
+    if df % 2:  # odd: (2/pi)(theta + sin(cos + 2/3 cos^3 + ... + (2.4..(df-3))/(1.3..(df-2)) cos^(df-2)))
+        term = total = math.cos(theta)
+        for k in range(1, (df - 1) // 2):
+            term *= c2 * (2 * k) / (2 * k + 1)
+            total += term
+        return (2 / math.pi) * (theta + (s * total if df > 1 else 0.0))
+    term = total = 1.0  # even: sin(1 + 1/2 cos^2 + ... + (1.3..(df-3))/(2.4..(df-2)) cos^(df-2))
+    for k in range(1, df // 2):
+        term *= c2 * (2 * k - 1) / (2 * k)
+        total += term
+    return s * total
+
+
+def t_quantile(level: float, df: int) -> float:
+    """The t with P(|T| <= t) = level (0 < level < 1): bisection on theta in (0, pi/2), where the
+    series is monotone, down to float resolution."""
+    if not 0 < level < 1:
+        raise ValueError(f"level must lie strictly between 0 and 1, got {level}")
+    lo, hi = 0.0, math.pi / 2
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        if mid in (lo, hi):
+            break
+        if t_central(math.sqrt(df) * math.tan(mid), df) < level:
+            lo = mid
+        else:
+            hi = mid
+    return math.sqrt(df) * math.tan((lo + hi) / 2)
+
+
 def ci95(values: list[float]) -> float:
-    """Half-width of the 95% confidence interval of the mean (normal approximation, t for small n)."""
+    """Half-width of the 95% confidence interval of the mean (Student t, n - 1 degrees of freedom);
+    0.0 for fewer than two values (no interval: the table shows none)."""
     n = len(values)
     if n < 2:
         return 0.0
-    # Two-sided 97.5% t quantiles for small samples; 1.96 beyond 30.
-    t = {2: 12.71, 3: 4.30, 4: 3.18, 5: 2.78, 6: 2.57, 7: 2.45, 8: 2.36, 9: 2.31, 10: 2.26,
-         15: 2.14, 20: 2.09, 30: 2.04}
-    q = next((t[k] for k in sorted(t) if n <= k), 1.96)
-    return float(q * np.std(values, ddof=1) / math.sqrt(n))
+    return float(t_quantile(0.95, n - 1) * np.std(values, ddof=1) / math.sqrt(n))
 
 
 def paired_difference(a: list[float], b: list[float]) -> tuple[float, float]:
@@ -105,6 +142,6 @@ def aggregate(episodes: list[EpisodeMetrics]) -> dict:
     out["episode_avg_wait_s"] = [float(r["avg_wait_s"]) for r in rows]
     # Totals over all episodes: a violation anywhere must show, not average away.
     for key in ("served", "spawned", "starvation", "violations", "interventions", "fallback_steps",
-                "drain_steps", "censored"):
+                "drain_steps", "censored", "undelivered"):
         out[key + "_total"] = int(sum(r[key] for r in rows))
     return out

@@ -9,6 +9,7 @@ however long the run.
 from __future__ import annotations
 
 import csv
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -100,17 +101,22 @@ class Traffic:
 
 
 def load_arrival_log(path: str | Path, config: BuildingConfig) -> dict[int, list[Arrival]]:
-    """Read a CSV arrival log (header time_s,origin,destination) into arrivals per step."""
+    """Read a CSV arrival log (header time_s,origin,destination) into arrivals per step. Every
+    row must lie inside the episode (time_s < episode_steps x step_s): a row past the end is
+    refused with its line number, never dropped; a log with no rows is refused too."""
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8-sig")  # a BOM (spreadsheet exports write one) is fine
     except OSError as err:
         raise ConfigError(f"{p}: cannot read arrival log ({err.strerror})") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{p}: arrival log is not UTF-8 text (byte {err.start})") from None
     rows = list(csv.reader(text.splitlines()))
     if not rows or [c.strip() for c in rows[0]] != ["time_s", "origin", "destination"]:
         raise ConfigError(f"{p}: arrival log must start with the header time_s,origin,destination")
     out: dict[int, list[Arrival]] = {}
     n = config.n_floors
+    end_s = config.episode_steps * config.step_s
     for lineno, row in enumerate(rows[1:], start=2):
         if not row or not "".join(row).strip():
             continue
@@ -126,5 +132,19 @@ def load_arrival_log(path: str | Path, config: BuildingConfig) -> dict[int, list
             raise ConfigError(f"{p}:{lineno}: floors must lie in 0..{n - 1}, got {o} -> {d}")
         if o == d:
             raise ConfigError(f"{p}:{lineno}: origin and destination are both {o}")
+        if t >= end_s:  # refused, never dropped: a log cut short would flatter every policy
+            raise ConfigError(f"{p}:{lineno}: time_s {row[0].strip()} lies past the episode's end "
+                              f"({end_s:g} s = episode_steps {config.episode_steps} x step_s "
+                              f"{config.step_s:g}); set episode_steps in --config to cover the log")
         out.setdefault(int(t // config.step_s), []).append((o, d))
+    if not out:
+        raise ConfigError(f"{p}: arrival log has no arrivals")
     return out
+
+
+def arrival_log_source(path: str | Path, log: dict[int, list[Arrival]], config: BuildingConfig) -> str:
+    """Which log, by name and content digest, and what it holds."""
+    digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
+    n = sum(len(v) for v in log.values())
+    return (f"arrival log {path} (sha256 {digest}, {n} arrivals in steps {min(log)}..{max(log)}, "
+            f"{min(log) * config.step_s:g}..{max(log) * config.step_s:g} s)")
