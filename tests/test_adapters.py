@@ -81,3 +81,56 @@ def test_layout_v2_is_v1_plus_etds_advice_as_a_one_hot():
     np.testing.assert_array_equal(env.reset(5), fresh.reset(5))
     with pytest.raises(ValueError, match="layout v3 is unknown"):
         Observer(config, version=3)
+
+
+def test_pettingzoo_api_with_the_shields_action_mask():
+    from liftshield.shield.env_mask import ShieldMask
+
+    parallel_api_test(LiftParallelEnv(SMALL, action_mask=ShieldMask(SMALL)), num_cycles=60)
+
+
+def test_action_mask_is_the_shields_safe_actions_each_step():
+    from liftshield.shield import Shield, safe_actions
+    from liftshield.shield.adversaries import ADVERSARIES
+    from liftshield.shield.env_mask import ShieldMask
+
+    config = BuildingConfig(episode_steps=120)
+    env = LiftParallelEnv(config, "morning_rush", action_mask=ShieldMask(config))
+    twin, policy = Shield(config), ADVERSARIES["run_away"](config)
+    _, infos = env.reset(seed=4)
+    narrowed = 0
+    while env.agents:
+        want = safe_actions(env.env.state, twin).astype(np.int8)
+        got = np.stack([infos[a]["action_mask"] for a in env.agents])
+        assert got.dtype == np.int8 and np.array_equal(got, want) and got.any(axis=1).all()
+        narrowed += int((got.sum(axis=1) == 1).sum())
+        targets = policy.decide(env.env.state)
+        _, _, _, _, infos = env.step({a: targets[i] for i, a in enumerate(env.agents)})
+    assert narrowed > 0  # the adversary drives the shield to force some cars: the mask says so
+
+
+def test_parallel_env_refuses_unknown_agents_and_a_step_after_the_end():
+    env = LiftParallelEnv(BuildingConfig(episode_steps=3))
+    with pytest.raises(ValueError, match="call reset\\(\\) before the first step"):
+        env.step({})
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="unknown agent elevator_7"):
+        env.step({"elevator_0": 0, "elevator_1": 0, "elevator_2": 0, "elevator_7": 1})
+    for _ in range(3):
+        env.step({a: 1 for a in env.agents})
+    with pytest.raises(ValueError, match="the episode is over: call reset"):
+        env.step({"elevator_0": 0, "elevator_1": 0, "elevator_2": 0})
+    assert env.env.building.t == 3
+
+
+def test_gym_env_refuses_a_step_after_truncation():
+    env = LiftGymEnv(BuildingConfig(episode_steps=3))
+    env.reset(seed=0)
+    for i in range(3):
+        *_, truncated, _ = env.step(np.array([1, 1, 1]))
+    assert truncated
+    with pytest.raises(ValueError, match="truncated.*call reset"):
+        env.step(np.array([1, 1, 1]))
+    assert env.env.building.t == 3
+    env.reset(seed=1)
+    env.step(np.array([1, 1, 1]))

@@ -83,3 +83,25 @@ def test_arrivals_do_not_depend_on_actions(building, seed, a, b):
         return [(p.origin, p.dest, p.arrival) for p in building.passengers]
 
     assert arrivals(a) == arrivals(b)
+
+
+def test_bad_targets_change_nothing_so_a_retry_adds_no_passengers():
+    # Before: step() added the step's arrivals, then refused the targets; a caller that caught
+    # the error and retried got that step's passengers twice (147 spawned instead of 140).
+    from liftshield.sim.config import BuildingConfig
+
+    cfg = BuildingConfig()
+    clean, retried = Building(cfg, "morning_rush"), Building(cfg, "morning_rush")
+    clean.reset(5), retried.reset(5)
+    for t in range(cfg.episode_steps):
+        target = [t % 10, 3, 7]
+        clean.step(target)
+        for bad in ([10, 3, 7], [0.5, 3, 7], [0, 3]):
+            try:
+                retried.step(bad)
+            except ValueError:
+                pass
+        retried.step(target)
+    assert retried.t == clean.t == cfg.episode_steps
+    assert len(retried.passengers) == len(clean.passengers) > 100
+    assert retried.state() == clean.state()
