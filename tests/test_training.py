@@ -99,7 +99,7 @@ def test_rollout_teacher_demonstrations_are_the_teachers_own_episodes(tmp_path):
     np.testing.assert_array_equal(trainer.replay.expert[:60], trainer.replay.actions[:60])
     phases = [json.loads(line)["phase"] for line in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert "teacher" in phases
-    with pytest.raises(UsageError, match="teacher must be etd or rollout"):
+    with pytest.raises(UsageError, match="--set teacher: Input should be 'etd' or 'rollout'"):
         preset("best", teacher="oracle")
 
 
@@ -162,9 +162,9 @@ def test_cli_train_writes_checkpoint_and_prints_speed(tmp_path, capsys):
     (["train", "--preset", "nope"], "unknown preset"),
     (["train", "--traffic", "rush"], "unknown pattern"),
     (["train", "--set", "gamma"], "--set"),
-    (["train", "--set", "double_dqn=maybe"], "expected a bool"),
+    (["train", "--set", "double_dqn=maybe"], "--set double_dqn: Input should be a valid boolean"),
     (["train", "--episodes", "-1"], "--episodes"),
-    (["train", "--set", "obs_version=3"], "obs_version must be one of 1, 2"),
+    (["train", "--set", "obs_version=3"], "--set obs_version: must be one of 1, 2, got 3"),
 ])
 def test_cli_train_bad_flags(argv, message, capsys):
     assert main(argv) == 2

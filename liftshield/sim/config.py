@@ -92,10 +92,20 @@ def config_digest(config: BuildingConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
-def _one_line(err: ValidationError) -> str:
+def one_line(err: ValidationError, names: dict[str, str] | None = None) -> str:
+    """The first problem of a pydantic error as `field: what is wrong`; the one error format of
+    every config (building, training). `names` renames top-level fields (say, to their flag)."""
     first = err.errors()[0]
-    where = ".".join(str(p) for p in first["loc"]) or "config"
-    return f"{where}: {first['msg']}"
+    loc = [str(p) for p in first["loc"]]
+    if loc and names and loc[0] in names:
+        loc[0] = names[loc[0]]
+    where = ".".join(loc) or "config"
+    msg = first["msg"]
+    if first["type"] in ("extra_forbidden", "unexpected_keyword_argument"):
+        msg = "unknown field"
+    elif msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    return f"{where}: {msg}"
 
 
 def make_config(data: dict) -> BuildingConfig:
@@ -103,7 +113,7 @@ def make_config(data: dict) -> BuildingConfig:
     try:
         return BuildingConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_one_line(err)) from None
+        raise ConfigError(one_line(err)) from None
 
 
 def load_config(path: str | Path) -> BuildingConfig:
@@ -118,4 +128,4 @@ def load_config(path: str | Path) -> BuildingConfig:
     try:
         return BuildingConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(f"{p}: {_one_line(err)}") from None
+        raise ConfigError(f"{p}: {one_line(err)}") from None

@@ -4,14 +4,10 @@ so a runtime-only install (no torch) gets one clear line and exit 2 instead of a
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 from ..errors import UsageError
-from ..sim.config import PATTERNS
-from .config import PRESETS
-
-TRAFFIC = (*PATTERNS, "day", "mix")
+from .config import PRESETS, TRAFFIC, make_train_config, parse_sets
 
 
 def register(sub) -> None:
@@ -59,39 +55,16 @@ def need_torch() -> None:
                          "pip install 'liftshield[train]'") from None
 
 
-def _parse_sets(items: list[str]) -> dict:
-    from dataclasses import fields
-
-    from .config import TrainConfig
-
-    types = {f.name: f.type for f in fields(TrainConfig)}
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or key not in types:
-            raise UsageError(f"--set: expected FIELD=VALUE with FIELD one of {', '.join(types)}, got {item!r}")
-        kind = types[key]
-        try:
-            if kind == "bool":
-                if value.lower() not in ("true", "false", "1", "0", "on", "off"):
-                    raise ValueError
-                out[key] = value.lower() in ("true", "1", "on")
-            else:
-                out[key] = {"int": int, "float": float, "str": str}[kind](value)
-        except ValueError:
-            raise UsageError(f"--set {key}: expected a {kind}, got {value!r}") from None
-    return out
-
-
 def run_train(args) -> int:
+    if args.traffic is not None and args.traffic not in TRAFFIC:
+        raise UsageError(f"--traffic: unknown pattern {args.traffic!r} (known: {', '.join(TRAFFIC)})")
+    overrides = parse_sets(args.set)  # bad flags are refused before torch is even imported
     need_torch()
     from ..evaluation import building_config
     from .checkpoint import check_shape, load, restore, save
     from .config import preset
     from .dqn import Progress, Trainer
 
-    if args.traffic is not None and args.traffic not in TRAFFIC:
-        raise UsageError(f"--traffic: unknown pattern {args.traffic!r} (known: {', '.join(TRAFFIC)})")
     if args.resume:
         out = Path(args.resume)
         path = out / "checkpoint.pt"
@@ -100,13 +73,13 @@ def run_train(args) -> int:
             check_shape(data, building_config(args), path)
         cfg = data["train_config"]
         if args.episodes is not None:
-            cfg = replace(cfg, episodes=args.episodes).check()
+            cfg = make_train_config({"episodes": args.episodes}, cfg)
         trainer = restore(data, path, cfg)
         truncate_log(out / "log.jsonl", trainer.episode)
         print(f"resuming {path} at episode {trainer.episode}/{cfg.episodes}", file=sys.stderr)
     else:
         cfg = preset(args.preset, episodes=args.episodes, traffic=args.traffic, seed=args.seed,
-                     **_parse_sets(args.set))
+                     **overrides)
         out = Path(args.out)
         trainer = Trainer(cfg, building_config(args))
         log = out / "log.jsonl"
