@@ -104,3 +104,15 @@ def test_a_trip_is_never_shorter_than_its_wait():
     for make in (ADVERSARIES["always_top"], NearestCarDispatcher):
         m, _ = run_episode(CFG, "morning_rush", 2, make(CFG))
         assert m.time_to_destination_s >= m.avg_wait_s
+
+
+def test_the_shield_keeps_deciding_during_the_drain():
+    # A call at 590 s that the policy ignores: the shield serves it after the episode's end.
+    from liftshield.shield import ShieldedDispatcher
+
+    shielded = ShieldedDispatcher(IgnoresCalls(), CFG)
+    m, b = run_episode(CFG, "replay", 0, shielded, log={295: [(5, 0)]})
+    p = b.passengers[0]
+    assert p.board >= CFG.episode_steps and p.alight > p.board  # boarded and delivered in the drain
+    assert m.max_wait_s < 120 and m.violations == 0 and m.interventions > 0 and m.censored == 0
+    assert m.drain_steps == p.alight + 1 - CFG.episode_steps and m.undelivered == 0
