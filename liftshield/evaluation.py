@@ -132,17 +132,15 @@ def format_table(records: list[dict], pattern: str) -> str:
     if not rows:
         return ""
     r0 = rows[0]
-    seeds = (f"seed {r0['seed']}" if r0["episodes"] == 1
-             else f"seeds {r0['seed']}..{r0['seed'] + r0['episodes'] - 1}")
-    where = ""
+    # The first line keeps its old prefix (scripts read it); what ran follows it.
+    title = f"{pattern} ({r0['episodes']} episodes, seeds {r0['seed']}..{r0['seed'] + r0['episodes'] - 1})"
     if "n_floors" in r0:
-        where = (f", {r0['n_floors']} floors x {r0['n_elevators']} cars (config {r0['config_digest']}: "
-                 f"{r0['config_source']})")
-    head = [h.ljust(w) if i < 2 else h.rjust(w) for i, (h, w, _) in enumerate(COLUMNS)]
-    lines = [f"{pattern}{where}, {r0['episodes']} episode{'s' * (r0['episodes'] != 1)}, {seeds}"]
+        title += (f": {r0['n_floors']} floors x {r0['n_elevators']} cars, config {r0['config_digest']} "
+                  f"({r0['config_source']})")
     if "traffic_source" in r0:
-        lines.append(f"traffic: {r0['traffic_source']}")
-    lines.append("  ".join(head))
+        title += f"; traffic: {r0['traffic_source']}"
+    head = [h.ljust(w) if i < 2 else h.rjust(w) for i, (h, w, _) in enumerate(COLUMNS)]
+    lines = [title, "  ".join(head)]
     lines += ["  ".join(cell(r) for _, _, cell in COLUMNS) for r in rows]
     lines += [LEGEND, drain_note(rows)]
     return "\n".join(lines)

@@ -24,7 +24,7 @@ def test_eval_is_deterministic_and_writes_json(tmp_path, capsys):
     first = capsys.readouterr().out
     assert main(args) == 0
     assert capsys.readouterr().out == first
-    assert "lunch_time, 10 floors x 3 cars" in first and "3 episodes, seeds 0..2" in first
+    assert "lunch_time (3 episodes, seeds 0..2): 10 floors x 3 cars, config " in first
     assert "etd" in first
     records = json.loads((tmp_path / "r.json").read_text())
     assert len(records) == 4 and KEYS <= set(records[0])
@@ -118,7 +118,7 @@ def test_replay_with_a_longer_episode_covers_the_log_and_says_what_it_replayed(t
     (r,), err = _eval_json(capsys, "--policy", "nearest", "--arrivals", log, "--config", str(cfg))
     assert (r["spawned"], r["served"], r["episodes"]) == (2, 2, 1)
     assert r["traffic_source"].startswith(f"arrival log {log} (sha256 ") and "2 arrivals" in r["traffic_source"]
-    assert r["config_source"] == str(cfg) and "replay, 10 floors x 3 cars" in err and "±  n/a" in err
+    assert r["config_source"] == str(cfg) and "replay (1 episodes, seeds 0..0): 10 floors x 3 cars" in err and "±  n/a" in err
 
 
 def test_replay_accepts_a_utf8_bom(tmp_path, capsys):
@@ -157,12 +157,12 @@ def test_records_say_the_building_and_its_config(capsys):
     assert small["config_digest"] != big["config_digest"] and big["building_config"]["n_floors"] == 20
     assert big["config_source"] == "built-in defaults with --n-floors/--n-elevators"
     assert small["traffic_source"] == "pattern quiet (0.15 arrivals/step)"
-    assert "20 floors x 5 cars (config " + big["config_digest"] in err
+    assert "20 floors x 5 cars, config " + big["config_digest"] in err
 
 
 def test_table_labels_totals_means_and_steps(capsys):
     _, err = _eval_json(capsys, "--policy", "nearest", "--traffic", "quiet", "--episodes", "2")
-    header = err.splitlines()[2]
+    header = err.splitlines()[1]
     for label in ("interv/ep", "starv tot", "viol tot", "fallback steps tot"):
         assert label in header
     assert "totals over all episodes: starv" in err and "per-episode means" in err
