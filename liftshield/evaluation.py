@@ -54,6 +54,8 @@ def register(sub) -> None:
     p.add_argument("--arrivals", help="replay an arrival log CSV (time_s,origin,destination) instead "
                                       "of a pattern; every row must lie inside the episode")
     p.add_argument("--json", help="write the records to FILE ('-' for stdout)")
+    p.add_argument("--censored", action="store_true",
+                   help="no drain: waits cut at the episode end (as the building node measures them)")
     p.set_defaults(run=run)
 
 
@@ -92,6 +94,11 @@ def traffic_source(config: BuildingConfig, pattern: str) -> str:
         phases = ", ".join(f"{p.pattern} {p.steps}" for p in config.traffic.day)
         return f"day profile, one full day per episode ({day_steps(config)} steps: {phases})"
     return f"pattern {pattern} ({config.traffic.rate(pattern):g} arrivals/step)"
+
+
+# Keys an eval record has beyond the aggregate figures (the building node's records lack them).
+RECORD_META = ("n_floors", "n_elevators", "config_digest", "config_source", "building_config",
+               "traffic_source", "episode_steps", "uncensored")
 
 
 def provenance(config: BuildingConfig, config_source: str = "built-in defaults") -> dict:
@@ -193,7 +200,7 @@ def run(args) -> int:
     config_source = args.config or "built-in defaults"
     if args.n_floors is not None or args.n_elevators is not None:
         config_source += " with --n-floors/--n-elevators"
-    records = run_eval(config, policies, traffic, seeds, shields, log,
+    records = run_eval(config, policies, traffic, seeds, shields, log, drain=not args.censored,
                        config_source=config_source, log_source=log_source)
     out = sys.stderr if args.json == "-" else sys.stdout
     for pattern in traffic:

@@ -14,7 +14,7 @@ from liftshield.controller.building_node import BuildingNode, BuildingOptions
 from liftshield.controller.controller_node import ControllerNode
 from liftshield.controller.policy_source import PolicySource, default_model
 from liftshield.controller.session import free_port, open_session, zenoh_config
-from liftshield.evaluation import run_eval
+from liftshield.evaluation import RECORD_META, run_eval
 from liftshield.sim.building import Building
 from liftshield.sim.config import BuildingConfig
 
@@ -237,7 +237,7 @@ def test_one_controller_serves_several_buildings_each_with_its_own_memory(sessio
         expected = run_eval(CONFIG, ["etd"], ["lunch_time"], [seed], [True], drain=False)[0]
         got = records[0]
         for k, v in expected.items():
-            if k not in ("policy", "uncensored"):
+            if k not in ("policy", *RECORD_META):
                 assert got[k] == v, (bid, k)
 
 

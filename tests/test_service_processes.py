@@ -14,6 +14,7 @@ import pytest
 
 from liftshield.controller.policy_source import default_model
 from liftshield.controller.session import free_port
+from liftshield.evaluation import RECORD_META
 
 # The shipped policy when it is there; ETD under the shield until then.
 POLICY = str(default_model()) if default_model() else "etd"
@@ -49,7 +50,7 @@ def test_lockstep_over_zenoh_equals_in_process_eval(spawn, tmp_path):
     controller = spawn("controller", "--policy", POLICY, "--connect", endpoint)
     # `liftshield eval` in-process on the same seeds, started alongside (same code on disk)
     evaluation = spawn("eval", "--policy", POLICY, "--shield", "on", "--traffic", "morning_rush,quiet",
-                       "--episodes", "2", "--seed", "11", "--json", str(tmp_path / "eval.json"))
+                       "--episodes", "2", "--seed", "11", "--censored", "--json", str(tmp_path / "eval.json"))
     assert building.wait(120) == 0, building.stderr.read()[-2000:]
     assert evaluation.wait(120) == 0, evaluation.stderr.read()[-2000:]
     assert controller.poll() is None  # still serving
@@ -60,7 +61,7 @@ def test_lockstep_over_zenoh_equals_in_process_eval(spawn, tmp_path):
     for got, want in zip(result["records"], expected):
         assert got["traffic"] == want["traffic"] and got["conserved"]
         for k, v in want.items():
-            if k != "policy":
+            if k not in ("policy", *RECORD_META):
                 assert got[k] == v, (want["traffic"], k, got[k], v)
 
 
