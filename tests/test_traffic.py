@@ -59,6 +59,8 @@ def test_replay_log(tmp_path):
     ("", "header"), ("t,o,d\n", "header"), ("time_s,origin,destination\n1,2\n", "3 fields"),
     ("time_s,origin,destination\nx,1,2\n", "number"), ("time_s,origin,destination\n1,1,12\n", "0..9"),
     ("time_s,origin,destination\n1,4,4\n", "both 4"), ("time_s,origin,destination\n-1,0,4\n", ">= 0"),
+    ("time_s,origin,destination\n", "no arrivals"),
+    ("time_s,origin,destination\n0,0,4\n600,0,4\n", r"log.csv:3: time_s 600 lies past the episode's end \(600 s"),
 ])
 def test_malformed_log(tmp_path, text, needle):
     p = tmp_path / "log.csv"
@@ -70,3 +72,26 @@ def test_malformed_log(tmp_path, text, needle):
 def test_unreadable_log(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         load_arrival_log(tmp_path / "missing.csv", CFG)
+
+
+def test_log_with_a_bom_and_not_utf8(tmp_path):
+    p = tmp_path / "log.csv"
+    p.write_bytes(b"\xef\xbb\xbftime_s,origin,destination\r\n0,0,5\r\n")  # a spreadsheet's export
+    assert load_arrival_log(p, CFG) == {0: [(0, 5)]}
+    p.write_bytes(b"time_s,origin,destination\n0,0,5\xff\n")
+    with pytest.raises(ConfigError, match="not UTF-8"):
+        load_arrival_log(p, CFG)
+
+
+def test_a_log_may_fill_a_longer_episode(tmp_path):
+    p = tmp_path / "log.csv"
+    p.write_text("time_s,origin,destination\n0,0,4\n799.9,0,4\n")
+    assert load_arrival_log(p, CFG.model_copy(update={"episode_steps": 400})) == {0: [(0, 4)], 399: [(0, 4)]}
+
+
+def test_closed_traffic_has_no_arrivals():
+    t = Traffic(CFG, "morning_rush", 2)
+    before = [t.arrivals(s) for s in range(400)]
+    t.close(300)
+    assert [t.arrivals(s) for s in range(300)] == before[:300]
+    assert all(t.arrivals(s) == [] for s in range(300, 400)) and any(before[300:])
