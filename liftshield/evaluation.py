@@ -146,9 +146,11 @@ def format_table(records: list[dict], pattern: str) -> str:
                   f"({r0['config_source']})")
     if "traffic_source" in r0:
         title += f"; traffic: {r0['traffic_source']}"
-    head = [h.ljust(w) if i < 2 else h.rjust(w) for i, (h, w, _) in enumerate(COLUMNS)]
+    pw = max(14, *(len(r["policy"]) for r in rows))  # a long name (a path, an adversary) fits
+    columns = [("policy", pw, lambda r: f"{r['policy']:<{pw}}"), *COLUMNS[1:]]
+    head = [h.ljust(w) if i < 2 else h.rjust(w) for i, (h, w, _) in enumerate(columns)]
     lines = [title, "  ".join(head)]
-    lines += ["  ".join(cell(r) for _, _, cell in COLUMNS) for r in rows]
+    lines += ["  ".join(cell(r) for _, _, cell in columns) for r in rows]
     lines += [LEGEND, drain_note(rows)]
     return "\n".join(lines)
 

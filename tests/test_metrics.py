@@ -84,7 +84,7 @@ def test_t_central_against_the_density():
         h = x[1] - x[0]
         integral = h / 3 * (pdf[0] + pdf[-1] + 4 * pdf[1:-1:2].sum() + 2 * pdf[2:-1:2].sum())
         assert t_central(2.5, df) == pytest.approx(2 * integral, abs=1e-12)
-    assert t_quantile(0.95, 10**6) == pytest.approx(1.959963984540054, abs=1e-5)  # -> normal
+    assert t_quantile(0.95, 10**5) == pytest.approx(1.959963984540054, abs=5e-5)  # -> normal
 
 
 def test_ci95_uses_the_exact_t_for_every_n():

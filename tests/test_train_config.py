@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import subprocess
-import sys
 
 import pytest
 
@@ -59,9 +57,9 @@ def test_set_items_are_checked(items, message):
         parse_sets(items)
 
 
-def test_cli_bad_set_is_one_line_exit_2():
-    proc = subprocess.run([sys.executable, "-m", "liftshield.cli", "train", "--set", "hidden=0"],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines() == [
+def test_cli_bad_set_is_one_line_exit_2(capsys):
+    from liftshield.cli import main
+
+    assert main(["train", "--set", "hidden=0"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
         "liftshield: error: training config: --set hidden: Input should be greater than or equal to 1"]
