@@ -153,7 +153,7 @@ def run_building(args) -> int:
     conf = zs.from_args(args)
     serve(metrics.registry, args.metrics_port, args.metrics_addr)
     progress = None if args.quiet else _print_progress
-    with sigterm_as_interrupt(), zs.open_session(conf) as session:
+    with sigterm_as_interrupt(), zs.open_session(conf, logger) as session:
         node = BuildingNode(session, config, opts, metrics, logger, progress)
         try:
             records = node.run()
@@ -223,7 +223,7 @@ def run_controller(args) -> int:
     metrics = ControllerMetrics()
     conf = zs.from_args(args)
     serve(metrics.registry, args.metrics_port, args.metrics_addr)
-    with sigterm_as_interrupt(), zs.open_session(conf) as session:
+    with sigterm_as_interrupt(), zs.open_session(conf, logger) as session:
         node = ControllerNode(session, source, ids, metrics, logger, args.max_buildings)
         log(logger, logging.INFO, "controller ready", model_id=source.model_id, policy=source.spec,
             shield=source.shield, buildings=args.buildings)
@@ -252,7 +252,11 @@ def run_status(args) -> int:
         raise UsageError(f"--timeout must lie in (0, 60] seconds, got {args.timeout}")
     if not (args.connect or args.zenoh_config):
         raise UsageError("status: pass --connect ENDPOINT (or --zenoh-config FILE)")
-    with zs.open_session(zs.from_args(args)) as session:
+    # A client, whatever mode the file names: a peer does not forward another peer's query
+    # (peer_to_peer routing), so in the documented peer setup (the building listens, the
+    # controller connects) a peer `status` on the building's endpoint never reached the
+    # controller; a peer routes for its clients.
+    with zs.open_session(zs.from_args(args, mode="client")) as session:
         time.sleep(min(0.2, args.timeout / 4))  # let the link and its declarations settle
         replies = session.get(P.key(args.building, P.STATUS), timeout=args.timeout)
         answered = 0
