@@ -145,9 +145,7 @@ def make_site(out: Path, site: str, buildings: list[str], controllers: list[str]
         server = i.role == "router"
         key, cert = make_leaf(ca_key, ca_cert, i.common_name, dns if server else [],
                               ips if server else [], server=server)
-        cert_path, key_path = i.files(out)
-        _write_key(key_path, key)
-        _write_cert(cert_path, cert)
+        write_identity(out, i.common_name, key, cert)
     record = {"site": site, "router_hosts": router_hosts,
               "identities": [{"role": i.role, "name": i.name, "common_name": i.common_name}
                              for i in ids]}
@@ -165,3 +163,20 @@ def load_site(directory: Path) -> tuple[str, list[Identity]]:
         return str(record["site"]), ids
     except (ValueError, KeyError, TypeError) as err:
         raise UsageError(f"{path}: not a site record ({err})") from None
+
+
+def load_ca(directory: Path):
+    """(key, certificate) of a site's CA, to issue one more identity."""
+    try:
+        key = serialization.load_pem_private_key((directory / "ca.key").read_bytes(), None)
+        cert = x509.load_pem_x509_certificate((directory / "ca.pem").read_bytes())
+    except (OSError, ValueError) as err:
+        raise UsageError(f"{directory}: cannot read the CA ({err})") from None
+    return key, cert
+
+
+def write_identity(directory: Path, stem: str, key, cert) -> tuple[Path, Path]:
+    cert_path, key_path = directory / f"{stem}.pem", directory / f"{stem}.key"
+    _write_key(key_path, key)
+    _write_cert(cert_path, cert)
+    return cert_path, key_path

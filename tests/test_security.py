@@ -1,0 +1,293 @@
+"""The secured site (docs/security.md) attacked on loopback: real certificates from
+`liftshield certs make`, the configs of `liftshield site-config`, and a router run as its own OS
+process (`liftshield router`). Every attack sends a burst and counts what arrived at the real
+recipient; the right identities, through the same router, get everything through."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from liftshield import cli
+from liftshield.controller import protocol as P
+from liftshield.controller.session import free_port
+from liftshield.deploy.certs import load_ca, make_ca, make_leaf, write_identity
+
+BURST = 10
+
+
+def _json5(path: Path) -> dict:
+    return json.loads(path.read_text().split("\n", 1)[1])  # past the generated-by comment
+
+
+def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> None:
+    until = time.monotonic() + timeout
+    while True:
+        assert proc.poll() is None, proc.stderr.read()[-2000:]
+        try:
+            socket.create_connection(("127.0.0.1", port), 0.2).close()
+            return
+        except OSError:
+            assert time.monotonic() < until, "the router never listened"
+            time.sleep(0.05)
+
+
+class Site:
+    def __init__(self, root: Path, port: int):
+        self.certs, self.conf, self.port = root / "certs", root / "conf", port
+        self.endpoint = f"tls/127.0.0.1:{port}"
+        self.sessions: list[zenoh.Session] = []
+
+    def config(self, name: str, **tls) -> dict:
+        """The rendered client config of identity `name`, TLS fields overridden by `tls`."""
+        conf = _json5(self.conf / f"{name}.json5")
+        for k, v in tls.items():
+            if v is None:
+                conf["transport"]["link"]["tls"].pop(k, None)
+            else:
+                conf["transport"]["link"]["tls"][k] = v
+        return conf
+
+    def open(self, conf: dict | str) -> zenoh.Session | None:
+        """A session, or None when zenoh refuses to open it (no router would take the link)."""
+        if isinstance(conf, str):
+            conf = self.config(conf)
+        try:
+            s = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+        except zenoh.ZError:
+            return None
+        self.sessions.append(s)
+        return s
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    root = tmp_path_factory.mktemp("site")
+    port = free_port()
+    assert cli.main(["certs", "make", "--out", str(root / "certs"), "--site", "test",
+                     "--buildings", "A,B", "--controllers", "ctl", "--observers", "ops"]) == 0
+    assert cli.main(["site-config", "--certs", str(root / "certs"), "--out", str(root / "conf"),
+                     "--router", f"tls/127.0.0.1:{port}"]) == 0
+    # Attackers' material: the right name from another CA, and the site CA's cert with no CN.
+    evil_key, evil_ca = make_ca("evil")
+    write_identity(root / "certs", "evil-ca", evil_key, evil_ca)
+    write_identity(root / "certs", "evil.controller", *make_leaf(
+        evil_key, evil_ca, "controller.ctl", [], [], server=False))
+    ca_key, ca_cert = load_ca(root / "certs")
+    write_identity(root / "certs", "no-cn", *make_leaf(ca_key, ca_cert, None, [], [], server=False))
+    router = subprocess.Popen([sys.executable, "-m", "liftshield.cli", "router", "--zenoh-config",
+                               str(root / "conf" / "router.r1.json5")],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                              start_new_session=True)
+    s = Site(root, port)
+    try:
+        _wait_port(port, router)
+        yield s
+    finally:
+        for session in s.sessions:
+            session.close()
+        if router.poll() is None:
+            os.killpg(router.pid, signal.SIGKILL)
+        router.wait(10)
+
+
+def _cert(site, stem):
+    return {"connect_certificate": str(site.certs / f"{stem}.pem"),
+            "connect_private_key": str(site.certs / f"{stem}.key")}
+
+
+def delivered(sender: zenoh.Session | None, key: str, receiver: zenoh.Session, sub_key: str) -> int:
+    """Samples that reach `receiver` (subscribed to `sub_key`) of a burst `sender` puts on `key`."""
+    got = []
+    sub = receiver.declare_subscriber(sub_key, lambda s: got.append(str(s.key_expr)))
+    try:
+        time.sleep(0.3)  # the declaration reaches the router
+        for i in range(BURST if sender is not None else 0):
+            sender.put(key, f"forged {i}".encode())
+        time.sleep(0.4)
+    finally:
+        sub.undeclare()
+    return len(got)
+
+
+def status_replies(asker: zenoh.Session) -> list[bytes]:
+    return [r.ok.payload.to_bytes() for r in asker.get(P.key("*", P.STATUS), timeout=0.6) if r.ok]
+
+
+@pytest.fixture(scope="module")
+def legit(site):
+    """The real parties: controller ctl, buildings A and B, observer ops."""
+    return {n: site.open(n) for n in ("controller.ctl", "building.A", "building.B", "observer.ops")}
+
+
+def test_the_right_identities_get_everything_through(site, legit):
+    ctl, a, b, ops = (legit[n] for n in ("controller.ctl", "building.A", "building.B", "observer.ops"))
+    assert all(legit.values()), "a legitimate client could not open its session"
+    assert delivered(ctl, P.key("A", P.COMMAND), a, P.key("A", P.COMMAND)) == BURST
+    assert delivered(a, P.key("A", P.STATE), ctl, P.key("*", P.STATE)) == BURST
+    assert delivered(b, P.key("B", P.STATE), ctl, P.key("*", P.STATE)) == BURST
+    assert delivered(a, P.key("A", P.EVENTS), ops, P.key("*", P.EVENTS)) == BURST
+    q = ctl.declare_queryable(P.key("*", P.STATUS), lambda q: q.reply(P.key("A", P.STATUS), b"real"))
+    try:
+        time.sleep(0.3)
+        assert status_replies(ops) == [b"real"]
+    finally:
+        q.undeclare()
+
+
+@pytest.mark.parametrize("attacker", ["no_certificate", "plain_tcp", "untrusted_ca", "no_common_name"])
+def test_an_unauthenticated_client_gets_nothing_through(site, legit, attacker):
+    """No certificate, plain TCP, the controller's name signed by another CA, or a site
+    certificate whose identity cannot be read (no CN): no command reaches building A, no
+    state reaches the controller, no state of A reaches the attacker."""
+    conf = {
+        "no_certificate": lambda: site.config("controller.ctl", connect_certificate=None,
+                                              connect_private_key=None),
+        "plain_tcp": lambda: {**site.config("controller.ctl"), "connect": {
+            "endpoints": [f"tcp/127.0.0.1:{site.port}"]}, "transport": {}},
+        "untrusted_ca": lambda: site.config("controller.ctl", **_cert(site, "evil.controller")),
+        "no_common_name": lambda: site.config("controller.ctl", **_cert(site, "no-cn")),
+    }[attacker]()
+    evil = site.open(conf)
+    print(f"{attacker}: session {'opened' if evil else 'refused'}")
+    assert delivered(evil, P.key("A", P.COMMAND), legit["building.A"], P.key("A", P.COMMAND)) == 0
+    assert delivered(evil, P.key("B", P.STATE), legit["controller.ctl"], P.key("*", P.STATE)) == 0
+    if evil is not None:
+        assert delivered(legit["building.A"], P.key("A", P.STATE), evil, f"{P.ROOT}/**") == 0
+        assert status_replies(evil) == []
+
+
+@pytest.mark.parametrize("who, key", [
+    ("building.A", P.key("A", P.COMMAND)),   # a building commanding itself
+    ("building.B", P.key("A", P.COMMAND)),   # or another
+    ("observer.ops", P.key("A", P.COMMAND)),  # a monitoring client
+    ("building.B", P.key("A", P.STATE)),     # B's certificate forging A's state
+    ("building.B", P.key("A", P.EVENTS)),
+    ("controller.ctl", P.key("A", P.STATE)),  # the controller forging a state
+])
+def test_a_valid_certificate_of_the_wrong_identity_gets_nothing_through(site, legit, who, key):
+    attacker = site.open(who)  # a second session with that identity's real certificate
+    receiver = legit["building.A"] if key.endswith(P.COMMAND) else legit["controller.ctl"]
+    if key.endswith(P.EVENTS):
+        receiver = legit["observer.ops"]
+    assert delivered(attacker, key, receiver, key) == 0
+
+
+def test_only_the_controller_declares_the_token_and_the_status_queryable(site, legit):
+    """A rogue token would tell building A a controller is there; a rogue status reply would
+    replace the real one in `liftshield status` (4 of 10 calls before)."""
+    seen = []
+    sub = legit["building.A"].liveliness().declare_subscriber(
+        P.key("A", P.TOKEN), lambda s: seen.append(str(s.kind)))
+    rogues = [site.open(n) for n in ("building.A", "building.B", "observer.ops")]
+    tokens = [r.liveliness().declare_token(P.key("A", P.TOKEN)) for r in rogues]
+    queryables = [r.declare_queryable(P.key("*", P.STATUS),
+                                      lambda q: q.reply(P.key("A", P.STATUS), b"rogue"))
+                  for r in rogues]
+    try:
+        time.sleep(0.5)
+        assert seen == []
+        assert all(status_replies(legit["observer.ops"]) == [] for _ in range(3))
+        real = legit["controller.ctl"].liveliness().declare_token(P.key("A", P.TOKEN))
+        time.sleep(0.3)
+        assert seen == ["SampleKind.PUT"]  # the real one is seen
+        real.undeclare()
+    finally:
+        sub.undeclare()
+        for t in tokens + queryables:
+            t.undeclare()
+
+
+def test_a_building_reads_nothing_of_another(site, legit):
+    spy = site.open("building.B")
+    assert delivered(legit["building.A"], P.key("A", P.STATE), spy, P.key("A", P.STATE)) == 0
+    assert delivered(legit["controller.ctl"], P.key("A", P.COMMAND), spy, "liftshield/**") == 0
+
+
+def test_a_site_certificate_in_peer_mode_is_still_held_to_its_identity(site, legit):
+    """The ACL is the router's: an identity that opens as a peer (to route, or to be routed
+    to) is matched by the same certificate name."""
+    conf = site.config("building.B")
+    conf["mode"], conf["listen"] = "peer", {"endpoints": []}
+    peer = site.open(conf)
+    assert peer is not None
+    assert delivered(peer, P.key("A", P.COMMAND), legit["building.A"], P.key("A", P.COMMAND)) == 0
+    assert delivered(legit["controller.ctl"], P.key("A", P.COMMAND), peer, "liftshield/**") == 0
+
+
+def test_multicast_finds_nothing(site, legit):
+    """Access control does not see multicast traffic: the site has none. A peer scouting by
+    multicast finds no router, and what it sends reaches no one."""
+    found = []
+    scout = zenoh.scout(lambda hello: found.append(str(hello.zid)), what="router|peer")
+    time.sleep(1.0)
+    scout.stop()
+    router_zids = {str(z) for z in legit["building.A"].info.routers_zid()}
+    assert router_zids and not router_zids & set(found)
+    conf = {"mode": "peer", "scouting": {"multicast": {"enabled": True}},
+            "listen": {"endpoints": []}}
+    rogue = site.open(conf)
+    assert rogue is not None
+    time.sleep(0.5)
+    assert [str(z) for z in rogue.info.routers_zid()] == []
+    assert delivered(rogue, P.key("A", P.COMMAND), legit["building.A"], P.key("A", P.COMMAND)) == 0
+
+
+def test_the_router_accepts_tls_only(site, tmp_path):
+    conf = _json5(site.conf / "router.r1.json5")
+    conf["listen"]["endpoints"] = ["udp/224.0.0.224:7447", f"tcp/127.0.0.1:{free_port()}"]
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+
+
+def test_a_client_routes_nothing_even_told_to_listen(site, legit):
+    """Buildings and controllers are clients. Told to listen (with a certificate to listen
+    with), zenoh binds the port but a client admits no session on it: a peer or client that
+    dials building A directly, to get around the router's access control, reaches nothing."""
+    port = free_port()
+    conf = site.config("building.A", listen_certificate=str(site.certs / "building.A.pem"),
+                       listen_private_key=str(site.certs / "building.A.key"))
+    conf["listen"] = {"endpoints": [f"tls/127.0.0.1:{port}"]}
+    target = site.open(conf)
+    assert target is not None
+    for mode in ("client", "peer"):
+        rogue_conf = site.config("building.B", verify_name_on_connect=False)
+        rogue_conf.update(mode=mode, listen={"endpoints": []},
+                          connect={"endpoints": [f"tls/127.0.0.1:{port}"]})
+        rogue = site.open(rogue_conf)
+        if rogue is not None:
+            assert [str(z) for z in rogue.info.peers_zid()] == []
+        assert delivered(rogue, P.key("A", P.COMMAND), target, P.key("A", P.COMMAND)) == 0
+    assert [str(z) for z in target.info.peers_zid()] == []
+
+
+def test_without_the_acl_the_same_attacks_get_through(site):
+    """The control: the same router config with access control off (TLS still on) lets a
+    building's valid certificate command another building, forge its state and answer for the
+    controller: what these tests count is what the ACL stops."""
+    conf = _json5(site.conf / "router.r1.json5")
+    conf["access_control"]["enabled"] = False
+    port = free_port()
+    conf["listen"]["endpoints"] = [f"tls/127.0.0.1:{port}"]
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(conf))):
+        def client(name):
+            c = site.config(name)
+            c["connect"]["endpoints"] = [f"tls/127.0.0.1:{port}"]
+            return site.open(c)
+        a, b, ctl, ops = (client(n) for n in ("building.A", "building.B", "controller.ctl",
+                                              "observer.ops"))
+        assert delivered(b, P.key("A", P.COMMAND), a, P.key("A", P.COMMAND)) == BURST
+        assert delivered(b, P.key("A", P.STATE), ctl, P.key("*", P.STATE)) == BURST
+        q = b.declare_queryable(P.key("*", P.STATUS), lambda q: q.reply(P.key("A", P.STATUS), b"rogue"))
+        time.sleep(0.3)
+        assert status_replies(ops) == [b"rogue"]
+        q.undeclare()
+        for s in (a, b, ctl, ops):
+            s.close()
