@@ -2,6 +2,8 @@
 the refusal of a bad model (exit 2, one line), Prometheus metrics and JSON logs."""
 
 import json
+import os
+import shutil
 import subprocess
 import sys
 import time
@@ -163,3 +165,108 @@ def test_status_command_reads_the_controller_over_zenoh(capsys):
         finally:
             node.stop()
             worker.join(5)
+
+
+# -- item 6 of issue 10: status in the peer setup, --connect, the systemd units --------------------
+
+def test_status_reaches_the_controller_in_the_documented_peer_setup(tmp_path):
+    """The building listens, the controller connects (docs/operations.md), and `status --connect`
+    the building's endpoint: a peer does not forward another peer's query, so status opens as a
+    client (before: `no controller answered`, exit 1)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    run = [sys.executable, "-m", "liftshield.cli"]
+    building = subprocess.Popen(run + ["building", "--building-id", "peer1", "--listen", endpoint,
+                                       "--speed", "20", "--steps", "100", "--quiet"],
+                                stderr=subprocess.PIPE, text=True, start_new_session=True)
+    controller = subprocess.Popen(run + ["controller", "--policy", "etd", "--connect", endpoint,
+                                         "--run-for", "30"],
+                                  stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        until, status = time.monotonic() + 20, None
+        while time.monotonic() < until:
+            status = subprocess.run(run + ["status", "--connect", endpoint, "--timeout", "1"],
+                                    capture_output=True, text=True, timeout=30)
+            if status.returncode == 0:
+                break
+            time.sleep(0.2)
+        assert status.returncode == 0, status.stderr
+        line = json.loads(status.stdout.splitlines()[0])
+        assert line["building_id"] == "peer1" and line["commands"] > 0
+    finally:
+        for p in (building, controller):
+            if p.poll() is None:
+                p.kill()
+            p.wait(10)
+    # peer mode is the trusted-host mode, and each service says so once, at startup
+    for p in (building, controller):
+        assert p.stderr.read().count("trusted-host mode") == 1
+
+
+def test_connect_and_listen_replace_the_files_endpoints():
+    """One rule (docs/operations.md): the command line wins over --zenoh-config, list for list;
+    everything else in the file stays."""
+    from liftshield.controller.session import endpoints_of, mode_of
+
+    site = str(DEPLOY / "zenoh" / "site-client.json5")
+    conf = zenoh_config(connect=["tcp/127.0.0.1:7999"], config_file=site)
+    assert endpoints_of(conf, "connect") == ["tcp/127.0.0.1:7999"]
+    assert mode_of(conf) == "client"
+    assert endpoints_of(zenoh_config(config_file=site), "connect") == [
+        "tcp/10.0.0.10:7447", "tcp/10.0.0.11:7447"]
+    # a peer listens only where told: zenoh's default would be tcp/[::]:0, every interface
+    assert endpoints_of(zenoh_config(connect=["tcp/127.0.0.1:7999"]), "listen") == []
+
+
+def test_a_peer_with_only_connect_accepts_nothing():
+    """Before: a controller started with --connect alone also listened on a random port on
+    every interface, where anyone could reach it."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with open_session(zenoh_config(listen=[endpoint])), \
+            open_session(zenoh_config(connect=[endpoint])) as s:
+        pid = str(os.getpid())
+        inode_of = {}
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            try:
+                target = os.readlink(f"/proc/{pid}/fd/{fd}")
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                inode_of[target[8:-1]] = fd
+        listening = []
+        for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+            for row in Path(table).read_text().splitlines()[1:]:
+                cols = row.split()
+                if cols[3] == "0A" and cols[9] in inode_of:  # 0A: LISTEN
+                    listening.append(int(cols[1].rsplit(":", 1)[1], 16))
+        assert listening == [int(endpoint.rsplit(":", 1)[1])], listening
+        assert s.info.zid()
+
+
+UNITS = sorted((DEPLOY / "services").glob("*.service"))
+
+
+@pytest.mark.parametrize("unit", UNITS, ids=lambda p: p.name)
+def test_systemd_units_are_hardened(unit):
+    text = unit.read_text()
+    settings = dict(line.split("=", 1) for line in text.splitlines()
+                    if "=" in line and not line.startswith(("#", " ")))
+    assert settings.get("User") == "liftshield" or settings.get("DynamicUser") == "yes"
+    for key, value in [("NoNewPrivileges", "yes"), ("ProtectSystem", "strict"),
+                       ("ProtectHome", "yes"), ("PrivateTmp", "yes"), ("CapabilityBoundingSet", ""),
+                       ("Restart", "always"), ("StartLimitIntervalSec", "0")]:
+        assert settings.get(key) == value, (key, settings.get(key))
+    # before: RestartPreventExitStatus=2 left the controller down after a bad model swap
+    assert "RestartPreventExitStatus" not in settings
+    assert "--zenoh-config /etc/liftshield/" in text
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze here")
+def test_systemd_units_verify(tmp_path):
+    names = []
+    for unit in UNITS:  # the binary is /opt/liftshield/bin/liftshield once installed
+        (tmp_path / unit.name).write_text(unit.read_text().replace(
+            "/opt/liftshield/bin/liftshield", shutil.which("true")))
+        names.append(str(tmp_path / unit.name.replace("@.", "@lobby-a.")))
+    done = subprocess.run(["systemd-analyze", "verify", *names], capture_output=True, text=True,
+                          timeout=60, cwd=tmp_path)
+    assert done.returncode == 0 and not done.stderr.strip(), done.stderr
