@@ -103,16 +103,17 @@ def is_secured(conf: zenoh.Config) -> bool:
 
 
 def open_session(conf: zenoh.Config, logger: logging.Logger | None = None) -> zenoh.Session:
+    try:
+        session = zenoh.open(conf)
+    except Exception as err:  # e.g. the listen port is taken
+        raise UsageError(f"cannot open the zenoh session ({str(err).splitlines()[0][:160]})") from None
     if logger is not None and not is_secured(conf):
         logger.warning("zenoh without TLS: trusted-host mode, anyone who reaches these endpoints "
                        "can publish and subscribe (docs/security.md)",
                        extra={"fields": {"mode": mode_of(conf),
                                          "listen": endpoints_of(conf, "listen"),
                                          "connect": endpoints_of(conf, "connect")}})
-    try:
-        return zenoh.open(conf)
-    except Exception as err:  # e.g. the listen port is taken
-        raise UsageError(f"cannot open the zenoh session ({str(err).splitlines()[0][:160]})") from None
+    return session
 
 
 def from_args(args, mode: str | None = None) -> zenoh.Config:
