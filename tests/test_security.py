@@ -291,3 +291,53 @@ def test_without_the_acl_the_same_attacks_get_through(site):
         q.undeclare()
         for s in (a, b, ctl, ops):
             s.close()
+
+
+# -- the generator itself -----------------------------------------------------------------------
+
+def test_the_shipped_secure_configs_are_what_site_config_renders(tmp_path):
+    shipped = Path(__file__).resolve().parents[1] / "liftshield" / "deploy" / "zenoh" / "secure"
+    assert cli.main(["site-config", "--example", "--out", str(tmp_path)]) == 0
+    rendered = sorted(p.name for p in tmp_path.iterdir())
+    assert rendered == sorted(p.name for p in shipped.glob("*.json5")) and len(rendered) == 6
+    for name in rendered:
+        assert (shipped / name).read_text() == (tmp_path / name).read_text(), name
+        conf = _json5(shipped / name)
+        assert conf["scouting"] == {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
+        assert conf["transport"]["link"]["protocols"] == ["tls"]
+        tls = conf["transport"]["link"]["tls"]
+        assert tls["enable_mtls"] is True and tls["verify_name_on_connect"] is True
+        assert conf["mode"] == ("router" if name.startswith("router.") else "client")
+        zenoh.Config.from_json5(json.dumps(conf))  # zenoh accepts every key
+    acl = _json5(shipped / "router.r1.json5")["access_control"]
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert all(r["permission"] == "allow" for r in acl["rules"])
+    puts = {s: [k for r in acl["rules"] if r["id"].startswith(s + ":") and "put" in r["messages"]
+                and r["flows"] == ["ingress"] for k in r["key_exprs"]]
+            for s in ("controller.ctl", "building.lobby-a", "observer.ops")}
+    assert puts == {"controller.ctl": ["liftshield/*/command", "liftshield/*/events"],
+                    "building.lobby-a": ["liftshield/lobby-a/state", "liftshield/lobby-a/events",
+                                         "liftshield/lobby-a/metrics"],
+                    "observer.ops": []}
+
+
+def test_certs_make_keeps_keys_private_and_refuses_to_reissue(tmp_path, capsys):
+    from cryptography import x509
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    out = tmp_path / "c"
+    assert cli.main(["certs", "make", "--out", str(out), "--site", "s", "--buildings", "x"]) == 0
+    keys = sorted(out.glob("*.key"))
+    assert len(keys) == 5 and all(k.stat().st_mode & 0o077 == 0 for k in keys)
+    cert = x509.load_pem_x509_certificate((out / "building.x.pem").read_bytes())
+    assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "building.x"
+    eku = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
+    assert list(eku) == [ExtendedKeyUsageOID.CLIENT_AUTH]  # a building cannot serve TLS
+    capsys.readouterr()
+    assert cli.main(["certs", "make", "--out", str(out), "--site", "s", "--buildings", "x"]) == 2
+    assert cli.main(["certs", "make", "--out", str(tmp_path / "d"), "--site", "s",
+                     "--buildings", "a.b"]) == 2
+    assert cli.main(["site-config", "--certs", str(out), "--out", str(tmp_path / "o"),
+                     "--router", "tcp/127.0.0.1:7447"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and "exists" in err[0] and "a.b" in err[1] and "TLS only" in err[2], err

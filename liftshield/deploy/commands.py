@@ -28,9 +28,11 @@ def register(sub) -> None:
     m.set_defaults(run=run_certs_make)
 
     s = sub.add_parser("site-config", help="render the router and client zenoh configs of a site")
-    s.add_argument("--certs", required=True, metavar="DIR", help="what `certs make` wrote")
+    s.add_argument("--certs", metavar="DIR", help="what `certs make` wrote")
+    s.add_argument("--example", action="store_true",
+                   help="render the shipped example site (liftshield/deploy/zenoh/secure/)")
     s.add_argument("--out", required=True, metavar="DIR")
-    s.add_argument("--router", action="append", required=True, metavar="ENDPOINT",
+    s.add_argument("--router", action="append", metavar="ENDPOINT",
                    help="tls/HOST:PORT of each router, in the order of --routers (repeatable)")
     s.add_argument("--cert-path", metavar="DIR",
                    help="where the certificates will live on the hosts (default: --certs)")
@@ -56,12 +58,18 @@ def run_certs_make(args) -> int:
 
 def run_site_config(args) -> int:
     from .certs import load_site
-    from .site import render
+    from .site import EXAMPLE_CERTS, EXAMPLE_ROUTERS, example_identities, render
 
-    certs = Path(args.certs)
-    _, identities = load_site(certs)
-    cert_path = Path(args.cert_path) if args.cert_path else certs.resolve()
-    for path in render(identities, args.router, cert_path, Path(args.out)):
+    if args.example:
+        identities, routers, cert_path = example_identities(), EXAMPLE_ROUTERS, EXAMPLE_CERTS
+    elif not (args.certs and args.router):
+        raise UsageError("site-config: pass --certs DIR and one --router per router (or --example)")
+    else:
+        certs = Path(args.certs)
+        _, identities = load_site(certs)
+        routers = args.router
+        cert_path = Path(args.cert_path) if args.cert_path else certs.resolve()
+    for path in render(identities, routers, cert_path, Path(args.out)):
         print(path)
     return 0
 

@@ -176,3 +176,16 @@ def _listen_any(endpoint: str) -> str:
     host, _, port = endpoint[len("tls/"):].rpartition(":")
     local = host in ("127.0.0.1", "localhost", "[::1]")
     return endpoint if local else f"tls/0.0.0.0:{port}"
+
+
+# The shipped example (liftshield/deploy/zenoh/secure/): two routers, two buildings, one
+# controller, one observer, certificates under /etc/liftshield/certs. A test keeps it equal to
+# what `liftshield site-config --example` renders.
+EXAMPLE_ROUTERS = ["tls/router1.site.example:7447", "tls/router2.site.example:7447"]
+EXAMPLE_CERTS = Path("/etc/liftshield/certs")
+
+
+def example_identities() -> list[Identity]:
+    return [Identity("router", "r1"), Identity("router", "r2"), Identity("controller", "ctl"),
+            Identity("building", "lobby-a"), Identity("building", "lobby-b"),
+            Identity("observer", "ops")]
