@@ -89,3 +89,58 @@ def test_a_secured_site_runs_the_demo_equivalence_check(spawn, tmp_path):
     for proc in (building, controller):  # the trusted-host warning is for plain links only
         msgs = [json.loads(x)["msg"] for x in proc.stderr.read().splitlines() if x.startswith("{")]
         assert msgs and not any("trusted-host" in m for m in msgs), msgs
+
+
+def _listening(port: int, proc) -> None:
+    until = time.monotonic() + 20
+    while True:
+        assert proc.poll() is None, proc.stderr.read()[-2000:]
+        try:
+            socket.create_connection(("127.0.0.1", port), 0.2).close()
+            return
+        except OSError:
+            assert time.monotonic() < until
+            time.sleep(0.05)
+
+
+def test_two_routers_route_between_them_and_both_enforce(spawn, tmp_path):
+    """Redundant routers: r2 dials r1 over mTLS (its certificate must name the address), the
+    controller is on r1 and the buildings on r2; commands cross, forgeries stop at r2."""
+    import zenoh
+
+    from liftshield.controller import protocol as P
+
+    p1, p2 = free_port(), free_port()
+    certs, conf = tmp_path / "certs", tmp_path / "conf"
+    assert cli.main(["certs", "make", "--out", str(certs), "--site", "two", "--routers", "r1,r2",
+                     "--buildings", "A,B"]) == 0
+    assert cli.main(["site-config", "--certs", str(certs), "--out", str(conf),
+                     "--router", f"tls/127.0.0.1:{p1}", "--router", f"tls/127.0.0.1:{p2}"]) == 0
+    r1 = spawn("router", "--zenoh-config", str(conf / "router.r1.json5"))
+    _listening(p1, r1)
+    r2 = spawn("router", "--zenoh-config", str(conf / "router.r2.json5"))
+    _listening(p2, r2)
+
+    def client(name, port):
+        c = json.loads((conf / f"{name}.json5").read_text().split("\n", 1)[1])
+        c["connect"]["endpoints"] = [f"tls/127.0.0.1:{port}"]
+        return zenoh.open(zenoh.Config.from_json5(json.dumps(c)))
+
+    ctl, a, b = client("controller.ctl", p1), client("building.A", p2), client("building.B", p2)
+    try:
+        got = []
+        a.declare_subscriber(P.key("A", P.COMMAND), lambda s: got.append(s.payload.to_bytes()))
+        until = time.monotonic() + 10  # r2's link to r1 and the declarations settle
+        while not got and time.monotonic() < until:
+            ctl.put(P.key("A", P.COMMAND), b"real")
+            time.sleep(0.1)
+        assert got and set(got) == {b"real"}
+        got.clear()
+        for _ in range(10):
+            b.put(P.key("A", P.COMMAND), b"forged")
+        ctl.put(P.key("A", P.COMMAND), b"real")
+        time.sleep(0.5)
+        assert got == [b"real"]
+    finally:
+        for s in (ctl, a, b):
+            s.close()
