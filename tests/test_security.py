@@ -339,5 +339,15 @@ def test_certs_make_keeps_keys_private_and_refuses_to_reissue(tmp_path, capsys):
                      "--buildings", "a.b"]) == 2
     assert cli.main(["site-config", "--certs", str(out), "--out", str(tmp_path / "o"),
                      "--router", "tcp/127.0.0.1:7447"]) == 2
+    assert not (tmp_path / "d").exists()  # a bad name is refused before anything is written
+    assert cli.main(["certs", "add", "--out", str(out), "--buildings", "x"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 3 and "exists" in err[0] and "a.b" in err[1] and "TLS only" in err[2], err
+    assert len(err) == 4 and "exists" in err[0] and "a.b" in err[1] and "TLS only" in err[2], err
+    assert "already issued: building.x" in err[3]
+    # a new building from the same CA: site-config renders its client config and its ACL rules
+    assert cli.main(["certs", "add", "--out", str(out), "--buildings", "y"]) == 0
+    assert cli.main(["site-config", "--certs", str(out), "--out", str(tmp_path / "o"),
+                     "--router", "tls/127.0.0.1:7447"]) == 0
+    acl = _json5(tmp_path / "o" / "router.r1.json5")["access_control"]
+    assert "building.y" in [s["id"] for s in acl["subjects"]]
+    assert (tmp_path / "o" / "building.y.json5").is_file()

@@ -120,6 +120,35 @@ def make_site(out: Path, site: str, buildings: list[str], controllers: list[str]
         check_building_id(site)
     except ValueError:
         raise UsageError(f"--site {site!r}: expected 1-64 of A-Z a-z 0-9 _ -") from None
+    if not buildings or not controllers or not routers:
+        raise UsageError("a site needs at least one router, one controller and one building")
+    ids = _identities(routers, controllers, buildings, observers)  # all names checked first
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / "ca.pem").exists():
+        raise UsageError(f"{out / 'ca.pem'} exists: remove {out} to issue a new site "
+                         f"(or `certs add` to add identities to it)")
+    ca_key, ca_cert = make_ca(site)
+    _write_key(out / "ca.key", ca_key)
+    _write_cert(out / "ca.pem", ca_cert)
+    record = {"site": site, "router_hosts": router_hosts, "identities": []}
+    return _issue(out, record, ca_key, ca_cert, ids)
+
+
+def add_identities(out: Path, buildings: list[str], controllers: list[str],
+                   observers: list[str]) -> dict:
+    """Issue more identities from an existing site's CA (a new building, say); the routers'
+    ACL learns them when site-config renders again and the routers restart."""
+    _, known = load_site(out)
+    ca_key, ca_cert = load_ca(out)
+    record = json.loads((out / SITE_FILE).read_text())
+    new = _identities([], controllers, buildings, observers)
+    clash = {i.common_name for i in new} & {i.common_name for i in known}
+    if clash:
+        raise UsageError(f"already issued: {', '.join(sorted(clash))}")
+    return _issue(out, record, ca_key, ca_cert, new)
+
+
+def _identities(routers, controllers, buildings, observers) -> list[Identity]:
     ids = ([identity("router", n) for n in routers]
            + [identity("controller", n) for n in controllers]
            + [identity("building", n) for n in buildings]
@@ -127,30 +156,26 @@ def make_site(out: Path, site: str, buildings: list[str], controllers: list[str]
     names = [i.common_name for i in ids]
     if len(set(names)) != len(names):
         raise UsageError("a name appears twice in one role")
-    if not buildings or not controllers or not routers:
-        raise UsageError("a site needs at least one router, one controller and one building")
-    out.mkdir(parents=True, exist_ok=True)
-    if (out / "ca.pem").exists():
-        raise UsageError(f"{out / 'ca.pem'} exists: remove {out} to issue a new site")
+    return ids
+
+
+def _issue(out: Path, record: dict, ca_key, ca_cert, ids: list[Identity]) -> dict:
     dns, ips = [], []
-    for host in router_hosts:
+    for host in record["router_hosts"]:
         try:
             ips.append(str(ipaddress.ip_address(host)))
         except ValueError:
             dns.append(host)
-    ca_key, ca_cert = make_ca(site)
-    _write_key(out / "ca.key", ca_key)
-    _write_cert(out / "ca.pem", ca_cert)
     for i in ids:
-        server = i.role == "router"
+        server = i.role == "router"  # routers are dialled, by the names in router_hosts
         key, cert = make_leaf(ca_key, ca_cert, i.common_name, dns if server else [],
                               ips if server else [], server=server)
         write_identity(out, i.common_name, key, cert)
-    record = {"site": site, "router_hosts": router_hosts,
-              "identities": [{"role": i.role, "name": i.name, "common_name": i.common_name}
-                             for i in ids]}
+        record["identities"].append({"role": i.role, "name": i.name,
+                                     "common_name": i.common_name})
     (out / SITE_FILE).write_text(json.dumps(record, indent=2) + "\n")
-    return record
+    return {**record, "identities": [e for e in record["identities"]
+                                     if e["common_name"] in {i.common_name for i in ids}]}
 
 
 def load_site(directory: Path) -> tuple[str, list[Identity]]:

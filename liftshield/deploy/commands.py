@@ -26,6 +26,12 @@ def register(sub) -> None:
     m.add_argument("--router-hosts", default="localhost,127.0.0.1",
                    help="DNS names and IPs clients dial the routers by (in the routers' certs)")
     m.set_defaults(run=run_certs_make)
+    a = csub.add_parser("add", help="issue more identities from an existing site's CA")
+    a.add_argument("--out", required=True, metavar="DIR", help="the directory `certs make` wrote")
+    a.add_argument("--buildings", default="")
+    a.add_argument("--controllers", default="")
+    a.add_argument("--observers", default="")
+    a.set_defaults(run=run_certs_add)
 
     s = sub.add_parser("site-config", help="render the router and client zenoh configs of a site")
     s.add_argument("--certs", metavar="DIR", help="what `certs make` wrote")
@@ -53,6 +59,19 @@ def run_certs_make(args) -> int:
     for e in record["identities"]:
         print(f"{args.out}/{e['common_name']}.pem")
     print(f"{args.out}/ca.pem (the CA key, ca.key, signs new identities: keep it off the hosts)")
+    return 0
+
+
+def run_certs_add(args) -> int:
+    from .certs import add_identities
+
+    record = add_identities(Path(args.out), _names(args.buildings), _names(args.controllers),
+                            _names(args.observers))
+    if not record["identities"]:
+        raise UsageError("certs add: name at least one --buildings, --controllers or --observers")
+    for e in record["identities"]:
+        print(f"{args.out}/{e['common_name']}.pem")
+    print("now render the configs again (site-config) and restart the routers")
     return 0
 
 
