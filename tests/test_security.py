@@ -187,6 +187,7 @@ def test_only_the_controller_declares_the_token_and_the_status_queryable(site, l
     sub = legit["building.A"].liveliness().declare_subscriber(
         P.key("A", P.TOKEN), lambda s: seen.append(str(s.kind)))
     rogues = [site.open(n) for n in ("building.A", "building.B", "observer.ops")]
+    time.sleep(0.3)  # the subscription is in place before any token (as in the control test)
     tokens = [r.liveliness().declare_token(P.key("A", P.TOKEN)) for r in rogues]
     queryables = [r.declare_queryable(P.key("*", P.STATUS),
                                       lambda q: q.reply(P.key("A", P.STATUS), b"rogue"))
@@ -289,6 +290,14 @@ def test_without_the_acl_the_same_attacks_get_through(site):
         time.sleep(0.3)
         assert status_replies(ops) == [b"rogue"]
         q.undeclare()
+        seen = []
+        watch = a.liveliness().declare_subscriber(P.key("A", P.TOKEN), lambda s: seen.append(1))
+        time.sleep(0.3)
+        token = b.liveliness().declare_token(P.key("A", P.TOKEN))
+        time.sleep(0.5)
+        assert seen == [1]  # a building posing as A's controller
+        token.undeclare()
+        watch.undeclare()
         for s in (a, b, ctl, ops):
             s.close()
 
