@@ -269,6 +269,34 @@ def test_a_client_routes_nothing_even_told_to_listen(site, legit):
     assert [str(z) for z in target.info.peers_zid()] == []
 
 
+def test_a_site_certificate_cannot_pose_as_a_router(site):
+    """An attacker who redirects building A's router address (DNS, ARP) and serves it with a
+    valid site certificate that is not a router's (building B's: no server usage, no router
+    name) and no ACL: A's client refuses the link, so A never talks to a router without rules."""
+    port = free_port()
+    fake = _json5(site.conf / "router.r1.json5")
+    fake["access_control"]["enabled"] = False
+    fake["listen"]["endpoints"] = [f"tls/127.0.0.1:{port}"]
+    fake["transport"]["link"]["tls"].update(
+        listen_certificate=str(site.certs / "building.B.pem"),
+        listen_private_key=str(site.certs / "building.B.key"))
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(fake))):
+        victim = site.config("building.A")
+        victim["connect"]["endpoints"] = [f"tls/127.0.0.1:{port}"]
+        assert site.open(victim) is None
+        victim = site.config("building.A")  # the control: the fake's own router certificate
+        fake_port = free_port()
+        fake["listen"]["endpoints"] = [f"tls/127.0.0.1:{fake_port}"]
+        fake["transport"]["link"]["tls"].update(
+            listen_certificate=str(site.certs / "router.r1.pem"),
+            listen_private_key=str(site.certs / "router.r1.key"))
+        with zenoh.open(zenoh.Config.from_json5(json.dumps(fake))):
+            victim["connect"]["endpoints"] = [f"tls/127.0.0.1:{fake_port}"]
+            opened = site.open(victim)
+            assert opened is not None  # a stolen router key would do it: guard router hosts
+            opened.close()
+
+
 def test_without_the_acl_the_same_attacks_get_through(site):
     """The control: the same router config with access control off (TLS still on) lets a
     building's valid certificate command another building, forge its state and answer for the
