@@ -12,6 +12,8 @@ router whose default is deny, in both directions:
 - observer.O: query `*/controller/status`; subscribe to `*/state`, `*/events`, `*/metrics`.
   It cannot publish anything.
 - router.R (another site router): everything under `liftshield/**`.
+- the lease, where the protocol has one: controllers claim (`*/lease/claim`) and hold their own
+  token (`*/controller/ID`); building X answers on `X/lease` and watches `X/controller/*`.
 
 Everything else (another CN, no CN, no certificate, admin space `@/**`) is denied: a link whose
 identity matches no subject gets the default, deny.
@@ -39,9 +41,48 @@ def _rule(rid: str, flow: str, messages: list[str], keys: list[str]) -> dict:
             "key_exprs": keys}
 
 
+# The lease of one authority per building (issue 10, item 2), where the protocol has it: the
+# controller claims on `X/lease/claim`, the building answers on `X/lease`, and each controller
+# holds its own liveliness token `X/controller/ID`. A protocol without them gets no such rules.
+_LEASE, _CLAIM = getattr(P, "LEASE", None), getattr(P, "LEASE_CLAIM", None)
+_HOLDERS = f"{P.TOKEN}/*" if hasattr(P, "holder_token") else None
+
+
+def _lease_rules(ident: Identity) -> list[dict]:
+    if not (_LEASE and _CLAIM and _HOLDERS):
+        return []
+    r, n, rid = ident.role, ident.name, f"{ident.common_name}:lease-"
+    if r == "controller":  # any controller may claim: the lease arbitrates between controllers
+        return [
+            _rule(rid + "claim", "ingress", ["put"], [_k("*", _CLAIM)]),
+            _rule(rid + "holder", "ingress", ["liveliness_token"], [_k("*", _HOLDERS)]),
+            _rule(rid + "watch", "ingress", ["declare_subscriber"], [_k("*", _LEASE)]),
+            _rule(rid + "answers", "egress", ["put"], [_k("*", _LEASE)]),
+            _rule(rid + "matching", "egress", ["declare_subscriber"], [_k("*", _CLAIM)]),
+        ]
+    if r == "building":
+        return [
+            _rule(rid + "answer", "ingress", ["put"], [_k(n, _LEASE)]),
+            _rule(rid + "claims", "ingress", ["declare_subscriber"], [_k(n, _CLAIM)]),
+            _rule(rid + "holders", "ingress",
+                  ["declare_liveliness_subscriber", "liveliness_query"], [_k(n, _HOLDERS)]),
+            _rule(rid + "claimed", "egress", ["put"], [_k(n, _CLAIM)]),
+            _rule(rid + "tokens", "egress", ["liveliness_token", "reply"], [_k(n, _HOLDERS)]),
+            _rule(rid + "matching", "egress", ["declare_subscriber"], [_k("*", _LEASE)]),
+        ]
+    if r == "observer":
+        return [_rule(rid + "read", "ingress", ["declare_subscriber"], [_k("*", _LEASE)]),
+                _rule(rid + "see", "egress", ["put"], [_k("*", _LEASE)])]
+    return []
+
+
 def acl_rules(ident: Identity) -> list[dict]:
     """The allow rules of one identity, as the router sees them: `ingress` is what the identity
     sends, `egress` what the router may deliver to it."""
+    return _core_rules(ident) + _lease_rules(ident)
+
+
+def _core_rules(ident: Identity) -> list[dict]:
     r, n = ident.role, ident.name
     rid = f"{ident.common_name}:"
     if r == "controller":
