@@ -338,7 +338,8 @@ def test_the_shipped_secure_configs_are_what_site_config_renders(tmp_path):
     rendered = sorted(p.name for p in tmp_path.iterdir())
     assert rendered == sorted(p.name for p in shipped.glob("*.json5")) and len(rendered) == 6
     for name in rendered:
-        assert (shipped / name).read_text() == (tmp_path / name).read_text(), name
+        assert (shipped / name).read_text() == (tmp_path / name).read_text(), \
+            f"{name}: run `liftshield site-config --example --out {shipped}`"
         conf = _json5(shipped / name)
         assert conf["scouting"] == {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
         assert conf["transport"]["link"]["protocols"] == ["tls"]
@@ -352,9 +353,12 @@ def test_the_shipped_secure_configs_are_what_site_config_renders(tmp_path):
     puts = {s: [k for r in acl["rules"] if r["id"].startswith(s + ":") and "put" in r["messages"]
                 and r["flows"] == ["ingress"] for k in r["key_exprs"]]
             for s in ("controller.ctl", "building.lobby-a", "observer.ops")}
-    assert puts == {"controller.ctl": ["liftshield/*/command", "liftshield/*/events"],
+    lease = hasattr(P, "LEASE_CLAIM")  # the authority work's keys, where the protocol has them
+    assert puts == {"controller.ctl": ["liftshield/*/command", "liftshield/*/events"]
+                    + (["liftshield/*/lease/claim"] if lease else []),
                     "building.lobby-a": ["liftshield/lobby-a/state", "liftshield/lobby-a/events",
-                                         "liftshield/lobby-a/metrics"],
+                                         "liftshield/lobby-a/metrics"]
+                    + (["liftshield/lobby-a/lease"] if lease else []),
                     "observer.ops": []}
 
 
