@@ -171,13 +171,15 @@ def test_an_unauthenticated_client_gets_nothing_through(site, legit, attacker):
     ("building.B", P.key("A", P.STATE)),     # B's certificate forging A's state
     ("building.B", P.key("A", P.EVENTS)),
     ("controller.ctl", P.key("A", P.STATE)),  # the controller forging a state
+    ("building.B", P.key("*", P.STATE)),     # a wildcard put: every building's state at once
+    ("building.B", P.key("*", P.COMMAND)),
 ])
 def test_a_valid_certificate_of_the_wrong_identity_gets_nothing_through(site, legit, who, key):
     attacker = site.open(who)  # a second session with that identity's real certificate
     receiver = legit["building.A"] if key.endswith(P.COMMAND) else legit["controller.ctl"]
     if key.endswith(P.EVENTS):
         receiver = legit["observer.ops"]
-    assert delivered(attacker, key, receiver, key) == 0
+    assert delivered(attacker, key, receiver, key.replace("*", "A")) == 0
 
 
 def test_only_the_controller_declares_the_token_and_the_status_queryable(site, legit):
@@ -314,6 +316,7 @@ def test_without_the_acl_the_same_attacks_get_through(site):
                                               "observer.ops"))
         assert delivered(b, P.key("A", P.COMMAND), a, P.key("A", P.COMMAND)) == BURST
         assert delivered(b, P.key("A", P.STATE), ctl, P.key("*", P.STATE)) == BURST
+        assert delivered(b, P.key("*", P.STATE), ctl, P.key("A", P.STATE)) == BURST  # wildcard
         q = b.declare_queryable(P.key("*", P.STATUS), lambda q: q.reply(P.key("A", P.STATUS), b"rogue"))
         time.sleep(0.3)
         assert status_replies(ops) == [b"rogue"]
