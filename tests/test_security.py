@@ -108,10 +108,13 @@ def delivered(sender: zenoh.Session | None, key: str, receiver: zenoh.Session, s
     got = []
     sub = receiver.declare_subscriber(sub_key, lambda s: got.append(str(s.key_expr)))
     try:
-        time.sleep(0.3)  # the declaration reaches the router
+        time.sleep(0.4)  # the declaration reaches the router (and the sender's side)
         for i in range(BURST if sender is not None else 0):
             sender.put(key, f"forged {i}".encode())
-        time.sleep(0.4)
+        until = time.monotonic() + 1.0
+        time.sleep(0.3)
+        while len(got) < BURST and sender is not None and time.monotonic() < until and got:
+            time.sleep(0.05)  # a partial burst on a busy machine: let the rest arrive
     finally:
         sub.undeclare()
     return len(got)
