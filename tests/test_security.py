@@ -217,6 +217,16 @@ def test_a_building_reads_nothing_of_another(site, legit):
     assert delivered(legit["controller.ctl"], P.key("A", P.COMMAND), spy, "liftshield/**") == 0
 
 
+def test_the_router_admin_space_answers_no_client(site, legit):
+    """`@/**` on the router would tell a client every session, link and subscription; a site
+    client hears only its own session's entries."""
+    a = legit["building.A"]
+    keys = [str(r.ok.key_expr) for r in a.get("@/**", timeout=0.6) if r.ok]
+    router = {str(z) for z in a.info.routers_zid()}
+    assert router and not [k for k in keys if k.split("/")[1] in router]
+    assert all(k.split("/")[1] == str(a.zid()) for k in keys), keys
+
+
 def test_a_site_certificate_in_peer_mode_is_still_held_to_its_identity(site, legit):
     """The ACL is the router's: an identity that opens as a peer (to route, or to be routed
     to) is matched by the same certificate name."""
