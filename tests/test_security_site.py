@@ -14,6 +14,7 @@ import time
 import pytest
 
 from liftshield import cli
+from liftshield.evaluation import RECORD_META
 from liftshield.controller.policy_source import default_model
 from liftshield.controller.session import free_port
 
@@ -65,7 +66,7 @@ def test_a_secured_site_runs_the_demo_equivalence_check(spawn, tmp_path):
                      "--log-format", "json", "--json", str(out),
                      "--zenoh-config", str(conf / "building.eq.json5"))
     evaluation = spawn("eval", "--policy", POLICY, "--shield", "on", "--traffic", "quiet",
-                       "--episodes", "2", "--seed", "11", "--json", str(tmp_path / "eval.json"))
+                       "--episodes", "2", "--seed", "11", "--censored", "--json", str(tmp_path / "eval.json"))
     assert building.wait(120) == 0, building.stderr.read()[-2000:]
     assert evaluation.wait(120) == 0, evaluation.stderr.read()[-2000:]
     status = spawn("status", "--zenoh-config", str(conf / "observer.ops.json5"), "--timeout", "1")
@@ -82,7 +83,7 @@ def test_a_secured_site_runs_the_demo_equivalence_check(spawn, tmp_path):
     for got, want in zip(result["records"], expected):
         assert got["conserved"]
         for k, v in want.items():
-            if k != "policy":
+            if k not in ("policy", *RECORD_META):
                 assert got[k] == v, (k, got[k], v)
     os.killpg(controller.pid, signal.SIGTERM)
     controller.wait(10)
