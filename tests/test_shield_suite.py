@@ -9,6 +9,8 @@ Profiles: `ci` (default) and `thorough` (--hypothesis-profile=thorough).
 
 from __future__ import annotations
 
+import os
+
 import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
@@ -20,6 +22,10 @@ from liftshield.sim.config import PATTERNS, BuildingConfig
 from shield_harness import ENVELOPE, Drive, Scripted, envelope_config
 
 OPPONENTS = [*ADVERSARIES, "garbage", "scripted"]
+# `liftshield promote` runs this suite with the candidate model as the policy (docs/deployment.md):
+# it then replaces the drawn opponent of the shielded machine and the envelope test's adversary.
+CANDIDATE = os.environ.get("LIFTSHIELD_CANDIDATE")
+_candidates: dict[str, object] = {}
 scripts = st.lists(st.lists(st.integers(0, 9), min_size=3, max_size=3), min_size=1, max_size=12)
 
 
@@ -28,6 +34,13 @@ def make_opponent(name: str, config: BuildingConfig, script):
         return Scripted(script)
     if name == "garbage":
         return Garbage(config)
+    if name == "candidate":
+        from liftshield.controller.onnx_policy import OnnxPolicy
+
+        key = config.model_dump_json()
+        if key not in _candidates:
+            _candidates[key] = OnnxPolicy(CANDIDATE, config)
+        return _candidates[key].fresh()
     return ADVERSARIES[name](config)
 
 
@@ -38,6 +51,8 @@ class ShieldMachine(RuleBasedStateMachine):
                 seed=st.integers(0, 10_000), script=scripts)
     def start(self, opponent, pattern, seed, script):
         config = BuildingConfig()
+        if CANDIDATE and self.shield_config is None:  # the teeth machines keep their adversaries
+            opponent = "candidate"
         self.drive = Drive(config, pattern, seed, make_opponent(opponent, config, script),
                            self.shield_config)
 
@@ -80,12 +95,19 @@ def test_suite_has_teeth(machine):
 
 
 @settings(derandomize=CI_FIXED)
-@given(adversary=st.sampled_from(list(ADVERSARIES)), pattern=st.sampled_from(list(ENVELOPE)),
-       seed=st.integers(0, 100_000))
+@given(adversary=st.sampled_from(["candidate"] if CANDIDATE else list(ADVERSARIES)),
+       pattern=st.sampled_from(list(ENVELOPE)), seed=st.integers(0, 100_000))
 def test_envelope_edge_holds(adversary, pattern, seed):
     """S2 at the highest rate of each pattern inside the envelope (docs/shield.md), whole episode."""
     config = envelope_config(pattern)
-    Drive(config, pattern, seed, ADVERSARIES[adversary](config)).advance(config.episode_steps)
+    Drive(config, pattern, seed, make_opponent(adversary, config, None)).advance(config.episode_steps)
+
+
+@pytest.mark.skipif(not CANDIDATE, reason="only under the promotion gate (LIFTSHIELD_CANDIDATE)")
+def test_candidate_is_the_policy():
+    """The gate reads this test's pass as proof that the suite drove the candidate it named."""
+    policy = make_opponent("candidate", BuildingConfig(), None)
+    assert str(policy.path) == CANDIDATE and len(policy.decide(Drive(BuildingConfig(), "quiet", 0, policy).state)) == 3
 
 
 # Counterexamples met while building the shield, kept as regressions (policy, pattern, seed).

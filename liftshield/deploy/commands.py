@@ -56,6 +56,7 @@ def register(sub) -> None:
     p.add_argument("--eval-seed", type=int, help="first paired-evaluation seed (default 500000)")
     p.add_argument("--margin-pct", type=float, help="allowed regression, %% of the baseline's wait (default 5)")
     p.add_argument("--latency-p99-ms", type=float, help="decision-latency budget, p99 ms (default 10)")
+    p.add_argument("--fail-fast", action="store_true", help="stop at the first failed check (the rest: not run)")
     p.add_argument("--override", action="store_true", help="promote even if the gate refuses (needs --reason)")
     p.add_argument("--reason", help="why the override (recorded in the evidence and the audit log)")
     p.set_defaults(run=run_promote)
@@ -179,7 +180,7 @@ def run_promote(args) -> int:
     def progress(ch):
         print(f"  {ch.name:<18} {ch.status:<11} {ch.figure} [{ch.seconds:.0f} s]", file=sys.stderr, flush=True)
 
-    checks = gate.run_gate(candidate, budget, progress)
+    checks = gate.run_gate(candidate, budget, progress, args.fail_fast)
     passed = all(ch.ok for ch in checks)
     with reg.lock():
         index = reg.require()
@@ -200,7 +201,7 @@ def run_promote(args) -> int:
                   override=bool(args.override), reason=reason or None, evidence=rel)
         if promoted:
             reg.assign(GATED, version, building, via="promote", verdict=verdict, evidence=rel)
-    failed = [ch for ch in checks if not ch.ok]
+    failed = [ch for ch in checks if ch.status in ("fail", "unavailable")]
     if promoted:
         note = f" (OVERRIDE: {len(failed)} check(s) failed: {', '.join(c.name for c in failed)})" if failed else ""
         print(f"promoted v{version} to {GATED} for {scope}{note}; evidence {md_path}")
@@ -218,8 +219,7 @@ def promote_command(args) -> str:
         value = getattr(args, flag)
         if value is not None and not (flag == "budget" and value == "full"):
             words += ["--" + flag.replace("_", "-"), str(value)]
-    if args.override:
-        words.append("--override")
+    words += ["--" + f.replace("_", "-") for f in ("fail_fast", "override") if getattr(args, f)]
     return " ".join(shlex.quote(w) for w in words)
 
 

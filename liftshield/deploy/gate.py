@@ -11,7 +11,8 @@ Checks, in the order they run (cheap first; all run, so a refusal names every fa
 - `falsifier`: `liftshield falsify` for a stated budget on the candidate's building shape.
 
 A check is `pass`, `fail`, `unavailable` (could not run: it fails the gate, never passes it),
-`n/a` (nothing to check: no checkpoint registered) or `skipped` (parity without torch).
+`n/a` (nothing to check: no checkpoint registered), `skipped` (parity without torch) or `not run`
+(after a failure, with --fail-fast). The gate passes only when every check is pass, n/a or skipped.
 """
 
 from __future__ import annotations
@@ -113,15 +114,19 @@ class Candidate:
     champion_sha256: str | None = None
 
 
-def run_gate(c: Candidate, budget: Budget, progress=None) -> list[Check]:
-    checks = []
-    for fn in (check_latency, check_parity, check_evaluation, check_suite, check_falsifier):
-        t0 = time.perf_counter()
-        try:
-            result = fn(c, budget)
-        except UsageError as err:  # a check that could not run says why, and fails the gate
-            result = Check(fn.__name__.removeprefix("check_").replace("_", "-"), "unavailable", str(err))
-        result.seconds = round(time.perf_counter() - t0, 1)
+def run_gate(c: Candidate, budget: Budget, progress=None, fail_fast: bool = False) -> list[Check]:
+    """Every check in turn; with `fail_fast` the ones after the first failure are `not run`."""
+    checks: list[Check] = []
+    for name, fn in CHECKS:
+        if fail_fast and any(not ch.ok for ch in checks):
+            result = Check(name, "not run", "stopped at the first failure (--fail-fast)")
+        else:
+            t0 = time.perf_counter()
+            try:
+                result = fn(c, budget)
+            except UsageError as err:  # a check that could not run says why, and fails the gate
+                result = Check(name, "unavailable", str(err))
+            result.seconds = round(time.perf_counter() - t0, 1)
         checks.append(result)
         if progress:
             progress(result)
@@ -374,6 +379,10 @@ def check_falsifier(c: Candidate, b: Budget) -> Check:
 
 # -- evidence ---------------------------------------------------------------------------------
 
+CHECKS = [("latency", check_latency), ("onnx-parity", check_parity), ("paired-evaluation", check_evaluation),
+          ("safety-suite", check_suite), ("falsifier", check_falsifier)]
+
+
 def evidence(c: Candidate, budget: Budget, checks: list[Check], building: str | None, verdict: str,
              promoted: bool, override: dict | None, when: str, who: str, command: str) -> dict:
     return {
@@ -382,7 +391,8 @@ def evidence(c: Candidate, budget: Budget, checks: list[Check], building: str | 
         "building": building, "scope": "building " + building if building else "site",
         "building_shape": f"{c.config.n_floors}x{c.config.n_elevators}",
         "champion_before": c.champion, "verdict": verdict, "promoted": promoted,
-        "failed": [ch.name for ch in checks if not ch.ok], "override": override,
+        "failed": [ch.name for ch in checks if ch.status in ("fail", "unavailable")],
+        "not_run": [ch.name for ch in checks if ch.status == "not run"], "override": override,
         "budget": asdict(budget), "checks": [asdict(ch) for ch in checks],
     }
 
