@@ -71,6 +71,8 @@ def test_add_list_show_alias_round_trip(tmp_path, capsys):
     assert code == 0 and "v1" in out and "v2" in out and "challenger (building tower-b)" in out
     code, out, _ = cli(capsys, "registry", "show", "challenger", "--building", "tower-b", "--registry", reg)
     assert code == 0 and out.startswith("version 1: default") and "train" in out and "8a4af1c9654ebced" in out
+    code, out, _ = cli(capsys, "registry", "path", "challenger", "--registry", reg)
+    assert code == 0 and Path(out.strip()).read_bytes() == v2.read_bytes()
     code, out, _ = cli(capsys, "registry", "show", "2", "--json", "--registry", reg)
     assert code == 0 and json.loads(out)["name"] == "v-two"
     # The audit log: one line per change, in order, each with who and when.

@@ -1,4 +1,4 @@
-"""`liftshield registry add|list|show|alias` and `liftshield promote` (docs/deployment.md).
+"""`liftshield registry add|list|show|path|alias` and `liftshield promote` (docs/deployment.md).
 
 Exit codes: 0 done (promoted), 1 the gate refused, 2 a usage error (one line, no traceback)."""
 
@@ -39,6 +39,11 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the version's manifest as JSON")
     p.set_defaults(run=run_show)
 
+    p = verbs.add_parser("path", parents=[common], help="the version's ONNX file (sha256 verified), for --policy")
+    p.add_argument("version", help="a version number or an alias")
+    p.add_argument("--building", help="resolve an alias for this building")
+    p.set_defaults(run=run_path)
+
     p = verbs.add_parser("alias", parents=[common], help=f"point an alias (e.g. challenger) at a version; {GATED} only via promote")
     p.add_argument("alias")
     p.add_argument("version")
@@ -55,7 +60,7 @@ def register(sub) -> None:
     p.add_argument("--eval-seeds", type=int, help="paired-evaluation episodes per pattern")
     p.add_argument("--eval-seed", type=int, help="first paired-evaluation seed (default 500000)")
     p.add_argument("--margin-pct", type=float, help="allowed regression, %% of the baseline's wait (default 5)")
-    p.add_argument("--latency-p99-ms", type=float, help="decision-latency budget, p99 ms (default 10)")
+    p.add_argument("--latency-p99-ms", type=float, help="decision-latency budget, p99 ms (default 20)")
     p.add_argument("--fail-fast", action="store_true", help="stop at the first failed check (the rest: not run)")
     p.add_argument("--override", action="store_true", help="promote even if the gate refuses (needs --reason)")
     p.add_argument("--reason", help="why the override (recorded in the evidence and the audit log)")
@@ -140,6 +145,12 @@ def run_show(args) -> int:
     files = reg.evidence_files(v)
     lines.append(f"  evidence     {len(files)} file(s)" + "".join(f"\n    {f}" for f in files))
     print("\n".join(lines))
+    return 0
+
+
+def run_path(args) -> int:
+    reg = _registry(args)
+    print(reg.model_path(lookup(reg, args.version, args.building)).resolve())
     return 0
 
 

@@ -59,7 +59,9 @@ class Budget:
     eval_seed: int = EVAL_SEED  # seeds eval_seed .. eval_seed + eval_seeds - 1, every pattern
     eval_seeds: int = 50
     margin_pct: float = 5.0  # allowed regression: this share of the baseline's average wait
-    latency_p99_ms: float = 10.0
+    # A controller serving 20 buildings one after another within the building's 500 ms deadline
+    # has 25 ms a decision; 20 ms for the runner leaves 5 ms for the shield (docs/deployment.md).
+    latency_p99_ms: float = 20.0
     latency_states: int = 2400
     parity_states: int = 2400
 
@@ -165,24 +167,26 @@ def check_latency(c: Candidate, b: Budget) -> Check:
     policy = OnnxPolicy(c.path, c.config)
     episodes = recorded_states(c.config, ShieldedDispatcher(policy.fresh(), c.config), b.latency_states,
                                b.eval_seed)
-    raw, guarded = [], []
+    raw, cpu, guarded = [], [], []
     for states in episodes:
         runner, shield = policy.fresh(), ShieldedDispatcher(policy.fresh(), c.config)
         runner.reset(0)
         shield.reset(0)
         for i, state in enumerate(states):
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             runner.decide(state)
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.thread_time()
             shield.decide(state)
             t2 = time.perf_counter()
-            if i >= 5 or len(raw):  # the first calls of a session warm its caches
+            if raw or i >= 5:  # the first calls of a session warm its caches
                 raw.append(t1 - t0)
+                cpu.append(c1 - c0)
                 guarded.append(t2 - t1)
     p99 = _ms(raw, 99)
     ok = p99 <= b.latency_p99_ms
     detail = {"states": len(raw), "p50_ms": round(_ms(raw, 50), 3), "p99_ms": round(p99, 3),
               "max_ms": round(max(raw) * 1e3, 3), "budget_p99_ms": b.latency_p99_ms,
+              "cpu_p99_ms": round(_ms(cpu, 99), 3),  # this thread's CPU time: the model, not the machine's load
               "shielded_p50_ms": round(_ms(guarded, 50), 3), "shielded_p99_ms": round(_ms(guarded, 99), 3),
               "load_average": [round(x, 2) for x in os.getloadavg()],
               "states_from": f"the shielded candidate, every pattern, seeds from {b.eval_seed}"}
