@@ -76,7 +76,8 @@ def test_adversary_refused_then_overridden_then_the_shipped_model_judged(tmp_pat
     bad, _ = r.add(top_floor_onnx(tmp_path / "top_floor.onnx"), name="top-floor")
 
     # 1. The adversary is refused, and the refusal names the check and its figure.
-    code, out, _ = promote(capsys, reg, str(bad), *SMOKE, "--fail-fast")
+    quick = [*SMOKE, "--eval-seeds", "4", "--fail-fast"]  # the adversary is far behind: 4 seeds show it
+    code, out, _ = promote(capsys, reg, str(bad), *quick)
     assert code == 1 and out.startswith(f"refused v{bad}: paired-evaluation fail:")
     ev = last_evidence(reg, bad)
     assert ev["verdict"] == "refused" and not ev["promoted"] and ev["failed"] == ["paired-evaluation"]
@@ -87,8 +88,8 @@ def test_adversary_refused_then_overridden_then_the_shipped_model_judged(tmp_pat
     assert r.resolve("champion") is None
 
     # 2. An override is explicit, and recorded in the evidence and the audit log.
-    assert promote(capsys, reg, str(bad), *SMOKE, "--fail-fast", "--override")[0] == 2
-    code, out, _ = promote(capsys, reg, str(bad), *SMOKE, "--fail-fast", "--override",
+    assert promote(capsys, reg, str(bad), *quick, "--override")[0] == 2
+    code, out, _ = promote(capsys, reg, str(bad), *quick, "--override",
                            "--reason", "drill: test the rollback")
     assert code == 0 and "OVERRIDE" in out and "paired-evaluation" in out
     ev = last_evidence(reg, bad)

@@ -188,3 +188,13 @@ def test_the_lock_is_exclusive(tmp_path):
         with pytest.raises(UsageError, match="locked by another process"):
             with Registry(tmp_path / "reg").lock(timeout_s=0.2):
                 pass
+
+
+def test_a_site_without_torch_can_register(tmp_path):
+    """deploy imports no torch (a deployed site has none): add and show run without it."""
+    code = ("import sys; from liftshield.cli import main; "
+            f"assert main(['registry', 'add', {str(SHIPPED)!r}, '--registry', {str(tmp_path)!r}]) == 0; "
+            f"assert main(['registry', 'show', '1', '--registry', {str(tmp_path)!r}]) == 0; "
+            "import liftshield.deploy.gate; assert 'torch' not in sys.modules, 'torch imported'")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120, capture_output=True,
+                   env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])})
