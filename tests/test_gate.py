@@ -175,3 +175,23 @@ def test_parity_with_the_checkpoint(tmp_path):
     wrong = gate.Candidate(v, c.path, c.sha256, c.config, {**c.manifest, "training_run": run})
     mismatch = gate.check_parity(wrong, budget)
     assert mismatch.status == "fail" and mismatch.detail["max_abs_diff"] > 1e-3
+
+
+def test_the_suite_check_fails_closed(tmp_path, monkeypatch):
+    """A suite that ignores the candidate, or fails, never passes the check."""
+    (tmp_path / "conftest.py").write_text("from hypothesis import settings\nsettings.register_profile('ci')\n")
+    suite = tmp_path / "test_fake_suite.py"
+    monkeypatch.setattr(gate, "SUITE", suite)
+    c = gate.Candidate(1, SHIPPED, "0" * 64, BuildingConfig(), {})
+    smoke = gate.BUDGETS["smoke"]
+    reads = "import os\n\ndef test_candidate_is_the_policy():\n    assert os.environ['LIFTSHIELD_CANDIDATE']\n"
+    cases = [
+        ("def test_other():\n    pass\n", "fail", "did not run the candidate"),
+        (reads + "\ndef test_s2():\n    assert False, 'S2: 130 s'\n", "fail", "test_s2: AssertionError: S2: 130 s"),
+        ("", "fail", "ran no test"),
+        (reads, "pass", "1 passed, 0 failed"),
+    ]
+    for text, status, figure in cases:
+        suite.write_text(text)
+        result = gate.check_suite(c, smoke)
+        assert result.status == status and figure in result.figure, (text, result.figure)

@@ -128,6 +128,9 @@ def run_gate(c: Candidate, budget: Budget, progress=None, fail_fast: bool = Fals
                 result = fn(c, budget)
             except UsageError as err:  # a check that could not run says why, and fails the gate
                 result = Check(name, "unavailable", str(err))
+            except Exception as err:  # a fault inside a check fails closed, with what it was
+                result = Check(name, "unavailable", f"the check crashed: {type(err).__name__}: "
+                               f"{str(err).splitlines()[0][:160] if str(err) else ''}")
             result.seconds = round(time.perf_counter() - t0, 1)
         checks.append(result)
         if progress:
