@@ -44,7 +44,7 @@ SUITE = REPO / "tests" / "test_shield_suite.py"
 CANDIDATE_ENV = "LIFTSHIELD_CANDIDATE"
 CANDIDATE_TEST = "test_candidate_is_the_policy"  # proves the suite ran the candidate
 EVAL_SEED = 500_000  # gate seeds: clear of eval 0..49, tuning 500..7999, training >= 1e6, falsifier 5e8
-RESERVED_BELOW = 8_000  # evaluation and tuning seeds live below this
+RESERVED_BELOW = 100_001  # evaluation, tuning and the hypothesis suite's seeds (0..100,000) live below
 OK = ("pass", "n/a", "skipped")
 
 
@@ -80,7 +80,7 @@ def check_budget(b: Budget) -> Budget:
         raise UsageError(f"--eval-seeds must lie in 2..10000 (a paired interval needs two), got {b.eval_seeds}")
     if b.eval_seed < RESERVED_BELOW or b.eval_seed + b.eval_seeds > TRAIN_SEED_BASE:
         raise UsageError(f"--eval-seed: seeds {b.eval_seed}..{b.eval_seed + b.eval_seeds - 1} must lie in "
-                         f"{RESERVED_BELOW}..{TRAIN_SEED_BASE - 1} (below: evaluation and tuning; above: training)")
+                         f"{RESERVED_BELOW}..{TRAIN_SEED_BASE - 1} (below: evaluation, tuning and test seeds; above: training)")
     if not 1 <= b.falsify_episodes <= 1_000_000 or not 0 < b.falsify_seconds <= 86_400:
         raise UsageError("--falsify-episodes must lie in 1..1000000 and --falsify-seconds in (0, 86400]")
     if not 0 <= b.margin_pct <= 100:
