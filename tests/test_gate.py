@@ -69,8 +69,9 @@ def last_evidence(reg: Path, version: int) -> dict:
     return json.loads(files[-1].read_text())
 
 
-def test_adversary_refused_then_overridden_then_the_shipped_model_judged(tmp_path, capsys):
-    reg = tmp_path / "reg"
+def test_adversary_refused_then_overridden_then_the_shipped_model_judged(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    reg = Path("reg")  # relative, as an operator types it: the suite runs elsewhere and must still find it
     r = Registry(reg)
     shipped, _ = r.add(SHIPPED)
     bad, _ = r.add(top_floor_onnx(tmp_path / "top_floor.onnx"), name="top-floor")

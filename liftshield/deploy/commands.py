@@ -239,12 +239,12 @@ def _candidate(reg: Registry, version: int, building: str | None):
     from .gate import Candidate
 
     m = reg.manifest(version)
-    path = reg.model_path(version)  # verified against its sha256
+    path = reg.model_path(version).resolve()  # verified against its sha256; absolute for the suite's cwd
     champion = reg.resolve(GATED, building)
     c = Candidate(version=version, path=path, sha256=m["sha256"], config=make_config(m["building"]), manifest=m,
                   champion=champion)
     if champion is not None:
-        c.champion_path = reg.model_path(champion)
+        c.champion_path = reg.model_path(champion).resolve()
         c.champion_sha256 = reg.entry(reg.require(), champion)["sha256"]
         champ_shape = reg.manifest(champion)["building"]
         if (champ_shape["n_floors"], champ_shape["n_elevators"]) != (c.config.n_floors, c.config.n_elevators):
