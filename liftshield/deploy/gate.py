@@ -195,7 +195,8 @@ def check_latency(c: Candidate, b: Budget) -> Check:
               "states_from": f"the shielded candidate, every pattern, seeds from {b.eval_seed}"}
     return Check("latency", "pass" if ok else "fail",
                  f"decide p99 {p99:.2f} ms ({'within' if ok else 'over'} the {b.latency_p99_ms:g} ms budget; "
-                 f"p50 {detail['p50_ms']:.2f} ms, {len(raw)} real states)", detail=detail)
+                 f"p50 {detail['p50_ms']:.2f} ms, CPU-time p99 {detail['cpu_p99_ms']:.2f} ms, {len(raw)} real states)",
+                 detail=detail)
 
 
 def check_parity(c: Candidate, b: Budget) -> Check:
