@@ -85,7 +85,8 @@ def test_adversary_refused_then_overridden_then_the_shipped_model_judged(tmp_pat
     assert ev["not_run"] == ["safety-suite", "falsifier"]
     rows = next(c for c in ev["checks"] if c["name"] == "paired-evaluation")["detail"]["rows"]
     assert {row["baseline"] for row in rows} == {"etd"}  # no champion yet
-    assert all(not row["ok"] for row in rows if row["pattern"] != "quiet")  # worse than ETD when busy
+    assert all(not row["ok"] for row in rows)  # far behind ETD on every pattern
+    assert next(c for c in ev["checks"] if c["name"] == "paired-evaluation")["detail"]["violations_total"] == 0
     assert r.resolve("champion") is None
 
     # 2. An override is explicit, and recorded in the evidence and the audit log.
