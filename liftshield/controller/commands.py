@@ -47,7 +47,12 @@ def register(sub) -> None:
     c.add_argument("--buildings", default="*",
                    help="comma list of building ids to serve, or '*' for any that appears")
     c.add_argument("--config", help="building config TOML the model is checked against at start")
+    c.add_argument("--allow-unverified", action="store_true",
+                   help="serve an ONNX model that has no manifest (never for a deployment)")
     c.add_argument("--max-buildings", type=int, default=256)
+    c.add_argument("--building-idle-s", type=float, default=30.0, metavar="S",
+                   help="forget a building (free its slot, memory and token) after S s without "
+                        "a valid state")
     c.add_argument("--run-for", type=float, metavar="S", help="exit after S seconds (tests)")
     _common(c)
     c.set_defaults(run=run_controller)
@@ -208,8 +213,9 @@ def run_controller(args) -> int:
     from .telemetry import ControllerMetrics, log, make_logger, serve
 
     config = load_config(args.config) if args.config else BuildingConfig()
-    source = PolicySource(resolve_policy(args.policy), shield=args.shield == "on")
-    source.check(config)  # a missing, corrupt or mismatched model: refuse now, in one line
+    source = PolicySource(resolve_policy(args.policy), shield=args.shield == "on",
+                          allow_unverified=args.allow_unverified, config=config)
+    source.check(config)  # a missing, corrupt, unverified or mismatched model: refuse now, in one line
     ids = None if args.buildings.strip() == "*" else [b.strip() for b in args.buildings.split(",")
                                                        if b.strip()]
     try:
@@ -219,13 +225,17 @@ def run_controller(args) -> int:
         raise UsageError(f"--buildings: {err}") from None
     if args.max_buildings < 1:
         raise UsageError(f"--max-buildings must be at least 1, got {args.max_buildings}")
+    if not 0 < args.building_idle_s <= 86_400:
+        raise UsageError(f"--building-idle-s must lie in (0, 86400], got {args.building_idle_s}")
     logger = make_logger("controller", args.log_format, args.log_level)
     metrics = ControllerMetrics()
     conf = zs.from_args(args)
     serve(metrics.registry, args.metrics_port, args.metrics_addr)
     with sigterm_as_interrupt(), zs.open_session(conf) as session:
-        node = ControllerNode(session, source, ids, metrics, logger, args.max_buildings)
-        log(logger, logging.INFO, "controller ready", model_id=source.model_id, policy=source.spec,
+        node = ControllerNode(session, source, ids, metrics, logger, args.max_buildings,
+                              idle_s=args.building_idle_s)
+        log(logger, logging.INFO if source.verified else logging.WARNING, "controller ready",
+            model_id=source.model_id, policy=source.spec, verified=source.verified,
             shield=source.shield, buildings=args.buildings)
         try:
             node.serve(None if args.run_for is None else time.monotonic() + args.run_for)

@@ -17,12 +17,14 @@ def manifest_path(model: str | Path) -> Path:
     return p.with_name(p.stem + ".manifest.json")
 
 
-def check_manifest(model: str | Path, required: bool = False) -> dict | None:
-    """The manifest when present and matching; None when absent (UsageError if `required`)."""
+def check_manifest(model: str | Path, required: bool = False, data: bytes | None = None) -> dict | None:
+    """The manifest when present and matching `data` (the model's bytes, read once by the caller;
+    else read here); None when absent and not `required` (UsageError when required)."""
     path = manifest_path(model)
     if not path.is_file():
         if required:
-            raise UsageError(f"{model}: no manifest at {path}")
+            raise UsageError(f"{model}: no manifest at {path} (a controller serves only a verified "
+                             f"model; --allow-unverified to run it anyway)")
         return None
     try:
         manifest = json.loads(path.read_text())
@@ -30,7 +32,8 @@ def check_manifest(model: str | Path, required: bool = False) -> dict | None:
         raise UsageError(f"{path}: unreadable manifest ({err.__class__.__name__})") from None
     if not isinstance(manifest, dict) or not isinstance(manifest.get("sha256"), str):
         raise UsageError(f"{path}: manifest has no sha256")
-    data = Path(model).read_bytes()
+    if data is None:
+        data = Path(model).read_bytes()
     digest = hashlib.sha256(data).hexdigest()
     if digest != manifest["sha256"]:
         raise UsageError(f"{model}: sha256 {digest[:12]} does not match its manifest "

@@ -1,8 +1,11 @@
 """Where the controller's policies come from: one dispatcher per served building, each with its own
 memory (observer, shield), all checked against that building's config.
 
-An ONNX file is loaded (and its metadata checked) once per distinct building config; buildings
-sharing a config share the onnxruntime session but never the traffic-context estimate.
+An ONNX file is read once, at construction: its bytes are checked against the manifest (required
+unless `allow_unverified`), and one onnxruntime session serves every building; each distinct
+building config only re-checks that session's metadata. A file changed on disk afterwards is never
+picked up: swapping a model is an explicit, verified restart. Nothing is cached per config, so a
+stream of distinct configs costs no memory.
 """
 
 from __future__ import annotations
@@ -28,30 +31,37 @@ def default_model() -> Path | None:
 
 
 class PolicySource:
-    def __init__(self, spec: str, shield: bool = True):
+    def __init__(self, spec: str, shield: bool = True, allow_unverified: bool = False,
+                 config: BuildingConfig | None = None):
         self.spec, self.shield = spec, shield
         self.is_onnx = spec.endswith(".onnx")
-        if self.is_onnx and not Path(spec).is_file():
-            raise UsageError(f"--policy: no ONNX file at {spec}")
-        self.manifest = check_manifest(spec) if self.is_onnx else None
-        self._loaded: dict[str, object] = {}  # config json -> OnnxPolicy checked against it
-        self.model_id = Path(spec).stem if self.is_onnx else spec
+        self.verified = not self.is_onnx  # a named heuristic is code, not a file
+        self._onnx = None  # the one loaded graph (OnnxPolicy), checked against `config`
+        self.model_id = spec
+        if self.is_onnx:
+            from .onnx_policy import OnnxPolicy
+
+            path = Path(spec)
+            try:
+                data = path.read_bytes()
+            except OSError as err:
+                raise UsageError(f"--policy: cannot read the ONNX file {spec} "
+                                 f"({err.strerror or err})") from None
+            self.manifest = check_manifest(spec, required=not allow_unverified, data=data)
+            self.verified = self.manifest is not None
+            self._onnx = OnnxPolicy(path, config or BuildingConfig(), data=data)
+            self.model_id = self._onnx.model_id  # sha256 prefix of the bytes actually served
+        else:
+            self.manifest = None
 
     def check(self, config: BuildingConfig) -> None:
-        """Load and check against a config now (startup: refuse a bad model before serving)."""
+        """Check against a config now (startup: refuse a bad model before serving)."""
         self.make(config)
 
     def make(self, config: BuildingConfig):
         """(policy, shielded dispatcher) for one building; UsageError when the model does not fit."""
-        if self.is_onnx:
-            from .onnx_policy import OnnxPolicy
-
-            k = config.model_dump_json()
-            if k not in self._loaded:
-                self._loaded[k] = OnnxPolicy(self.spec, config)
-            shared = self._loaded[k]
-            self.model_id = getattr(shared, "model_id", self.model_id)
-            policy = shared.fresh()  # the session is shared, the memory is not
+        if self._onnx is not None:
+            policy = self._onnx.for_config(config)  # the session is shared, the memory is not
         else:
             policy = make_policy(self.spec, config)()
         if self.shield:

@@ -9,15 +9,16 @@ from __future__ import annotations
 
 import json
 import re
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from ..sim import limits as L
 from ..sim.config import BuildingConfig
 from ..sim.state import BuildingState, CarState
 
 SCHEMA_VERSION = 1
-MAX_PAYLOAD_BYTES = 64 * 1024  # a 200-floor, 64-car state is well under this
+MAX_PAYLOAD_BYTES = L.MAX_PAYLOAD_BYTES  # refused before parsing
 ROOT = "liftshield"
 BUILDING_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")  # no '/', no wildcards: one key chunk
 
@@ -55,6 +56,18 @@ class Rejected(Exception):
         self.reason, self.detail = reason, detail
 
 
+# Bounded field types (the numbers: sim/limits.py). A value outside them is `out_of_range`.
+Seq = Annotated[int, Field(ge=1, le=L.MAX_COUNT)]
+Floors = Annotated[list[bool], Field(max_length=L.MAX_FLOORS)]
+Waits = Annotated[list[Annotated[float, Field(ge=0, le=L.MAX_TIME_S)]], Field(max_length=L.MAX_FLOORS)]
+Waiting = Annotated[list[Annotated[int, Field(ge=0, le=L.MAX_WAITING_PER_FLOOR)]],
+                    Field(max_length=L.MAX_FLOORS)]
+Registered = Annotated[list[Annotated[int, Field(ge=0, le=L.MAX_COUNT)]], Field(max_length=L.MAX_FLOORS)]
+Text = Annotated[str, Field(max_length=64)]
+RANGE_ERRORS = {"greater_than", "greater_than_equal", "less_than", "less_than_equal",
+                "too_long", "too_short"}
+
+
 class _Msg(BaseModel):
     # strict: no 1.0 for an int, no 1 for a bool; NaN and infinities refused everywhere.
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
@@ -63,42 +76,42 @@ class _Msg(BaseModel):
 
 class CarPayload(_Msg):
     schema_version: int = Field(default=SCHEMA_VERSION, exclude=True)
-    position: float = Field(ge=0)
+    position: float = Field(ge=0, le=L.MAX_FLOORS - 1)
     direction: Literal[-1, 0, 1]
     doors_open: bool
-    load: int = Field(ge=0)
-    car_calls: list[bool]
+    load: int = Field(ge=0, le=L.MAX_CAPACITY)  # and <= capacity: check_state
+    car_calls: Floors
 
 
 class StatePayload(_Msg):
     """BuildingState field for field (lists for tuples)."""
 
     schema_version: int = Field(default=SCHEMA_VERSION, exclude=True)
-    step: int = Field(ge=0)
-    time_s: float = Field(ge=0)
-    step_s: float = Field(gt=0)
-    n_floors: int = Field(ge=2)
-    capacity: int = Field(ge=1)
-    cars: list[CarPayload]
-    hall_up: list[bool]
-    hall_down: list[bool]
-    wait_up: list[float]
-    wait_down: list[float]
-    waiting: list[int]
-    registered_up: list[int]
-    registered_down: list[int]
+    step: int = Field(ge=0, le=L.MAX_STEP)
+    time_s: float = Field(ge=0, le=L.MAX_TIME_S)
+    step_s: float = Field(ge=L.MIN_STEP_S, le=L.MAX_STEP_S)
+    n_floors: int = Field(ge=2, le=L.MAX_FLOORS)
+    capacity: int = Field(ge=1, le=L.MAX_CAPACITY)
+    cars: list[CarPayload] = Field(min_length=1, max_length=L.MAX_CARS)
+    hall_up: Floors
+    hall_down: Floors
+    wait_up: Waits
+    wait_down: Waits
+    waiting: Waiting
+    registered_up: Registered
+    registered_down: Registered
 
 
 class StateMsg(_Msg):
     """Building -> controller, once a step: `liftshield/{id}/state`."""
 
     kind: Literal["state"] = "state"
-    building_id: str
+    building_id: Text
     run_id: str = Field(min_length=1, max_length=64)  # new on every building start
-    seq: int = Field(ge=1)  # strictly increasing within a run
-    episode: int = Field(ge=0)
-    seed: int
-    deadline_ms: float = Field(gt=0)
+    seq: Seq  # strictly increasing within a run
+    episode: int = Field(ge=0, le=L.MAX_EPISODE)
+    seed: int = Field(ge=0, le=L.MAX_SEED)
+    deadline_ms: float = Field(gt=0, le=L.MAX_DEADLINE_MS)
     config: dict  # BuildingConfig.model_dump(): the controller checks its model against it
     state: StatePayload
 
@@ -107,26 +120,26 @@ class CommandMsg(_Msg):
     """Controller -> building, the answer to state `seq`: `liftshield/{id}/command`."""
 
     kind: Literal["command"] = "command"
-    building_id: str
-    run_id: str
-    seq: int = Field(ge=1)
-    targets: list[int]
+    building_id: Text
+    run_id: Text
+    seq: Seq
+    targets: list[Annotated[int, Field(ge=0, lt=L.MAX_FLOORS)]] = Field(max_length=L.MAX_CARS)
     mode: str = Field(max_length=32)  # the shield's mode: "policy" or "fallback" (red flag)
     shielded: bool = True  # False only for a `--shield off` comparison run
     model_id: str = Field(max_length=128)
-    interventions: int = Field(0, ge=0)  # shield interventions in this decision
+    interventions: int = Field(0, ge=0, le=L.MAX_INTERVENTIONS)  # shield repairs in this decision
     shield_fallback: bool = False  # the shield spent this step in its nearest-car fallback
-    decision_us: float = Field(0.0, ge=0)
+    decision_us: float = Field(0.0, ge=0, le=L.MAX_DECISION_US)
 
 
 class EventMsg(_Msg):
     """Either side, `liftshield/{id}/events`: rejections, fallbacks, interventions, mode changes."""
 
     kind: Literal["event"] = "event"
-    building_id: str
+    building_id: Text
     source: Literal["building", "controller"]
-    event: str
-    seq: int = 0
+    event: Text
+    seq: int = Field(0, ge=0, le=L.MAX_COUNT)
     detail: dict = Field(default_factory=dict)
 
 
@@ -134,11 +147,11 @@ class MetricsMsg(_Msg):
     """Building, `liftshield/{id}/metrics`: rolling figures and, at `final`, the episode's."""
 
     kind: Literal["metrics"] = "metrics"
-    building_id: str
-    traffic: str
-    episode: int
-    seed: int
-    step: int
+    building_id: Text
+    traffic: Text
+    episode: int = Field(ge=0, le=L.MAX_EPISODE)
+    seed: int = Field(ge=0, le=L.MAX_SEED)
+    step: int = Field(ge=0, le=L.MAX_STEP)
     final: bool
     figures: dict
 
@@ -169,10 +182,10 @@ def encode(msg: _Msg) -> bytes:
     return msg.model_dump_json().encode()
 
 
-def _first_error(err: ValidationError) -> str:
+def _first_error(err: ValidationError) -> Rejected:
     e = err.errors()[0]
     where = ".".join(str(p) for p in e["loc"]) or "message"
-    return f"{where}: {e['msg']}"
+    return Rejected("out_of_range" if e["type"] in RANGE_ERRORS else "invalid", f"{where}: {e['msg']}")
 
 
 def _load(raw: bytes, model: type[_Msg], building_id: str | None) -> _Msg:
@@ -193,7 +206,7 @@ def _load(raw: bytes, model: type[_Msg], building_id: str | None) -> _Msg:
     try:
         return model.model_validate(data)
     except ValidationError as err:
-        raise Rejected("invalid", _first_error(err)) from None
+        raise _first_error(err) from None
 
 
 def decode_state(raw: bytes, building_id: str) -> StateMsg:
@@ -218,11 +231,9 @@ def check_state(msg: StateMsg, config: BuildingConfig) -> BuildingState:
         if len(c.car_calls) != nf:
             raise Rejected("invalid", f"car {i} car_calls holds {len(c.car_calls)} floors, not {nf}")
         if not (0 <= c.position <= nf - 1) or not (0 <= c.load <= config.capacity):
-            raise Rejected("out_of_range", f"car {i} position {c.position} or load {c.load}")
-    if any(w < 0 for w in p.wait_up + p.wait_down) or any(n < 0 for n in p.waiting):
-        raise Rejected("out_of_range", "negative wait or waiting count")
-    if any(n < 0 for n in p.registered_up + p.registered_down):
-        raise Rejected("out_of_range", "negative registration count")
+            raise Rejected("out_of_range", f"car {i} position {c.position} or load {c.load} "
+                                           f"(capacity {config.capacity})")
+    # Negative or oversized counts and waits were refused by the field types already.
     if abs(p.time_s - p.step * p.step_s) > 1e-6 * max(1.0, p.time_s):
         raise Rejected("invalid", f"time_s {p.time_s} is not step {p.step} x step_s")
     return payload_to_state(p)
@@ -238,3 +249,18 @@ def decode_command(raw: bytes, building_id: str, config: BuildingConfig) -> Comm
             raise Rejected("out_of_range", f"target of car {i} is floor {t}, "
                                            f"outside 0..{config.n_floors - 1}")
     return msg
+
+
+def check_progress(prev: BuildingState, state: BuildingState) -> None:
+    """A state following `prev` in the same run and episode: its step advances, and the kiosks'
+    cumulative counts grow by 0..MAX_ARRIVALS_PER_FLOOR_STEP a step (they set the arrival rates
+    the shield's forward model replays, so a jump would set the cost of a decision)."""
+    dt = state.step - prev.step
+    if dt <= 0:
+        raise Rejected("stale", f"step {state.step} is not after step {prev.step} of this episode")
+    most = L.MAX_ARRIVALS_PER_FLOOR_STEP * dt
+    for name in ("registered_up", "registered_down"):
+        for f, (a, b) in enumerate(zip(getattr(prev, name), getattr(state, name))):
+            if not 0 <= b - a <= most:
+                raise Rejected("out_of_range", f"{name}[{f}] went {a} -> {b} in {dt} steps "
+                                               f"(at most {L.MAX_ARRIVALS_PER_FLOOR_STEP} a step)")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
+import threading
 import time
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, start_http_server
@@ -58,6 +59,36 @@ def serve(registry: CollectorRegistry, port: int | None, addr: str = "127.0.0.1"
         raise UsageError(f"--metrics-port {port} on {addr}: {err.strerror or err}") from None
 
 
+class Throttle:
+    """At most `burst` passes per key, refilled at `per_s` a second; `allow(key)` returns the
+    number suppressed since the key's last pass (to say in the line that passes), or None to stay
+    quiet. A flood of rejections costs a counter increment, not a log line and an event each."""
+
+    def __init__(self, per_s: float = 1.0, burst: int = 5, max_keys: int = 1024):
+        self.per_s, self.burst, self.max_keys = per_s, burst, max_keys
+        self._keys: dict = {}  # key -> [tokens, last refill, suppressed]
+        self._lock = threading.Lock()
+        self.suppressed = 0  # in total (mirrored in Prometheus by the caller)
+
+    def allow(self, key) -> int | None:
+        now = time.monotonic()
+        with self._lock:
+            k = self._keys.get(key)
+            if k is None:
+                if len(self._keys) >= self.max_keys:  # keys are bounded too: forget the oldest
+                    self._keys.pop(next(iter(self._keys)))
+                k = self._keys[key] = [float(self.burst), now, 0]
+            k[0] = min(self.burst, k[0] + (now - k[1]) * self.per_s)
+            k[1] = now
+            if k[0] >= 1.0:
+                k[0] -= 1.0
+                quiet, k[2] = k[2], 0
+                return quiet
+            k[2] += 1
+            self.suppressed += 1
+            return None
+
+
 class ControllerMetrics:
     def __init__(self):
         r = self.registry = CollectorRegistry()
@@ -76,6 +107,23 @@ class ControllerMetrics:
                           ["building"], registry=r)
         self.rejected = Counter("liftshield_controller_rejected_total", "messages refused",
                                 ["reason"], registry=r)
+        self.superseded = Counter("liftshield_controller_superseded_total",
+                                  "valid states replaced by a newer valid one before a decision",
+                                  registry=r)
+        self.dropped = Counter("liftshield_controller_dropped_total",
+                               "messages dropped unread: inbox full (states, queries)", ["what"],
+                               registry=r)
+        self.lost = Counter("liftshield_controller_lost_states_total",
+                            "states never received: gaps in a building's sequence numbers",
+                            registry=r)
+        self.suppressed = Counter("liftshield_controller_suppressed_total",
+                                  "log lines and events not written (rate limit)", ["what"],
+                                  registry=r)
+        self.pending_bytes = Gauge("liftshield_controller_inbox_bytes",
+                                   "bytes of states waiting for a decision", registry=r)
+        self.building_model = Gauge("liftshield_controller_building_model_info",
+                                    "the model each building is served by (value 1)",
+                                    ["building", "model_id"], registry=r)
         self.policy_errors = Counter("liftshield_controller_policy_errors_total",
                                      "policy raised or returned nothing usable", ["building"],
                                      registry=r)
@@ -98,6 +146,8 @@ class BuildingMetrics:
                           "1 while the building serves itself (no usable controller)", registry=r)
         self.rejected = Counter("liftshield_building_rejected_total", "commands refused",
                                 ["reason"], registry=r)
+        self.suppressed = Counter("liftshield_building_suppressed_total",
+                                  "log lines and events not written (rate limit)", registry=r)
         self.interventions = Counter("liftshield_building_interventions_total",
                                      "shield interventions the controller reported", registry=r)
         self.wait = Gauge("liftshield_building_wait_seconds", "rolling wait over recent passengers",

@@ -8,6 +8,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from . import limits as L
+
 PATTERNS = ("morning_rush", "evening_rush", "lunch_time", "quiet")
 
 
@@ -20,7 +22,7 @@ class DayPhase(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     pattern: Literal["morning_rush", "evening_rush", "lunch_time", "quiet"]
-    steps: int = Field(gt=0)
+    steps: int = Field(gt=0, le=L.MAX_EPISODE_STEPS)
 
 
 # A compressed working day: the default `--scenario day` chains these phases.
@@ -37,11 +39,11 @@ class TrafficConfig(BaseModel):
     """Per-step Poisson arrival rates of each named pattern (passengers per step)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    morning_rush: float = Field(0.45, ge=0)
-    evening_rush: float = Field(0.45, ge=0)
-    lunch_time: float = Field(0.30, ge=0)
-    quiet: float = Field(0.15, ge=0)
-    day: tuple[DayPhase, ...] = DEFAULT_DAY
+    morning_rush: float = Field(0.45, ge=0, le=L.MAX_RATE)
+    evening_rush: float = Field(0.45, ge=0, le=L.MAX_RATE)
+    lunch_time: float = Field(0.30, ge=0, le=L.MAX_RATE)
+    quiet: float = Field(0.15, ge=0, le=L.MAX_RATE)
+    day: tuple[DayPhase, ...] = Field(DEFAULT_DAY, max_length=L.MAX_DAY_PHASES)
 
     def rate(self, pattern: str) -> float:
         return float(getattr(self, pattern))
@@ -51,13 +53,14 @@ class BuildingConfig(BaseModel):
     """The building. Defaults are the source chapter's: 10 floors, 3 cars, capacity 8."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    n_floors: int = Field(10, ge=2, le=200)
-    n_elevators: int = Field(3, ge=1, le=64)
-    capacity: int = Field(8, ge=1)
-    step_s: float = Field(2.0, gt=0)
-    speed_floors_per_step: float = Field(0.5, gt=0, le=1)
-    episode_steps: int = Field(300, gt=0)
-    dwell_steps: int = Field(1, ge=0)
+    # Bounds: sim/limits.py (one table for the config and the wire).
+    n_floors: int = Field(10, ge=2, le=L.MAX_FLOORS)
+    n_elevators: int = Field(3, ge=1, le=L.MAX_CARS)
+    capacity: int = Field(8, ge=1, le=L.MAX_CAPACITY)
+    step_s: float = Field(2.0, ge=L.MIN_STEP_S, le=L.MAX_STEP_S)
+    speed_floors_per_step: float = Field(0.5, ge=L.MIN_SPEED, le=1)
+    episode_steps: int = Field(300, gt=0, le=L.MAX_EPISODE_STEPS)
+    dwell_steps: int = Field(1, ge=0, le=L.MAX_DWELL_STEPS)
     start_floor: int = Field(0, ge=0)
     traffic: TrafficConfig = TrafficConfig()
 
