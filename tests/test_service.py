@@ -48,10 +48,11 @@ def sessions():
         s.close()
 
 
-def state_bytes(seq: int, building_id: str = "t1", run_id: str = "r1", **state_changes) -> bytes:
+def state_bytes(seq: int, building_id: str = "t1", run_id: str = "r1", steps: int = 20,
+                **state_changes) -> bytes:
     b = Building(CONFIG, "morning_rush")
     b.reset(1)
-    for _ in range(20):
+    for _ in range(steps):
         b.step([4, 0, 8])
     state = {**P.state_to_payload(b.state()), **state_changes}
     return json.dumps({"schema_version": 1, "kind": "state", "building_id": building_id,
@@ -84,14 +85,14 @@ def test_controller_refuses_every_bad_state_and_keeps_serving(sessions):
         for payload, reason in bad:
             before = node.rejected[reason]
             pub.put(payload)
-            assert wait_until(lambda: node.rejected[reason] == before + 1), reason
+            assert wait_until(lambda: node.rejected[reason] == before + 1), (reason, str(dict(node.rejected)))
         pub.put(state_bytes(5))  # a good one is still answered
         reply = P.CommandMsg.model_validate_json(commands.get(timeout=5))
         assert reply.seq == 5 and reply.run_id == "r1" and len(reply.targets) == 3
         for payload, reason in [(state_bytes(5), "duplicate"), (state_bytes(3), "stale")]:
             pub.put(payload)
             assert wait_until(lambda: node.rejected[reason] == 1), reason
-        pub.put(state_bytes(6))
+        pub.put(state_bytes(6, steps=21))  # the next step (a step must advance within an episode)
         assert P.CommandMsg.model_validate_json(commands.get(timeout=5)).seq == 6
         # A bad state of another run must not reset what the controller remembers of this one.
         pub.put(state_bytes(1, run_id="spoof", cars=cars[:1]))

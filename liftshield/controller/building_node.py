@@ -24,7 +24,8 @@ from ..sim.config import BuildingConfig
 from ..sim.dispatch.collective import collective_targets
 from ..sim.metrics import STARVATION_S, VIOLATION_S, aggregate, episode_metrics, passenger_waits
 from . import protocol as P
-from .telemetry import BuildingMetrics, log
+from . import qos
+from .telemetry import BuildingMetrics, Throttle, log
 
 ROLLING_PASSENGERS = 200  # rolling wait figures cover the most recent passengers
 GAUGE_EVERY = 10  # steps between updates of the rolling wait gauges
@@ -81,12 +82,13 @@ class BuildingNode:
         self.last_model_id = ""
         self.last_shielded = True
         self.started_at = self.ended_at = 0.0  # wall clock of the first state and the last step
-        self._state_pub = session.declare_publisher(P.key(self.id, P.STATE))
+        self._throttle = Throttle()  # rejection log lines and events (every one is counted)
+        self._state_pub = qos.control_publisher(session, P.key(self.id, P.STATE))
         self.subscribed = False  # some controller subscribes to our state key
         self._matching = self._state_pub.declare_matching_listener(self._on_matching)
         self.subscribed = self._state_pub.matching_status.matching
-        self._events_pub = session.declare_publisher(P.key(self.id, P.EVENTS))
-        self._metrics_pub = session.declare_publisher(P.key(self.id, P.METRICS))
+        self._events_pub = qos.telemetry_publisher(session, P.key(self.id, P.EVENTS))
+        self._metrics_pub = qos.telemetry_publisher(session, P.key(self.id, P.METRICS))
         self._cmd_sub = session.declare_subscriber(P.key(self.id, P.COMMAND), self._on_command)
         self._token_sub = session.liveliness().declare_subscriber(
             P.key(self.id, P.TOKEN), self._on_token, history=True)
@@ -260,9 +262,13 @@ class BuildingNode:
     def _reject(self, reason: str, detail: str, seq: int) -> None:
         self.rejected[reason] += 1
         self.metrics.rejected.labels(reason).inc()
+        quiet = self._throttle.allow(reason)
+        if quiet is None:
+            self.metrics.suppressed.inc()
+            return
         log(self.logger, logging.WARNING, "command rejected", building=self.id, reason=reason,
-            detail=detail, seq=seq)
-        self._event("rejected", seq, {"reason": reason, "detail": detail[:200]})
+            detail=detail[:200], seq=seq, suppressed=quiet)
+        self._event("rejected", seq, {"reason": reason, "detail": detail[:200], "suppressed": quiet})
 
     def _on_applied(self, cmd: P.CommandMsg) -> None:
         self.applied += 1

@@ -2,18 +2,20 @@
 publish the command that answers it. One controller serves many buildings (a key-expression
 wildcard); each building has its own policy memory, shield memory and traffic-context estimate.
 
-Zenoh callbacks only put (kind, key, payload) on the inbox; one worker thread owns every building,
-so no state is shared between threads and nothing needs a lock.
+Zenoh callbacks check a state (size first, then JSON, schema, bounds, run and sequence: cheap,
+no zenoh calls, no blocking) and leave the newest valid one per building in the inbox
+(controller/inbox.py). A few worker threads take buildings in turn, never two the same one, so a
+building's memory is only ever touched by one thread at a time. A building silent for `idle_s`
+is forgotten: its slot, memory, token and metric labels come back.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import queue
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import zenoh
@@ -22,10 +24,16 @@ from ..errors import USER_ERRORS
 from ..sim.config import BuildingConfig, make_config
 from ..sim.context import ContextEstimator
 from . import protocol as P
+from . import qos
+from .inbox import Inbox, Pending
 from .policy_source import PolicySource
-from .telemetry import ControllerMetrics, log
+from .telemetry import ControllerMetrics, Throttle, log
 
 MAX_BUILDINGS = 256  # a wildcard must not let stray keys grow memory without bound
+IDLE_S = 30.0  # a building silent this long is forgotten (its slot comes back)
+WORKERS = 4  # decision threads: a slow building holds one, the others keep their turn
+REFUSED_CONFIGS = 8  # per building: configs its model cannot serve, remembered to refuse cheaply
+NOTES = 256  # rejection events waiting for a worker to publish them
 
 
 @dataclass
@@ -39,10 +47,14 @@ class Served:
     run_id: str = ""
     episode: int = -1
     last_seq: int = 0
+    last_state: object = None  # the last accepted BuildingState (progress checks)
+    last_seen: float = 0.0  # monotonic time of the last accepted state
+    skipped: int = 0  # states received since the last accepted one but not decided
     config_key: str = ""
     config: BuildingConfig | None = None
     policy: object = None
     shield: object = None
+    model_id: str = ""  # the model this building's policy actually runs
     refused_configs: dict = field(default_factory=dict)  # config json -> why the model cannot serve it
     context: ContextEstimator | None = None
     mode: str = "policy"
@@ -50,6 +62,8 @@ class Served:
     interventions: int = 0
     shield_fallback_steps: int = 0
     policy_errors: int = 0
+    lost: int = 0
+    rules: set = field(default_factory=set)  # intervention rules seen (metric labels to remove)
     rejected: Counter = field(default_factory=Counter)
     last_decision_us: float = 0.0
 
@@ -57,20 +71,25 @@ class Served:
 class ControllerNode:
     def __init__(self, session: zenoh.Session, source: PolicySource, buildings: list[str] | None = None,
                  metrics: ControllerMetrics | None = None, logger: logging.Logger | None = None,
-                 max_buildings: int = MAX_BUILDINGS):
+                 max_buildings: int = MAX_BUILDINGS, idle_s: float = IDLE_S, workers: int = WORKERS):
         self.session, self.source = session, source
         self.metrics = metrics or ControllerMetrics()
         self.logger = logger or logging.getLogger("liftshield.controller")
-        self.max_buildings = max_buildings
+        self.max_buildings, self.idle_s, self.workers = max_buildings, idle_s, max(1, workers)
         self.buildings: dict[str, Served] = {}
         self.rejected: Counter[str] = Counter()
         self.dropped = 0
-        self.superseded = 0  # states skipped because a newer one of the same building was queued
+        self.superseded = 0  # valid states replaced by a newer valid one of the same building
         self.internal_errors = 0
         self.started = time.time()
-        self._inbox: queue.Queue = queue.Queue(maxsize=4096)
+        self._lock = threading.Lock()  # the buildings table and the counters above
+        self.inbox = Inbox(max_pending=max_buildings)
+        self.throttle = Throttle()
+        self._notes: deque = deque()  # (building, reason, detail, suppressed) to publish as events
         self._stop = threading.Event()
+        self._next_sweep = 0.0
         ids = [P.check_building_id(b) for b in buildings] if buildings else None
+        self.named = set(ids or [])
         chunks = ids or ["*"]
         self._subs = [session.declare_subscriber(P.key(b, P.STATE), self._on_state) for b in chunks]
         self._queryables = [session.declare_queryable(P.key(b, P.STATUS), self._on_query)
@@ -79,47 +98,92 @@ class ControllerNode:
             self._served(b)
         self.metrics.model.labels(source.model_id).set(1)
 
-    # -- zenoh callbacks: no zenoh calls, no blocking --------------------------------------------
+    # -- zenoh callbacks: cheap checks, no zenoh calls, no blocking -----------------------------
     def _on_state(self, sample: zenoh.Sample) -> None:
-        self._put(("state", str(sample.key_expr), sample.payload.to_bytes()))
+        received = time.perf_counter()
+        key_expr = str(sample.key_expr)
+        bid = P.building_of(key_expr)
+        b = None
+        try:
+            if bid is None or not P.BUILDING_ID.match(bid):
+                raise P.Rejected("building_id", f"key {key_expr[:80]!r} names no building")
+            b = self.buildings.get(bid)
+            size = len(sample.payload)
+            if size > P.MAX_PAYLOAD_BYTES:  # refused before it is copied or parsed
+                raise P.Rejected("oversized", f"{size} bytes, limit {P.MAX_PAYLOAD_BYTES}")
+            msg = P.decode_state(sample.payload.to_bytes(), bid)
+            state = None
+            if b is None:
+                if len(self.buildings) >= self.max_buildings:
+                    raise P.Rejected("too_many_buildings", f"already serving {self.max_buildings}")
+            else:
+                last = b.last_seq if msg.run_id == b.run_id else 0
+                newest = max(last, self.inbox.pending_seq(bid, msg.run_id))
+                if msg.seq <= newest:
+                    raise P.Rejected("duplicate" if msg.seq == newest else "stale",
+                                     f"state seq {msg.seq}, newest was {newest}")
+                config = b.config
+                if config is not None and json.dumps(msg.config, sort_keys=True) == b.config_key:
+                    state = P.check_state(msg, config)  # shape too, before it may supersede
+        except P.Rejected as r:
+            self._reject(bid, b, r)
+            return
+        outcome = self.inbox.offer(bid, Pending(msg, state, size, received))
+        with self._lock:
+            if outcome == "superseded":
+                self.superseded += 1
+                if b is not None:
+                    b.skipped += 1
+                self.metrics.superseded.inc()
+            elif outcome == "full":
+                self.dropped += 1
+                self.metrics.dropped.labels("state").inc()
+        self.metrics.pending_bytes.set(self.inbox.bytes)
 
     def _on_query(self, query: zenoh.Query) -> None:
-        self._put(("query", str(query.key_expr), query))
+        if not self.inbox.offer_query(query):
+            with self._lock:
+                self.dropped += 1
+            self.metrics.dropped.labels("query").inc()
+            query.drop()
 
-    def _put(self, item) -> None:
-        try:
-            self._inbox.put_nowait(item)
-        except queue.Full:
-            self.dropped += 1
-
-    # -- the worker ----------------------------------------------------------------------------
+    # -- the workers -----------------------------------------------------------------------------
     def serve(self, until: float | None = None) -> None:
-        """Handle messages until stop() (or the monotonic deadline `until`)."""
+        """Handle messages until stop() (or the monotonic deadline `until`), on `workers` threads
+        (this one and workers - 1 more)."""
+        helpers = [threading.Thread(target=self._work, args=(until,), name=f"controller-{i}",
+                                    daemon=True) for i in range(1, self.workers)]
+        for t in helpers:
+            t.start()
+        try:
+            self._work(until)
+        finally:
+            self._stop.set()
+            self.inbox.wake_all()
+            for t in helpers:
+                t.join(5)
+
+    def _work(self, until: float | None) -> None:
         while not self._stop.is_set() and (until is None or time.monotonic() < until):
-            try:
-                batch = [self._inbox.get(timeout=0.1)]
-            except queue.Empty:
+            self._publish_notes()
+            self._sweep()
+            item = self.inbox.take(timeout=0.1)
+            if item is None:
                 continue
-            while True:  # take whatever else is waiting, so a backlog can be coalesced
-                try:
-                    batch.append(self._inbox.get_nowait())
-                except queue.Empty:
-                    break
-            # After a stall (e.g. SIGSTOP) only each building's newest state can still be
-            # answered in time: older ones are skipped, not answered late.
-            newest = {key_expr: i for i, (kind, key_expr, _) in enumerate(batch) if kind == "state"}
-            for i, (kind, key_expr, payload) in enumerate(batch):
-                try:
-                    if kind == "query":
-                        self._answer(payload)
-                    elif newest[key_expr] == i:
-                        self.handle_state(key_expr, payload, time.perf_counter())
-                    else:
-                        self.superseded += 1
-                except Exception as err:  # a bug of ours must not stop every building's service
+            try:
+                if item[0] == "query":
+                    self._answer(item[1])
+                else:
+                    try:
+                        self.handle(item[1], item[2])
+                    finally:
+                        self.inbox.done(item[1])
+            except Exception as err:  # a bug of ours must not stop every building's service
+                with self._lock:
                     self.internal_errors += 1
-                    log(self.logger, logging.ERROR, "internal error", key=key_expr,
-                        error=f"{type(err).__name__}: {err}"[:300])
+                log(self.logger, logging.ERROR, "internal error", item=str(item[1])[:80],
+                    error=f"{type(err).__name__}: {err}"[:300])
+            self.metrics.pending_bytes.set(self.inbox.bytes)
 
     def start(self) -> threading.Thread:
         t = threading.Thread(target=self.serve, name="controller", daemon=True)
@@ -128,14 +192,14 @@ class ControllerNode:
 
     def stop(self) -> None:
         self._stop.set()
+        self.inbox.wake_all()
 
-    def handle_state(self, key_expr: str, raw: bytes, received: float) -> None:
-        bid = P.building_of(key_expr)
-        b = self.buildings.get(bid) if bid else None
+    def handle(self, bid: str, p: Pending) -> None:
+        """Decide one state that passed the callback's checks (the authoritative checks again)."""
+        msg = p.msg
+        with self._lock:
+            b = self.buildings.get(bid)
         try:
-            if bid is None or not P.BUILDING_ID.match(bid):
-                raise P.Rejected("building_id", f"key {key_expr[:80]!r} names no building")
-            msg = P.decode_state(raw, bid)
             if b is None:
                 if len(self.buildings) >= self.max_buildings:
                     raise P.Rejected("too_many_buildings", f"already serving {self.max_buildings}")
@@ -146,32 +210,78 @@ class ControllerNode:
             if msg.seq <= last:
                 raise P.Rejected("duplicate" if msg.seq == last else "stale",
                                  f"state seq {msg.seq}, last was {last}")
-            state = P.check_state(msg, config)
+            state = p.state if p.state is not None and not rebuilt else P.check_state(msg, config)
+            if (not rebuilt and msg.run_id == b.run_id and msg.episode == b.episode
+                    and b.last_state is not None):
+                P.check_progress(b.last_state, state)
         except P.Rejected as r:
-            self._reject(b, r)
+            self._reject(bid, b, r)
             return
         # Only a state that passed every check may change what we remember of the building.
         if rebuilt:
             b.config, b.policy, b.shield, b.config_key = rebuilt
             b.context, b.episode = ContextEstimator(config), -1
+            self._set_model(b, getattr(b.policy, "model_id", self.source.model_id))
         if msg.run_id != b.run_id:
             b.run_id, b.episode = msg.run_id, -1
-        b.last_seq = msg.seq
+        elif last and msg.seq > last + 1:  # seqs never received (not merely skipped here)
+            gap = max(0, msg.seq - last - 1 - b.skipped)
+            if gap:
+                b.lost += gap
+                self.metrics.lost.inc(gap)
+        b.skipped = 0
+        b.last_seq, b.last_state, b.last_seen = msg.seq, state, time.monotonic()
         if msg.episode != b.episode:  # a new episode: fresh memory, seeded like in-process eval
             b.episode = msg.episode
             b.shield.reset(msg.seed)
             b.context.reset()
-        self._decide(b, msg, state, received)
+        self._decide(b, msg, state, p.received)
 
     def _served(self, bid: str) -> Served:
-        b = Served(bid)
-        b.command_pub = self.session.declare_publisher(P.key(bid, P.COMMAND))
-        b.events_pub = self.session.declare_publisher(P.key(bid, P.EVENTS))
+        b = Served(bid, last_seen=time.monotonic())
+        b.command_pub = qos.control_publisher(self.session, P.key(bid, P.COMMAND))
+        b.events_pub = qos.telemetry_publisher(self.session, P.key(bid, P.EVENTS))
         b.token = self.session.liveliness().declare_token(P.key(bid, P.TOKEN))
-        self.buildings[bid] = b
-        self.metrics.buildings.set(len(self.buildings))
+        with self._lock:
+            self.buildings[bid] = b
+            self.metrics.buildings.set(len(self.buildings))
         log(self.logger, logging.INFO, "serving building", building=bid)
         return b
+
+    def _set_model(self, b: Served, model_id: str) -> None:
+        if model_id != b.model_id:
+            if b.model_id:
+                _forget(self.metrics.building_model, b.building_id, b.model_id)
+            b.model_id = model_id
+            self.metrics.building_model.labels(b.building_id, model_id).set(1)
+
+    def _sweep(self) -> None:
+        """Forget buildings silent for idle_s (not the named ones): slot, memory, token, labels."""
+        now = time.monotonic()
+        if now < self._next_sweep:
+            return
+        self._next_sweep = now + min(1.0, self.idle_s / 4)
+        with self._lock:
+            idle = [b for bid, b in self.buildings.items() if bid not in self.named
+                    and now - b.last_seen > self.idle_s and not self.inbox.busy(bid)]
+            for b in idle:
+                del self.buildings[b.building_id]
+            self.metrics.buildings.set(len(self.buildings))
+        for b in idle:
+            for handle in (b.token, b.command_pub, b.events_pub):
+                try:
+                    handle.undeclare()
+                except Exception:  # the session may be closing
+                    pass
+            m = self.metrics
+            for metric in (m.commands, m.shield_fallback, m.mode, m.policy_errors):
+                _forget(metric, b.building_id)
+            if b.model_id:
+                _forget(m.building_model, b.building_id, b.model_id)
+            for rule in b.rules:
+                _forget(m.interventions, b.building_id, rule)
+            log(self.logger, logging.INFO, "building forgotten", building=b.building_id,
+                idle_s=round(now - b.last_seen, 1))
 
     def _configuration(self, b: Served, msg: P.StateMsg):
         """None when the building's config is unchanged, else (config, policy, shield, key) built
@@ -188,10 +298,11 @@ class ControllerNode:
         try:
             policy, shield = self.source.make(config)
         except USER_ERRORS as err:
-            if len(b.refused_configs) < 8:  # remembered so the model is not reloaded each step
+            if len(b.refused_configs) < REFUSED_CONFIGS:  # remembered so the model is not reloaded each step
                 b.refused_configs[key] = str(err)
-            log(self.logger, logging.ERROR, "cannot serve building", building=b.building_id,
-                reason=str(err))
+            if (quiet := self.throttle.allow((b.building_id, "cannot_serve"))) is not None:
+                log(self.logger, logging.ERROR, "cannot serve building", building=b.building_id,
+                    reason=str(err), suppressed=quiet)
             raise P.Rejected("model_mismatch", str(err)) from None
         return config, policy, shield, key
 
@@ -204,8 +315,9 @@ class ControllerNode:
             proposed = None
             b.policy_errors += 1
             self.metrics.policy_errors.labels(b.building_id).inc()
-            log(self.logger, logging.ERROR, "policy error", building=b.building_id,
-                error=f"{type(err).__name__}: {err}"[:200], seq=msg.seq)
+            if (quiet := self.throttle.allow((b.building_id, "policy_error"))) is not None:
+                log(self.logger, logging.ERROR, "policy error", building=b.building_id,
+                    error=f"{type(err).__name__}: {err}"[:200], seq=msg.seq, suppressed=quiet)
         targets = shield.decide_with(state, proposed)
         decision = shield.last_decision  # the Decision behind `targets`: records and mode
         after = shield.stats()
@@ -215,7 +327,7 @@ class ControllerNode:
         elapsed = time.perf_counter() - received
         cmd = P.CommandMsg(building_id=b.building_id, run_id=msg.run_id, seq=msg.seq,
                            targets=[int(t) for t in targets], mode=decision.mode,
-                           model_id=self.source.model_id, shielded=self.source.shield,
+                           model_id=b.model_id or self.source.model_id, shielded=self.source.shield,
                            interventions=n_int,
                            shield_fallback=fell_back, decision_us=elapsed * 1e6)
         b.command_pub.put(P.encode(cmd))
@@ -230,6 +342,7 @@ class ControllerNode:
         if decision.interventions:
             for i in decision.interventions:
                 self.metrics.interventions.labels(b.building_id, i.rule).inc()
+                b.rules.add(i.rule)
             self._event(b, "interventions", msg.seq,
                         {"records": [i.to_dict() for i in decision.interventions[:32]]})
         if decision.mode != b.mode:
@@ -241,14 +354,41 @@ class ControllerNode:
             b.mode = decision.mode
             self.metrics.mode.labels(b.building_id).set(decision.mode != "policy")
 
-    def _reject(self, b: Served | None, r: P.Rejected) -> None:
-        self.rejected[r.reason] += 1
+    def _reject(self, bid: str | None, b: Served | None, r: P.Rejected) -> None:
+        """Count every rejection; log it and publish its event at most a few times a second per
+        building and reason, saying how many were suppressed since (callbacks call this too:
+        the event is left for a worker to publish)."""
+        with self._lock:
+            self.rejected[r.reason] += 1
+            if b is not None:
+                b.rejected[r.reason] += 1
+                b.skipped += 1
         self.metrics.rejected.labels(r.reason).inc()
-        log(self.logger, logging.WARNING, "state rejected", building=b.building_id if b else None,
-            reason=r.reason, detail=r.detail[:200])
+        quiet = self.throttle.allow((bid if b is not None else None, r.reason))
+        if quiet is None:
+            self.metrics.suppressed.labels("log").inc()
+            if b is not None:
+                self.metrics.suppressed.labels("event").inc()
+            return
+        log(self.logger, logging.WARNING, "state rejected", building=bid if b else None,
+            reason=r.reason, detail=r.detail[:200], suppressed=quiet)
         if b is not None:
-            b.rejected[r.reason] += 1
-            self._event(b, "rejected", 0, {"reason": r.reason, "detail": r.detail[:200]})
+            if len(self._notes) < NOTES:
+                self._notes.append((b, r.reason, r.detail[:200], quiet))
+            else:
+                self.metrics.suppressed.labels("event").inc()
+
+    def _publish_notes(self) -> None:
+        while self._notes:
+            try:
+                b, reason, detail, quiet = self._notes.popleft()
+            except IndexError:
+                return
+            try:
+                self._event(b, "rejected", 0, {"reason": reason, "detail": detail,
+                                               "suppressed": quiet})
+            except Exception:  # the building was forgotten meanwhile: its publisher is gone
+                self.metrics.suppressed.labels("event").inc()
 
     def _event(self, b: Served, event: str, seq: int, detail: dict) -> None:
         b.events_pub.put(P.encode(P.EventMsg(building_id=b.building_id, source="controller",
@@ -257,7 +397,8 @@ class ControllerNode:
     # -- controller/status ------------------------------------------------------------------------
     def status(self, b: Served) -> dict:
         return {"schema_version": P.SCHEMA_VERSION, "building_id": b.building_id,
-                "model_id": self.source.model_id, "policy": self.source.spec,
+                "model_id": b.model_id or self.source.model_id, "policy": self.source.spec,
+                "verified": self.source.verified, "lost": b.lost,
                 "shield": self.source.shield, "mode": b.mode, "run_id": b.run_id,
                 "last_seq": b.last_seq, "commands": b.commands, "interventions": b.interventions,
                 "shield_fallback_steps": b.shield_fallback_steps, "policy_errors": b.policy_errors,
@@ -271,9 +412,17 @@ class ControllerNode:
     def _answer(self, query: zenoh.Query) -> None:
         asked = zenoh.KeyExpr(str(query.key_expr))
         try:
-            for bid, b in self.buildings.items():
+            for bid, b in list(self.buildings.items()):
                 k = P.key(bid, P.STATUS)
                 if asked.intersects(zenoh.KeyExpr(k)):
                     query.reply(k, json.dumps(self.status(b)))
         finally:
             query.drop()
+
+
+def _forget(metric, *labels) -> None:
+    """Remove one label set of a metric (a forgotten building's), if it was ever set."""
+    try:
+        metric.remove(*labels)
+    except KeyError:
+        pass

@@ -33,5 +33,5 @@ MAX_SEED = 2 ** 63 - 1
 MAX_DEADLINE_MS = 60_000.0
 MAX_DECISION_US = 3.6e9  # an hour
 MAX_INTERVENTIONS = 10_000  # shield repairs reported in one command
-MAX_PAYLOAD_BYTES = 64 * 1024  # a 200-floor, 64-car state is well under this
+MAX_PAYLOAD_BYTES = 128 * 1024  # the largest building (200 floors, 64 cars) sends ~100 KB
 MAX_EVENT_BYTES = 16 * 1024
