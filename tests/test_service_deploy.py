@@ -65,7 +65,8 @@ def _tampered(tmp_path):
 
 @pytest.mark.parametrize("args, words", [
     (lambda t: ["--policy", str(t / "missing.onnx")], "no ONNX file"),
-    (lambda t: ["--policy", _corrupt(t)], "not a loadable ONNX model"),
+    (lambda t: ["--policy", _corrupt(t), "--allow-unverified"], "not a loadable ONNX model"),
+    (lambda t: ["--policy", _corrupt(t)], "no manifest"),
     (lambda t: ["--policy", _tampered(t)], "does not match its manifest"),
     (lambda t: ["--policy", "nope"], "unknown policy"),
     (lambda t: ["--buildings", "a/b"], "--buildings"),

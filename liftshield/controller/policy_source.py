@@ -42,6 +42,8 @@ class PolicySource:
             from .onnx_policy import OnnxPolicy
 
             path = Path(spec)
+            if not path.is_file():
+                raise UsageError(f"--policy: no ONNX file at {spec}")
             try:
                 data = path.read_bytes()
             except OSError as err:

@@ -1,0 +1,180 @@
+"""Issue 10 item 3, attacked against the real services on loopback: floods, oversized payloads,
+huge counts, forged building ids, config churn. Each test shows the attack fail and prints its
+figure (`ATTACK ...`, see tests/attack_harness.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+
+import pytest
+
+from liftshield.controller.session import free_port
+from liftshield.sim import limits as L
+from liftshield.sim.config import BuildingConfig
+
+from tests.attack_harness import (MODEL, BuildingThread, attacker, controller, missed, report, rss_mb,
+                             run_building, session, state_payload, status)
+
+
+@pytest.fixture
+def endpoint():
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def test_a_garbage_flood_does_not_push_real_states_out(endpoint):
+    with controller(endpoint, "--policy", str(MODEL)) as proc:
+        with attacker(endpoint, "flood", "liftshield/b1/state", 30.0):
+            time.sleep(0.5)
+            summary = run_building(endpoint, "b1", 60)
+            with session(endpoint) as s:
+                st = status(s, "b1")["b1"]
+        assert proc.poll() is None
+    lost = missed(summary)
+    report("garbage_flood", real_steps=summary["states"], lost=lost,
+           rejected=st["rejected"], superseded=st["superseded"])
+    assert summary["states"] == 60 and lost <= 2, summary["local_fallback"]
+    assert sum(st["rejected"].values()) > 100  # the flood reached the controller and was counted
+
+
+def test_oversized_payloads_are_refused_before_parsing(endpoint):
+    with controller(endpoint, "--policy", str(MODEL)) as proc:
+        with session(endpoint) as s:  # let it load the model and settle
+            time.sleep(1.0)
+        base = rss_mb(proc.pid)
+        peak = base
+        with attacker(endpoint, "flood", "liftshield/b1/state", 30.0, "big"):
+            time.sleep(1.0)
+            t = BuildingThread(endpoint, "b1", 40, speed=10.0)  # 8 s of real time
+            t.start()
+            while t.is_alive():
+                peak = max(peak, rss_mb(proc.pid))
+                time.sleep(0.05)
+        after = rss_mb(proc.pid)
+        with session(endpoint) as s:
+            st = status(s, "b1")["b1"]
+    report("oversized_8MB", rss_base_mb=round(base), rss_peak_mb=round(peak),
+           rss_after_mb=round(after), oversized=st["rejected"].get("oversized", 0),
+           real_lost=missed(t.summary))
+    assert st["rejected"].get("oversized", 0) > 10
+    assert after - base < 100, (base, peak, after)
+    assert missed(t.summary) <= 2
+
+
+HUGE = {
+    "waiting_300k": dict(waiting=[300_000] * 10),
+    "step_10e400": dict(step=10 ** 400),
+}
+
+
+def test_huge_counts_are_refused_and_stall_nobody(endpoint):
+    """One valid-looking state per attack on a third building id, while two real buildings run."""
+    big = BuildingConfig().model_dump(mode="json") | {"capacity": 10 ** 8}
+    with controller(endpoint, "--policy", str(MODEL)) as proc:
+        a, b = BuildingThread(endpoint, "real1", 60), BuildingThread(endpoint, "real2", 60)
+        a.start(), b.start()
+        with session(endpoint) as s:
+            time.sleep(1.5)
+            base = rss_mb(proc.pid)
+            pub = s.declare_publisher("liftshield/x9/state")
+            time.sleep(0.3)
+            seq = 0
+            payloads = [state_payload("x9", seq=(seq := seq + 1), **v) for v in HUGE.values()]
+            raw = json.loads(state_payload("x9", seq=len(payloads) + 1))
+            raw["config"] = big
+            raw["state"]["capacity"] = 10 ** 8
+            raw["state"]["cars"][0]["load"] = 10 ** 8
+            if not os.environ.get("LIFTSHIELD_ATTACK_NO_OOM"):  # main: 24 GB and the OOM killer
+                payloads.append(json.dumps(raw).encode())
+            for p in payloads:
+                pub.put(p)
+                time.sleep(0.2)
+            a.join(60), b.join(60)
+            after = rss_mb(proc.pid)
+            st = status(s)
+    counts = st["real1"]["rejected_all_buildings"]
+    report("huge_counts", real_lost=[missed(a.summary), missed(b.summary)],
+           rss_growth_mb=round(after - base), out_of_range=counts.get("out_of_range", 0),
+           internal_errors=st["real1"]["internal_errors"])
+    assert counts.get("out_of_range", 0) == len(payloads) and st["real1"]["internal_errors"] == 0
+    assert missed(a.summary) <= 2 and missed(b.summary) <= 2
+    assert after - base < 50
+
+
+def _at_the_bounds(state, config, k: int):
+    nf = config.n_floors
+    cars = tuple(dataclasses.replace(c, load=config.capacity, car_calls=(True,) * nf)
+                 for c in state.cars)
+    reg = tuple(L.MAX_ARRIVALS_PER_FLOOR_STEP * k for _ in range(nf))
+    return dataclasses.replace(
+        state, step=state.step + k, time_s=(state.step + k) * config.step_s, cars=cars,
+        waiting=(L.MAX_WAITING_PER_FLOOR,) * nf, hall_up=(True,) * (nf - 1) + (False,),
+        hall_down=(False,) + (True,) * (nf - 1), wait_up=(100.0,) * nf, wait_down=(100.0,) * nf,
+        registered_up=reg, registered_down=reg)
+
+
+def test_a_decision_at_the_bounds_costs_what_the_shape_allows():
+    """Every count at its bound, every car full, arrivals at the fastest rate: the decision of the
+    default building stays well inside its 500 ms deadline (it was 9.2 s at 300,000 waiting)."""
+    from liftshield.controller.policy_source import PolicySource
+    from liftshield.sim.building import Building
+
+    config = BuildingConfig()
+    policy, shield = PolicySource(str(MODEL), config=config).make(config)
+    b = Building(config, "morning_rush")
+    s = b.reset(1)
+    for _ in range(5):
+        b.step(shield.decide_with(s, policy.decide(s)))
+        s = b.state()
+    worst = 0.0
+    for k in range(70):  # long enough for the shield's rate window to fill
+        st = _at_the_bounds(s, config, k)
+        t0 = time.perf_counter()
+        shield.decide_with(st, policy.decide(st))
+        worst = max(worst, time.perf_counter() - t0)
+    report("decision_at_bounds", building="10x3", worst_ms=round(worst * 1e3, 1))
+    assert worst < 0.4
+
+
+def test_forged_building_ids_give_their_slots_back(endpoint):
+    with controller(endpoint, "--policy", str(MODEL), "--max-buildings", "8",
+                    "--building-idle-s", "1"):
+        with session(endpoint) as s:
+            time.sleep(1.5)
+            for i in range(8):  # one valid state each: every slot taken
+                s.put(f"liftshield/forged{i}/state", state_payload(f"forged{i}"))
+            time.sleep(0.5)
+            taken = len(status(s))
+            time.sleep(2.0)  # they fall silent
+            summary = run_building(endpoint, "real", 30)
+            left = sorted(status(s))
+    report("forged_ids", slots=8, forged_served=taken, real_steps=summary["states"],
+           real_lost=missed(summary), served_after=left)
+    assert taken == 8 and missed(summary) <= 2 and left == ["real"]
+
+
+def test_distinct_configs_cost_no_memory_that_stays(endpoint):
+    """200 valid configs, one after the other: memory does not grow by a session per config
+    (0.8 MB each on main, never freed), and a forgotten building frees its own."""
+    configs = [BuildingConfig(capacity=1 + i % 100, traffic={"quiet": 0.1 + 0.01 * (i // 100)})
+               for i in range(200)]
+    with controller(endpoint, "--policy", str(MODEL), "--building-idle-s", "1") as proc:
+        with session(endpoint) as s:
+            time.sleep(1.5)
+            s.put("liftshield/c0/state", state_payload("c0", config=configs[0]))
+            time.sleep(1.0)
+            base = rss_mb(proc.pid)
+            for i, c in enumerate(configs):
+                s.put("liftshield/c0/state", state_payload("c0", seq=i + 2, run_id=f"r{i}", config=c))
+                time.sleep(0.01)
+            time.sleep(1.0)
+            grown = rss_mb(proc.pid)
+            served = status(s).get("c0", {}).get("commands", 0)
+            time.sleep(2.5)  # c0 falls silent and is forgotten
+            gone = "c0" not in status(s)
+            after = rss_mb(proc.pid)
+    report("config_churn", configs=200, commands=served, rss_growth_mb=round(grown - base, 1),
+           rss_after_forget_mb=round(after - base, 1), forgotten=gone)
+    assert served >= 150 and grown - base < 40 and gone
