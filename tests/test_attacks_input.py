@@ -12,7 +12,6 @@ import time
 import pytest
 
 from liftshield.controller.session import free_port
-from liftshield.sim import limits as L
 from liftshield.sim.config import BuildingConfig
 
 from tests.attack_harness import (MODEL, BuildingThread, attacker, controller, missed, report, rss_mb,
@@ -104,6 +103,8 @@ def test_huge_counts_are_refused_and_stall_nobody(endpoint):
 
 
 def _at_the_bounds(state, config, k: int):
+    from liftshield.sim import limits as L
+
     nf = config.n_floors
     cars = tuple(dataclasses.replace(c, load=config.capacity, car_calls=(True,) * nf)
                  for c in state.cars)
