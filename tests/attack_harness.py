@@ -155,6 +155,17 @@ def missed(summary: dict) -> int:
     return sum(summary["local_fallback"].values())
 
 
+WAITING_BOUND = 250  # sim.limits.MAX_WAITING_PER_FLOOR (a literal: older builds lack the module)
+
+
+def crowded(n_floors: int, waiting: int) -> dict:
+    """State fields of a building whose every floor has `waiting` passengers, both calls lit and
+    100 s old: the shield's forward model then rebuilds every one of them."""
+    return dict(waiting=[waiting] * n_floors, hall_up=[True] * (n_floors - 1) + [False],
+                hall_down=[False] + [True] * (n_floors - 1), wait_up=[100.0] * n_floors,
+                wait_down=[100.0] * n_floors)
+
+
 def state_payload(building_id: str, seq: int = 1, run_id: str = "forged", config=None,
                   steps: int = 20, **state_changes) -> bytes:
     """A valid state message (a real building's snapshot), with any field overridden."""
@@ -201,15 +212,10 @@ def _flood(endpoint: str, key: str, seconds: float, kind: str) -> None:
         base = json.loads(state_payload(bid))
         while time.monotonic() < until:
             if kind == "heavy":  # valid, in sequence, every count at its bound: slow decisions
-                from liftshield.sim import limits as L
-
                 step = 20 + sent
                 nf = len(base["state"]["waiting"])
                 base["seq"], base["state"]["step"], base["state"]["time_s"] = sent + 1, step, step * 2.0
-                base["state"].update(waiting=[L.MAX_WAITING_PER_FLOOR] * nf,
-                                     hall_up=[True] * (nf - 1) + [False],
-                                     hall_down=[False] + [True] * (nf - 1),
-                                     wait_up=[100.0] * nf, wait_down=[100.0] * nf)
+                base["state"].update(crowded(nf, WAITING_BOUND))
                 pub.put(json.dumps(base).encode())
                 sent += 1
                 time.sleep(0.002)

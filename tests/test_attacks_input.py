@@ -14,8 +14,8 @@ import pytest
 from liftshield.controller.session import free_port
 from liftshield.sim.config import BuildingConfig
 
-from tests.attack_harness import (MODEL, BuildingThread, attacker, controller, missed, report, rss_mb,
-                             run_building, session, state_payload, status)
+from tests.attack_harness import (MODEL, BuildingThread, attacker, controller, crowded, missed,
+                                  report, rss_mb, run_building, session, state_payload, status)
 
 
 @pytest.fixture
@@ -63,7 +63,7 @@ def test_oversized_payloads_are_refused_before_parsing(endpoint):
 
 
 HUGE = {
-    "waiting_300k": dict(waiting=[300_000] * 10),
+    "waiting_300k": crowded(10, 300_000),
     "step_10e400": dict(step=10 ** 400),
 }
 
@@ -72,7 +72,8 @@ def test_huge_counts_are_refused_and_stall_nobody(endpoint):
     """One valid-looking state per attack on a third building id, while two real buildings run."""
     big = BuildingConfig().model_dump(mode="json") | {"capacity": 10 ** 8}
     with controller(endpoint, "--policy", str(MODEL)) as proc:
-        a, b = BuildingThread(endpoint, "real1", 60), BuildingThread(endpoint, "real2", 60)
+        # 40 steps at 10x real time (8 s): running before, during and after the attack
+        a, b = (BuildingThread(endpoint, f"real{i}", 40, speed=10.0) for i in (1, 2))
         a.start(), b.start()
         with session(endpoint) as s:
             time.sleep(1.5)
@@ -92,12 +93,12 @@ def test_huge_counts_are_refused_and_stall_nobody(endpoint):
                 time.sleep(0.2)
             a.join(60), b.join(60)
             after = rss_mb(proc.pid)
-            st = status(s)
-    counts = st["real1"]["rejected_all_buildings"]
+            st = status(s, timeout=30.0).get("real1", {})  # an older build may still be stalled
+    counts = st.get("rejected_all_buildings", {})
     report("huge_counts", real_lost=[missed(a.summary), missed(b.summary)],
            rss_growth_mb=round(after - base), out_of_range=counts.get("out_of_range", 0),
-           internal_errors=st["real1"]["internal_errors"])
-    assert counts.get("out_of_range", 0) == len(payloads) and st["real1"]["internal_errors"] == 0
+           internal_errors=st.get("internal_errors"))
+    assert counts.get("out_of_range", 0) == len(payloads) and st["internal_errors"] == 0
     assert missed(a.summary) <= 2 and missed(b.summary) <= 2
     assert after - base < 50
 
