@@ -180,3 +180,31 @@ def test_distinct_configs_cost_no_memory_that_stays(endpoint):
     report("config_churn", configs=200, commands=served, rss_growth_mb=round(grown - base, 1),
            rss_after_forget_mb=round(after - base, 1), forgotten=gone)
     assert served >= 150 and grown - base < 40 and gone
+
+
+def test_oversized_commands_do_not_grow_the_building(endpoint, tmp_path):
+    """8 MB payloads on a building's command key: refused unread, its inbox bounded in bytes."""
+    import subprocess
+
+    from tests.attack_harness import cli, kill
+
+    out, own = tmp_path / "b1.json", f"tcp/127.0.0.1:{free_port()}"  # the attacker reaches the building
+    with controller(endpoint, "--policy", str(MODEL)):
+        proc = subprocess.Popen(cli("building", "--building-id", "b1", "--connect", endpoint,
+                                    "--listen", own,
+                                    "--speed", "10", "--steps", "40", "--quiet", "--json",
+                                    str(out), "--log-level", "error"), start_new_session=True)
+        try:
+            time.sleep(1.0)
+            base = peak = rss_mb(proc.pid)
+            with attacker(own, "flood", "liftshield/b1/command", 30.0, "big"):
+                while proc.poll() is None:
+                    peak = max(peak, rss_mb(proc.pid))
+                    time.sleep(0.05)
+        finally:
+            kill(proc)
+    summary = json.loads(out.read_text())["summary"]
+    report("oversized_commands_8MB", building_rss_base_mb=round(base), building_rss_peak_mb=round(peak),
+           oversized=summary["rejected"].get("oversized", 0), lost=missed(summary))
+    assert summary["rejected"].get("oversized", 0) > 10 and missed(summary) <= 2
+    assert peak - base < 100, (base, peak)

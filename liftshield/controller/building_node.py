@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import threading
 import time
 import uuid
 from collections import Counter, deque
@@ -30,6 +31,7 @@ from .telemetry import BuildingMetrics, Throttle, log
 ROLLING_PASSENGERS = 200  # rolling wait figures cover the most recent passengers
 GAUGE_EVERY = 10  # steps between updates of the rolling wait gauges
 RECENT_SEQS = 256  # remembered applied / fallen-back seqs, to name a stray command's fault
+INBOX_BYTES = 4 * 1024 * 1024  # commands waiting to be read, in bytes (each at most MAX_PAYLOAD_BYTES)
 
 
 @dataclass
@@ -66,6 +68,8 @@ class BuildingNode:
         self.episode = 0
         self._config_dump = config.model_dump(mode="json")
         self._inbox: queue.Queue = queue.Queue(maxsize=4096)
+        self._inbox_bytes = 0  # bytes of the commands queued (bounded by INBOX_BYTES)
+        self._bytes_lock = threading.Lock()
         self.controller_alive = False
         self.controller_seen = False
         self._token_was = False  # the token state last logged
@@ -95,10 +99,25 @@ class BuildingNode:
 
     # -- zenoh callbacks: no zenoh calls, no blocking ------------------------------------------
     def _on_command(self, sample: zenoh.Sample) -> None:
+        size = len(sample.payload)
+        if size > P.MAX_PAYLOAD_BYTES:  # refused before it is copied: the thread counts it
+            item = size
+        else:
+            with self._bytes_lock:
+                if self._inbox_bytes + size > INBOX_BYTES:
+                    self.dropped += 1
+                    self.metrics.dropped.inc()
+                    return
+                self._inbox_bytes += size
+            item = sample.payload.to_bytes()
         try:
-            self._inbox.put_nowait(sample.payload.to_bytes())
+            self._inbox.put_nowait(item)
         except queue.Full:
             self.dropped += 1
+            self.metrics.dropped.inc()
+            if isinstance(item, bytes):
+                with self._bytes_lock:
+                    self._inbox_bytes -= size
 
     def _on_matching(self, status: zenoh.MatchingStatus) -> None:
         self.subscribed = status.matching
@@ -230,6 +249,12 @@ class BuildingNode:
                 continue
             if raw is None:  # liveliness changed
                 continue
+            if isinstance(raw, int):  # an oversized command, refused unread by the callback
+                self._reject("oversized", f"{raw} bytes, limit {P.MAX_PAYLOAD_BYTES}", seq)
+                bad = "invalid"
+                continue
+            with self._bytes_lock:
+                self._inbox_bytes -= len(raw)
             try:
                 cmd = P.decode_command(raw, self.id, self.config)
             except P.Rejected as r:

@@ -148,6 +148,8 @@ class BuildingMetrics:
                                 ["reason"], registry=r)
         self.suppressed = Counter("liftshield_building_suppressed_total",
                                   "log lines and events not written (rate limit)", registry=r)
+        self.dropped = Counter("liftshield_building_dropped_total",
+                               "commands dropped unread: inbox full (bytes or count)", registry=r)
         self.interventions = Counter("liftshield_building_interventions_total",
                                      "shield interventions the controller reported", registry=r)
         self.wait = Gauge("liftshield_building_wait_seconds", "rolling wait over recent passengers",
