@@ -5,7 +5,9 @@
 2. round trip state -> command over zenoh on loopback: this process runs a lockstep building,
    a separate `liftshield controller` process answers;
 3. one controller process driving N building processes at --speed max: missed commands and
-   buildings x steps/s.
+   buildings x steps/s;
+4. the same while one more building is flooded with garbage at full rate (a separate process):
+   the worst p99 round trip of the other buildings, and what the flooded one kept.
 """
 
 from __future__ import annotations
@@ -113,13 +115,38 @@ def bench_round_trip(policy_spec: str, episodes: int, shield: bool = True) -> di
     return {"round_trips": len(rts), "round_trip_ms": _pcts(rts, 1e3), "missed": missed}
 
 
-def bench_many(policy_spec: str, n: int, steps: int) -> dict:
+def flood(endpoint: str, key: str, seconds: float) -> None:
+    """Garbage on `key` at full rate for `seconds`: half not JSON, half a well-formed state of the
+    wrong shape with a sequence number far ahead (it must not push the real state out)."""
+    from ..controller import protocol as P
+    from ..controller.session import open_session, zenoh_config
+
+    building = Building(BuildingConfig(), "quiet")
+    payload = P.state_to_payload(building.reset(0))
+    payload["cars"] = payload["cars"][:2]
+    shaped = json.dumps({"schema_version": 1, "kind": "state", "building_id": key.split("/")[1],
+                         "run_id": "flood", "seq": 10 ** 9, "episode": 0, "seed": 0,
+                         "deadline_ms": 500.0, "config": BuildingConfig().model_dump(mode="json"),
+                         "state": payload}).encode()
+    with open_session(zenoh_config(connect=[endpoint])) as s:
+        pub = s.declare_publisher(key)
+        until, sent = time.monotonic() + seconds, 0
+        while time.monotonic() < until:
+            pub.put(b"{garbage" if sent % 2 else shaped)
+            sent += 1
+
+
+def bench_many(policy_spec: str, n: int, steps: int, flooded: bool = False) -> dict:
     from ..controller.session import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     tmp = Path(tempfile.mkdtemp(prefix="liftshield-bench-"))
     procs = [subprocess.Popen(_cli("controller", "--policy", policy_spec, "--listen", endpoint,
                                    "--log-level", "error"), start_new_session=True)]
+    if flooded:  # building b00 is flooded; the flood outlives the run and is killed after it
+        procs.append(subprocess.Popen(
+            [sys.executable, "-c", "import sys; from liftshield.bench.controller import flood; "
+             "flood(sys.argv[1], 'liftshield/b00/state', 600.0)", endpoint], start_new_session=True))
     try:
         for i in range(n):
             procs.append(subprocess.Popen(
@@ -128,7 +155,7 @@ def bench_many(policy_spec: str, n: int, steps: int) -> dict:
                      "--wait-controller", "60", "--quiet", "--log-level", "warning",
                      "--json", str(tmp / f"b{i:02d}.json")),
                 start_new_session=True))
-        codes = [p.wait(600) for p in procs[1:]]
+        codes = [p.wait(600) for p in procs[2 if flooded else 1:]]
     finally:
         _kill(procs)
     if any(codes):
@@ -139,9 +166,16 @@ def bench_many(policy_spec: str, n: int, steps: int) -> dict:
     span = max(s["ended_at"] for s in summaries) - min(s["started_at"] for s in summaries)
     own = [s["states"] / max(s["ended_at"] - s["started_at"], 1e-9) for s in summaries]
     rts = [s["round_trip_ms"]["p99"] for s in summaries]
-    return {"buildings": n, "states": states, "missed": missed, "span_s": span,
-            "building_steps_per_s": states / span, "per_building_steps_per_s": float(np.mean(own)),
-            "worst_round_trip_p99_ms": max(rts)}
+    out = {"buildings": n, "states": states, "missed": missed, "span_s": span,
+           "building_steps_per_s": states / span, "per_building_steps_per_s": float(np.mean(own)),
+           "worst_round_trip_p99_ms": max(rts)}
+    if flooded:
+        others = summaries[1:]
+        out |= {"flooded_missed": sum(summaries[0]["local_fallback"].values()),
+                "flooded_p99_ms": rts[0],
+                "others_missed": sum(sum(s["local_fallback"].values()) for s in others),
+                "others_worst_p99_ms": max(rts[1:])}
+    return out
 
 
 def main(argv: list[str]) -> int:
@@ -186,7 +220,16 @@ def main(argv: list[str]) -> int:
           f"{m['building_steps_per_s'] / m['buildings']:.1f} steps/s = {m['building_steps_per_s']:.0f} "
           f"building-steps/s over {m['span_s']:.1f} s (worst building p99 round trip "
           f"{m['worst_round_trip_p99_ms']:.1f} ms)")
+    if args.buildings < 2:
+        f = None
+    else:
+        f = bench_many(spec, args.buildings, args.steps, flooded=True)
+        print(f"the same, building b00 flooded with garbage at full rate: worst p99 round trip of the "
+              f"other {f['buildings'] - 1} buildings {f['others_worst_p99_ms']:.1f} ms, their missed "
+              f"commands {f['others_missed']}; the flooded building: p99 {f['flooded_p99_ms']:.1f} ms, "
+              f"missed {f['flooded_missed']} of {args.steps}")
     if args.json:
         Path(args.json).write_text(json.dumps({"policy": spec, "decision": d, "round_trip": r,
-                                               "transport": t, "many": m}, indent=2) + "\n")
+                                               "transport": t, "many": m, "flooded": f},
+                                              indent=2) + "\n")
     return 0
