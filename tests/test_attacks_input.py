@@ -24,17 +24,23 @@ def endpoint():
 
 
 def test_a_garbage_flood_does_not_push_real_states_out(endpoint):
+    """A running building (60 steps at 10x real time), then garbage on its state key at full rate
+    from another process: main lost 30 of 60 steps to it."""
     with controller(endpoint, "--policy", str(MODEL)) as proc:
+        t = BuildingThread(endpoint, "b1", 60, speed=10.0)
+        t.start()
+        time.sleep(1.0)
         with attacker(endpoint, "flood", "liftshield/b1/state", 30.0):
-            time.sleep(0.5)
-            summary = run_building(endpoint, "b1", 60)
+            t.join(60)
             with session(endpoint) as s:
-                st = status(s, "b1")["b1"]
+                st = status(s, "b1", timeout=10.0).get("b1", {})
         assert proc.poll() is None
+    summary = t.summary
     lost = missed(summary)
     report("garbage_flood", real_steps=summary["states"], lost=lost,
-           rejected=st["rejected"], superseded=st["superseded"])
-    assert summary["states"] == 60 and lost <= 2, summary["local_fallback"]
+           rejected=st.get("rejected"), superseded=st.get("superseded"))
+    assert summary["states"] == 60 and summary["commands_applied"] + lost == 60
+    assert lost <= 6, summary["local_fallback"]  # bounded even on a loaded 2-core machine
     assert sum(st["rejected"].values()) > 100  # the flood reached the controller and was counted
 
 

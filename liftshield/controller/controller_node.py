@@ -51,6 +51,7 @@ class Served:
     last_seen: float = 0.0  # monotonic time of the last accepted state
     skipped: int = 0  # states received since the last accepted one but not decided
     config_key: str = ""
+    known: tuple = ("", None)  # (config_key, config) as one value, for the callbacks
     config: BuildingConfig | None = None
     policy: object = None
     shield: object = None
@@ -122,8 +123,8 @@ class ControllerNode:
                 if msg.seq <= newest:
                     raise P.Rejected("duplicate" if msg.seq == newest else "stale",
                                      f"state seq {msg.seq}, newest was {newest}")
-                config = b.config
-                if config is not None and json.dumps(msg.config, sort_keys=True) == b.config_key:
+                key, config = b.known  # one read: a worker may be replacing both
+                if config is not None and json.dumps(msg.config, sort_keys=True) == key:
                     state = P.check_state(msg, config)  # shape too, before it may supersede
         except P.Rejected as r:
             self._reject(bid, b, r)
@@ -220,6 +221,7 @@ class ControllerNode:
         # Only a state that passed every check may change what we remember of the building.
         if rebuilt:
             b.config, b.policy, b.shield, b.config_key = rebuilt
+            b.known = (b.config_key, b.config)
             b.context, b.episode = ContextEstimator(config), -1
             self._set_model(b, getattr(b.policy, "model_id", self.source.model_id))
         if msg.run_id != b.run_id:
