@@ -67,15 +67,21 @@ def kill(proc: subprocess.Popen) -> None:
 
 @contextmanager
 def controller(endpoint: str, *args: str):
-    """A controller process listening on `endpoint` (killed afterwards, whatever happens)."""
-    proc = subprocess.Popen(cli("controller", "--listen", endpoint, "--log-level", os.environ.get("ATTACK_LOG_LEVEL", "error"),
+    """A controller process listening on `endpoint` (killed afterwards, whatever happens); its
+    stderr goes to a file (`proc.log`), so a chatty build cannot block on a full pipe."""
+    import tempfile
+
+    log = tempfile.NamedTemporaryFile("w+", prefix="liftshield-controller-", suffix=".log")
+    proc = subprocess.Popen(cli("controller", "--listen", endpoint, "--log-level", "error",
                                 *known(args)),
-                            start_new_session=True, stderr=subprocess.PIPE, text=True)
+                            start_new_session=True, stderr=log, text=True)
+    proc.log = Path(log.name)
     try:
         _wait_listening(proc, endpoint)
         yield proc
     finally:
         kill(proc)
+        log.close()
 
 
 def _wait_listening(proc: subprocess.Popen, endpoint: str, timeout: float = 20.0) -> None:
@@ -86,13 +92,23 @@ def _wait_listening(proc: subprocess.Popen, endpoint: str, timeout: float = 20.0
     until = time.monotonic() + timeout
     while time.monotonic() < until:
         if proc.poll() is not None:
-            raise RuntimeError(f"controller exited {proc.returncode}: {proc.stderr.read()[-500:]}")
+            raise RuntimeError(f"controller exited {proc.returncode}: "
+                               f"{proc.log.read_text()[-500:]}")
         try:
             socket.create_connection((host, int(port)), 0.2).close()
             return
         except OSError:
             time.sleep(0.05)
     raise RuntimeError("controller did not listen in time")
+
+
+def metric(port: int, name: str) -> float:
+    """The sum of a Prometheus metric's samples (every label set) on a controller's /metrics."""
+    import urllib.request
+
+    text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
+    return sum(float(line.rsplit(" ", 1)[1]) for line in text.splitlines()
+               if line.startswith(name + "{") or line.startswith(name + " "))
 
 
 def rss_mb(pid: int) -> float:

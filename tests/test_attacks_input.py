@@ -14,8 +14,9 @@ import pytest
 from liftshield.controller.session import free_port
 from liftshield.sim.config import BuildingConfig
 
-from tests.attack_harness import (MODEL, BuildingThread, attacker, controller, crowded, missed,
-                                  report, rss_mb, run_building, session, state_payload, status)
+from tests.attack_harness import (MODEL, BuildingThread, attacker, controller, crowded, metric,
+                                  missed, report, rss_mb, run_building, session, state_payload,
+                                  status)
 
 
 @pytest.fixture
@@ -26,7 +27,9 @@ def endpoint():
 def test_a_garbage_flood_does_not_push_real_states_out(endpoint):
     """A running building (60 steps at 10x real time), then garbage on its state key at full rate
     from another process: main lost 30 of 60 steps to it."""
-    with controller(endpoint, "--policy", str(MODEL)) as proc:
+    port = free_port()
+    with controller(endpoint, "--policy", str(MODEL), "--metrics-port", str(port),
+                    "--log-level", "warning") as proc:
         t = BuildingThread(endpoint, "b1", 60, speed=10.0)
         t.start()
         time.sleep(1.0)
@@ -34,14 +37,20 @@ def test_a_garbage_flood_does_not_push_real_states_out(endpoint):
             t.join(60)
             with session(endpoint) as s:
                 st = status(s, "b1", timeout=10.0).get("b1", {})
+            rejected = metric(port, "liftshield_controller_rejected_total")
+            suppressed = metric(port, "liftshield_controller_suppressed_total")
         assert proc.poll() is None
+        lines = proc.log.read_text().count("state rejected")
     summary = t.summary
     lost = missed(summary)
     report("garbage_flood", real_steps=summary["states"], lost=lost,
-           rejected=st.get("rejected"), superseded=st.get("superseded"))
+           rejected=st.get("rejected"), superseded=st.get("superseded"), log_lines=lines,
+           prometheus_rejected=rejected, prometheus_suppressed=suppressed)
     assert summary["states"] == 60 and summary["commands_applied"] + lost == 60
     assert lost <= 6, summary["local_fallback"]  # bounded even on a loaded 2-core machine
     assert sum(st["rejected"].values()) > 100  # the flood reached the controller and was counted
+    assert rejected >= sum(st["rejected"].values()) and suppressed > 0.9 * rejected
+    assert lines < 100  # rate-limited: a few lines a second per reason, not one per message
 
 
 def test_oversized_payloads_are_refused_before_parsing(endpoint):
@@ -136,14 +145,16 @@ def test_a_decision_at_the_bounds_costs_what_the_shape_allows():
     for _ in range(5):
         b.step(shield.decide_with(s, policy.decide(s)))
         s = b.state()
-    worst = 0.0
+    worst = worst_wall = 0.0
     for k in range(70):  # long enough for the shield's rate window to fill
         st = _at_the_bounds(s, config, k)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         shield.decide_with(st, policy.decide(st))
-        worst = max(worst, time.perf_counter() - t0)
-    report("decision_at_bounds", building="10x3", worst_ms=round(worst * 1e3, 1))
-    assert worst < 0.4
+        worst = max(worst, time.thread_time() - c0)  # CPU: what the state costs, not the machine
+        worst_wall = max(worst_wall, time.perf_counter() - t0)
+    report("decision_at_bounds", building="10x3", worst_cpu_ms=round(worst * 1e3, 1),
+           worst_wall_ms=round(worst_wall * 1e3, 1))
+    assert worst < 0.3
 
 
 def test_forged_building_ids_give_their_slots_back(endpoint):

@@ -213,3 +213,15 @@ def test_the_largest_building_fits_the_payload_limit():
             "seq": L.MAX_COUNT, "episode": 0, "seed": 0, "deadline_ms": 500.0,
             "config": big.model_dump(mode="json"), "state": P.state_to_payload(b.state())}
     assert len(raw(body)) <= P.MAX_PAYLOAD_BYTES
+
+
+def test_the_throttle_passes_a_burst_then_says_how_many_it_held_back(monkeypatch):
+    from liftshield.controller import telemetry
+
+    now = [100.0]
+    monkeypatch.setattr(telemetry.time, "monotonic", lambda: now[0])
+    t = telemetry.Throttle(per_s=1.0, burst=3)
+    assert [t.allow("k") for _ in range(5)] == [0, 0, 0, None, None]
+    assert t.allow("other") == 0  # keys are throttled apart
+    now[0] += 1.0
+    assert t.allow("k") == 2 and t.allow("k") is None and t.suppressed == 3
