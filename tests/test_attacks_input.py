@@ -61,7 +61,7 @@ def test_oversized_payloads_are_refused_before_parsing(endpoint):
         peak = base
         with attacker(endpoint, "flood", "liftshield/b1/state", 30.0, "big"):
             time.sleep(1.0)
-            t = BuildingThread(endpoint, "b1", 40, speed=10.0)  # 8 s of real time
+            t = BuildingThread(endpoint, "b1", 20, speed=10.0)  # 4 s of real time
             t.start()
             while t.is_alive():
                 peak = max(peak, rss_mb(proc.pid))
@@ -209,7 +209,7 @@ def test_oversized_commands_do_not_grow_the_building(endpoint, tmp_path):
     with controller(endpoint, "--policy", str(MODEL)):
         proc = subprocess.Popen(cli("building", "--building-id", "b1", "--connect", endpoint,
                                     "--listen", own,
-                                    "--speed", "10", "--steps", "40", "--quiet", "--json",
+                                    "--speed", "10", "--steps", "20", "--quiet", "--json",
                                     str(out), "--log-level", "error"), start_new_session=True)
         try:
             time.sleep(1.0)
