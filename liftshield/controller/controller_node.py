@@ -51,7 +51,7 @@ class Served:
     last_seen: float = 0.0  # monotonic time of the last accepted state
     skipped: int = 0  # states received since the last accepted one but not decided
     config_key: str = ""
-    known: tuple = ("", None)  # (config_key, config) as one value, for the callbacks
+    known: tuple = (None, None)  # (config as sent, BuildingConfig) as one value, for the callbacks
     config: BuildingConfig | None = None
     policy: object = None
     shield: object = None
@@ -123,8 +123,8 @@ class ControllerNode:
                 if msg.seq <= newest:
                     raise P.Rejected("duplicate" if msg.seq == newest else "stale",
                                      f"state seq {msg.seq}, newest was {newest}")
-                key, config = b.known  # one read: a worker may be replacing both
-                if config is not None and json.dumps(msg.config, sort_keys=True) == key:
+                sent, config = b.known  # one read: a worker may be replacing both
+                if config is not None and msg.config == sent:
                     state = P.check_state(msg, config)  # shape too, before it may supersede
         except P.Rejected as r:
             self._reject(bid, b, r)
@@ -221,7 +221,7 @@ class ControllerNode:
         # Only a state that passed every check may change what we remember of the building.
         if rebuilt:
             b.config, b.policy, b.shield, b.config_key = rebuilt
-            b.known = (b.config_key, b.config)
+            b.known = (msg.config, b.config)
             b.context, b.episode = ContextEstimator(config), -1
             self._set_model(b, getattr(b.policy, "model_id", self.source.model_id))
         if msg.run_id != b.run_id:
