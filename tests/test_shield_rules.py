@@ -246,3 +246,56 @@ def test_shield_imports_only_the_simulator():
             "bad = [m for m in ('torch', 'zenoh', 'onnxruntime') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# -- rule 2's switch cannot be starved (issue 9, item 2) ----------------------------------------
+class _NoArrivals:
+    def arrivals(self, step):
+        return []
+
+
+def drained_worst_wait(config: BuildingConfig, pattern: str, seed: int, dispatcher,
+                       drain_steps: int = 200) -> float:
+    """The episode, then the same dispatcher with no new arrivals until every passenger of the
+    episode has boarded (bounded): the worst wait, uncensored by the episode's end."""
+    b = Building(config, pattern)
+    state = b.reset(seed)
+    dispatcher.reset(seed)
+    for _ in range(config.episode_steps):
+        b.step(dispatcher.decide(state))
+        state = b.state()
+    b.traffic = _NoArrivals()
+    for _ in range(drain_steps):
+        if all(p.board >= 0 for p in b.passengers):
+            break
+        b.step(dispatcher.decide(state))
+        state = b.state()
+    return max([((p.board if p.board >= 0 else b.t) - p.arrival) * config.step_s
+                for p in b.passengers], default=0.0)
+
+
+class CarryAway:
+    """Riders carried away from their floors (each car with riders to the end farthest from
+    them), empty cars run nearest-car: a policy that loses a step at a time, never a red flag."""
+
+    def reset(self, seed=0):
+        pass
+
+    def decide(self, state):
+        honest = nearest_car_targets(state)
+        out = []
+        for i, car in enumerate(state.cars):
+            dests = [f for f, on in enumerate(car.car_calls) if on]
+            mean = sum(dests) / len(dests) if dests else None
+            out.append(honest[i] if mean is None else 0 if mean >= state.n_floors / 2 else state.n_floors - 1)
+        return out
+
+
+def test_switch_cannot_be_starved_by_a_policy_losing_a_step_at_a_time():
+    """Evening, seed 511 (fresh): from step 32 the window predicts 84 s for the proposal and 82 s
+    for nearest-car from now (limit 80 s). The old rule stayed in policy mode while nearest-car
+    was "also late and not switch_gain_s better", step after step, and a passenger waited 128 s.
+    Once the window fails the shield must act."""
+    shield = ShieldedDispatcher(CarryAway(), CONFIG)
+    assert drained_worst_wait(CONFIG, "evening_rush", 511, shield) <= shield.shield.settings.max_wait_s
+    assert shield.shield.switches >= 1

@@ -22,8 +22,10 @@ class ShieldConfig(BaseModel):
     # board by max_wait_s - backup_margin_s, else the building switches to the fallback now.
     backup_margin_s: float = Field(40.0, ge=0)
     hold_steps: int = Field(2, ge=0)  # steps the proposal is held in the backup window
-    # When nearest-car from now would fail too, switch only if it is predicted this much better.
-    switch_gain_s: float = Field(4.0)
+    # Once the window fails the policy keeps control only while its plan is predicted better than
+    # nearest-car from now and nearest-car's prediction has grown by at most this much since the
+    # window first failed (the slack a policy losing a little each step runs out of).
+    switch_gain_s: float = Field(4.0, ge=0)
     # A policy caught (switched out) within the last suspicion_steps is checked harder: its
     # proposal held longer, a larger margin. Trust lost is not regained at once.
     suspicion_steps: int = Field(150, ge=0)

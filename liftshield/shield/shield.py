@@ -71,6 +71,9 @@ class Shield:
         self._entries = 0
         self._last_entry = 0
         self._last_check: tuple[int, float] = (-10**9, 0.0)
+        # While the backup window keeps failing in policy mode: nearest-car-from-now's predicted
+        # worst wait when it first failed (None while it passes).
+        self._anchor: float | None = None
 
     def observe(self, state: BuildingState) -> None:
         """Update memory from a snapshot (once per snapshot; a step going back means a new episode)."""
@@ -301,12 +304,21 @@ class Shield:
         res = self.forward.check(state, cand, limit, rates, hold_steps=hold)
         self._last_check = (state.step, limit - res.worst_wait_s)
         if res.ok:
+            if entering:
+                self._anchor = None
             return ""
         if not entering:
             return f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait"
         plain = nearest_car_targets(state)
         alt = res if cand == plain else self.forward.check(state, plain, limit, rates, hold_steps=0)
-        if not alt.ok and alt.worst_wait_s + self.settings.switch_gain_s > res.worst_wait_s:
+        # The window failed: the shield acts. The policy keeps control only while its plan is
+        # predicted no worse than the fallback's from now AND the fallback's prospect is no worse
+        # than when the window first failed (by switch_gain_s at most): a policy that loses a
+        # little each step runs out of that slack (docs/shield.md, "The switch cannot be starved").
+        if self._anchor is None:
+            self._anchor = alt.worst_wait_s
+        if (not alt.ok and res.worst_wait_s <= alt.worst_wait_s
+                and alt.worst_wait_s <= self._anchor + self.settings.switch_gain_s):
             return ""
         return (f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait, "
                 f"nearest-car from now to {alt.worst_wait_s:.0f} s (limit {limit:.0f} s)")
@@ -319,6 +331,7 @@ class Shield:
             self._entries += 1
             self._last_entry = state.step
         self._repairs.clear()
+        self._anchor = None
         self.switches += 1
 
     # -- the filter ---------------------------------------------------------------------------
