@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.register(sub)
     training.register(sub)
     controller.register(sub)
+    __import__("liftshield.shield_commands").shield_commands.register(sub)
     return parser
 
 

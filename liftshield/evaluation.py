@@ -8,6 +8,7 @@ from pathlib import Path
 
 from .errors import UsageError
 from .policies import make_policy, shielded
+from .shield import derive_promise
 from .sim.config import PATTERNS, BuildingConfig, load_config
 from .sim.evaluate import eval_seeds, evaluate
 from .sim.traffic import load_arrival_log
@@ -118,6 +119,8 @@ def run(args) -> int:
         raise UsageError(f"--seed: {err}") from None
     records = run_eval(config, policies, traffic, seeds, shields, log)
     out = sys.stderr if args.json == "-" else sys.stdout
+    if True in shields:  # the shield's promise for this building (liftshield promise --help)
+        print(derive_promise(config).summary(), end="\n\n", file=out)
     for pattern in traffic:
         print(format_table(records, pattern), end="\n\n", file=out)
     if args.json:

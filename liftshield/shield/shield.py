@@ -24,8 +24,9 @@ from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import IDLE, UP, BuildingState
 from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps,
                           route_eta)
-from .config import ShieldConfig, drive_bound_steps, ride_bound_s
+from .config import ShieldConfig
 from .forward import ForwardModel
+from .promise import derive_promise
 from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, MODE, POLICY_MODE, RIDE, SERVICE,
                       VALIDITY, Decision, Intervention)
 from .validity import check_proposal
@@ -40,13 +41,20 @@ class Shield:
         self.settings = shield_config or ShieldConfig()
         s = self.settings
         self.forward = ForwardModel(config)
-        # Rule 2's static guard: a call this old is committed whatever the cars' positions, since
+        # What this building is promised (shield/promise.py): the bounds the rules below keep.
+        self.promise = derive_promise(config, s)
+        self.max_wait_s = self.promise.max_wait_s
+        self.service_interval_s = self.promise.service_interval_s
+        # Rule 4's static guard: a call this old is committed whatever the cars' positions, since
         # even the worst drive (full shaft, a stop at every floor) then still arrives in time.
-        self.guard_s = max(0.0, s.max_wait_s - drive_bound_steps(config) * config.step_s - s.guard_margin_s)
-        self.ride_bound_s = ride_bound_s(config, s)
-        # Rule 3 considers a floor once even the longest drive could make it late.
-        self.service_guard_s = max(0.0, s.service_interval_s - drive_bound_steps(config) * config.step_s
-                                   - s.guard_margin_s)
+        # Negative on tall buildings: calls are then committed by the best car's ETA instead.
+        self.guard_s = self.promise.guard_s
+        self.ride_bound_s = self.promise.ride_bound_s
+        # Rule 5 considers a floor once even the longest drive could make it late (from the
+        # first second of demand when the drive bound alone exceeds the interval).
+        self.service_guard_s = max(0.0, self.promise.service_guard_s)
+        # The rolling-wait red flag scales with the bound where the requested one cannot hold.
+        self.red_flag_wait_s = s.red_flag_wait_s * self.max_wait_s / s.max_wait_s
         self.reset()
 
     # -- memory -------------------------------------------------------------------------------
@@ -154,7 +162,7 @@ class Shield:
             for (f, d), k in self.calls.items():  # a held car that would now be late may move
                 w = state.wait_up[f] if d == UP else state.wait_down[f]
                 e = self._eta(state, k.car, f, d)
-                late = w + e * step_s + s.guard_margin_s > s.max_wait_s
+                late = w + e * step_s + s.guard_margin_s > self.max_wait_s
                 if not late and can_board(state.cars[k.car], f, d, state.capacity):
                     continue
                 free = [i for i in range(n) if i not in busy]
@@ -166,6 +174,7 @@ class Shield:
                         k.reason = f"moved from car {k.car} (ETA {e * step_s:.0f} s) to car {j} " \
                                    f"(ETA {e2 * step_s:.0f} s); " + k.reason.split("; ")[-1]
                         k.car = j
+            by_eta = self.promise.commit_by_eta
             for f, d, w in state.hall_calls():  # oldest first
                 if w < self.guard_s:
                     break
@@ -176,6 +185,8 @@ class Shield:
                     break
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, d) is not None]
                 e, best = min((self._eta(state, i, f, d), i) for i in (sent or free))
+                if by_eta and w + s.eta_reserve * e * step_s + s.guard_margin_s < self.max_wait_s:
+                    continue  # the best car still makes it with the reserve to spare: not yet
                 way = "up" if d == UP else "down"
                 self.calls[(f, d)] = Commitment(
                     f, d, best, self._oldest_arrival(state, f, d), state.time_s,
@@ -211,7 +222,7 @@ class Shield:
                     continue
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, IDLE) is not None]
                 e, best = min((eta_steps(state, c, i, f, IDLE), i) for i in (sent or free))
-                if gap + e * step_s + s.guard_margin_s >= s.service_interval_s:
+                if gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
                     self.floors[f] = Commitment(
                         f, IDLE, best, state.step, state.time_s,
                         f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s")
@@ -235,9 +246,9 @@ class Shield:
             if base is not None:
                 e = route_eta(state, self.config, k.car, base[k.car], k.floor, k.direction)
                 if k.direction == IDLE:
-                    budget = s.service_interval_s - self._floor_gap(state, k.floor)
+                    budget = self.service_interval_s - self._floor_gap(state, k.floor)
                 else:
-                    budget = s.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
+                    budget = self.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
                 if e is not None and e * state.step_s + s.guard_margin_s <= budget:
                     out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
                     continue
@@ -255,7 +266,7 @@ class Shield:
             return f"{turns} proposals turning a moving car between floors in the last {len(self._turns)} steps"
         if len(self._waits) == s.red_flag_window:
             mean = sum(self._waits) / len(self._waits)
-            if mean > s.red_flag_wait_s * (0.75 if strict else 1.0):
+            if mean > self.red_flag_wait_s * (0.75 if strict else 1.0):
                 return f"rolling oldest wait {mean:.0f} s over {len(self._waits)} steps"
         if len(self._repairs) >= min(s.red_flag_window, 10):
             rate = sum(self._repairs) / len(self._repairs)
@@ -292,7 +303,7 @@ class Shield:
                 and self._oldest_ride(state) < self.settings.check_ride_s):
             return ""
         suspect = self.suspect(state)
-        limit = self.settings.max_wait_s - margin_s
+        limit = self.max_wait_s - margin_s
         # A trusted policy whose last window passed with room to spare is re-checked every few
         # steps only (waits grow 2 s a step); a suspect one every step.
         last_step, last_slack = self._last_check
@@ -372,7 +383,7 @@ class Shield:
             elif state.step - self._mode_since >= self.dwell_steps():
                 oldest = self._waits[-1]
                 exit_margin = max(s.exit_margin_s, s.caught_margin_s)
-                if (not self._red_flag(strict=True) and oldest < s.max_wait_s - exit_margin
+                if (not self._red_flag(strict=True) and oldest < self.max_wait_s - exit_margin
                         and not self._backup_fails(state, cand, exit_margin, entering=False)):
                     self._switch(POLICY_MODE, "healthy again", state, events)
 
