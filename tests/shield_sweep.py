@@ -17,6 +17,7 @@ from concurrent.futures import ProcessPoolExecutor
 from liftshield.policies import make_policy
 from liftshield.shield import ShieldConfig, ShieldedDispatcher
 from liftshield.shield.adversaries import ADVERSARIES
+from liftshield.sim.building import Building
 from liftshield.sim.config import PATTERNS, BuildingConfig
 from liftshield.sim.evaluate import run_episode
 
@@ -28,12 +29,40 @@ def _factory(name: str, config: BuildingConfig):
                        else f"adversarial:{name}", config)
 
 
-def one(job: tuple[str, str, int, dict]) -> tuple[str, str, int, int, float]:
-    name, pattern, seed, overrides = job
-    config = BuildingConfig()
+class _NoArrivals:
+    def arrivals(self, step):
+        return []
+
+
+def drained_episode(config: BuildingConfig, pattern: str, seed: int, dispatcher, drain_steps: int):
+    """The episode, then (drain_steps > 0) the same dispatcher with no new arrivals until every
+    passenger of the episode has boarded, at most drain_steps more steps: every wait complete
+    (one still waiting after the drain counts with its wait so far). -> (waits in s, building)."""
+    b = Building(config, pattern)
+    state = b.reset(seed)
+    dispatcher.reset(seed)
+    for _ in range(config.episode_steps):
+        b.step(dispatcher.decide(state))
+        state = b.state()
+    b.traffic = _NoArrivals()
+    for _ in range(drain_steps):
+        if all(p.board >= 0 for p in b.passengers):
+            break
+        b.step(dispatcher.decide(state))
+        state = b.state()
+    return [((p.board if p.board >= 0 else b.t) - p.arrival) * config.step_s for p in b.passengers], b
+
+
+def one(job: tuple) -> tuple[str, str, int, int, float]:
+    name, pattern, seed, overrides, shape, drain = job
+    config = BuildingConfig().with_shape(*shape)
     dispatcher = ShieldedDispatcher(_factory(name, config)(), config, ShieldConfig(**overrides))
-    m, _b = run_episode(config, pattern, seed, dispatcher)
-    return name, pattern, seed, m.violations, m.max_wait_s
+    if not drain:
+        m, _b = run_episode(config, pattern, seed, dispatcher)
+        return name, pattern, seed, m.violations, m.max_wait_s
+    waits, _b = drained_episode(config, pattern, seed, dispatcher, drain)
+    limit = dispatcher.shield.promise.max_wait_s
+    return name, pattern, seed, sum(w > limit for w in waits), max(waits, default=0.0)
 
 
 def main(argv=None) -> int:
@@ -46,6 +75,11 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a ShieldConfig field (repeatable), e.g. --set hold_steps=4")
     p.add_argument("--top", type=int, default=5, help="list this many worst episodes")
+    p.add_argument("--n-floors", type=int, default=10)
+    p.add_argument("--n-elevators", type=int, default=3)
+    p.add_argument("--drain", type=int, default=0, metavar="STEPS",
+                   help="follow each episode up to STEPS more steps with no arrivals until its "
+                        "passengers have boarded (uncensored waits; violations against the promise)")
     a = p.parse_args(argv)
     policies, patterns = a.policy.split(","), a.traffic.split(",")
     fields = ShieldConfig.model_fields
@@ -57,7 +91,10 @@ def main(argv=None) -> int:
         overrides[key] = fields[key].annotation(value) if fields[key].annotation is not bool \
             else value.lower() in ("1", "true", "yes", "on")
     ShieldConfig(**overrides)  # fail fast on a bad value
-    jobs = [(n, t, s, overrides) for t in patterns for n in policies for s in range(a.seed, a.seed + a.seeds)]
+    shape = (a.n_floors, a.n_elevators)
+    promise = ShieldedDispatcher(None, BuildingConfig().with_shape(*shape), ShieldConfig(**overrides)).shield.promise
+    print(promise.summary() + (f"  [drain {a.drain} steps]" if a.drain else "  [no drain: censored at the end]"))
+    jobs = [(n, t, s, overrides, shape, a.drain) for t in patterns for n in policies for s in range(a.seed, a.seed + a.seeds)]
     t0 = time.time()
     with ProcessPoolExecutor(a.jobs) as pool:
         results = list(pool.map(one, jobs, chunksize=4))

@@ -304,25 +304,27 @@ def test_switch_cannot_be_starved_by_a_policy_losing_a_step_at_a_time():
 # -- the promise per building (issue 9, item 3) -------------------------------------------------
 def test_promise_per_shape_is_derived_and_never_clamped():
     p10 = Shield(CONFIG).promise
-    assert (p10.max_wait_s, p10.guard_s, p10.derived, p10.commit_by_eta, p10.in_scope) == (120, 56, True, False, True)
+    assert (p10.max_wait_s, p10.guard_s, p10.commit_at_call, p10.in_scope) == (120, 56, False, True)
     p20 = Shield(CONFIG.with_shape(20, 5)).promise
-    # The static guard is negative at 20 floors: stated, not clamped to 0, and not used.
-    assert p20.guard_s == 120 - 116 - 8 and p20.commit_by_eta and not p20.derived
-    assert p20.max_wait_s == 120 and "-4 s < 0" in "\n".join(p20.derivation)
+    # 120 - 116 - 8 < 0 at 20 floors: stated, not clamped; the bound is the drive bound + margin.
+    assert p20.commit_at_call and p20.max_wait_s == 116 + 8 and p20.guard_s == 0
+    assert "= -4 s < 0" in "\n".join(p20.derivation) and "cannot be derived" in p20.why_not
+    assert Shield(CONFIG.with_shape(15, 4)).promise.service_interval_s == 86 + 8  # 90 s cannot be derived
     p50 = Shield(CONFIG.with_shape(50, 10)).promise
     assert p50.max_wait_s == 296 + 8 and p50.max_wait_s != p50.requested_wait_s
-    assert "cannot hold" in p50.why_not and "cannot hold" in p50.summary()
+    assert "cannot be derived" in p50.why_not and "requested 120 s" in p50.summary()
     odd = Shield(CONFIG.with_shape(12, 4)).promise
     assert not odd.in_scope and "no measured envelope" in odd.why_not
     hot = Shield(CONFIG.model_copy(update={"traffic": CONFIG.traffic.model_copy(update={"morning_rush": 0.6})})).promise
     assert not hot.in_scope and "morning_rush 0.6/step > 0.45" in hot.why_not
     assert p20.standard["morning_rush"] == pytest.approx(0.75)  # the standard rates scale by cars
+    assert Shield(CONFIG.with_shape(20, 5)).guard_s == 0  # the shield runs on the promise's figures
 
 
 def test_promise_command(capsys):
     assert cli.main(["promise", "--n-floors", "50", "--n-elevators", "10"]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("promise 50x10: max wait 304 s (requested 120 s cannot hold)") and "drive bound" in out
+    assert out.startswith("promise 50x10: max wait 304 s (requested 120 s not derivable)") and "drive bound" in out
     assert cli.main(["promise", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["max_wait_s"] == 120
     assert cli.main(["promise", "--n-floors", "1"]) == 2

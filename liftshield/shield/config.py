@@ -14,9 +14,6 @@ class ShieldConfig(BaseModel):
     max_wait_s: float = Field(120.0, gt=0)  # rule 2: no passenger waits longer
     service_interval_s: float = Field(90.0, gt=0)  # rule 3: a floor with demand gets a stop with room
     guard_margin_s: float = Field(8.0, ge=0)  # slack on top of a commitment's ETA estimate
-    # Where the static guard is negative (tall buildings, shield/promise.py) a call is committed
-    # once wait + eta_reserve x the best car's estimated arrival + guard_margin_s reaches the bound.
-    eta_reserve: float = Field(1.5, ge=1)
     # A call this old with no car on its way is committed early to a car the controller leaves idle.
     idle_guard_s: float = Field(30.0, ge=0)
     ride_guard_s: float = Field(100.0, gt=0)  # rule 4: a car call this old forces the car to it

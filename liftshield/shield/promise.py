@@ -6,15 +6,13 @@ promise per building").
     promise.max_wait_s, promise.service_interval_s, promise.in_scope, promise.summary()
 
 The wait bound. A car sent to a floor arrives within the drive bound (the full shaft, a dwell at
-every floor between, its own dwell, the step in which the shield sees the call). When the
+every floor between, its own dwell, the step in which the shield sees the call). While the
 requested bound leaves a non-negative guard `max_wait - drive_bound - margin`, a call that old is
-committed whatever the cars' positions (the static guard: the default building's 56 s). When it
-does not, but a car's plain run of the shaft (no stop between) plus the margin still fits, the
-requested bound is kept and a call is committed by the estimated arrival of the best car instead
-(`commit_by_eta`): the promise then rests on the estimate and on measurement, not on arithmetic
-alone (`derived=False`). When not even the plain run fits, the requested bound cannot be promised
-for every floor: the promise becomes the drive bound plus the margin (a call committed when it
-appears at the latest is reached by then), and says so in `why_not`.
+committed whatever the cars' positions (the static guard: the default building's 56 s), and the
+requested bound is the promise. Where it does not (from 15 floors up for the 90 s interval, from
+20 floors up for 120 s), the requested bound cannot be derived: the shield commits every call when
+it appears, to the car with the best ETA, and promises the drive bound plus the margin instead
+(`commit_at_call`; 124 s at 20 floors, 304 s at 50), saying so in `why_not`. Nothing is clamped.
 
 The load envelope is measured, not derived (docs/shield.md lists the runs); a shape that was not
 measured has no envelope and is out of scope, whatever its bound.
@@ -44,8 +42,10 @@ def standard_rates(config: BuildingConfig) -> dict[str, float]:
 # (tests/shield_sweep.py; figures and commands in docs/shield.md).
 MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
     (10, 3): {"morning_rush": 0.45, "evening_rush": 0.45, "lunch_time": 0.30, "quiet": 0.24},
-    (20, 5): {"morning_rush": 0.45, "evening_rush": 0.45, "lunch_time": 0.30, "quiet": 0.15},
-    (50, 10): {"morning_rush": 0.45, "evening_rush": 0.45, "lunch_time": 0.30, "quiet": 0.15},
+}
+# Shapes measured where the bound did NOT hold for every adversary: why, in one line.
+NOT_HELD: dict[tuple[int, int], str] = {
+    (20, 5): "measured: not held (docs/shield.md)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
@@ -62,8 +62,7 @@ class Promise:
     run_s: float  # a plain run of the whole shaft, no stop between
     guard_s: float  # the static commitment guard, max_wait - drive_bound - margin (may be < 0)
     service_guard_s: float  # the same for the service interval (may be < 0)
-    commit_by_eta: bool  # calls committed by the best car's estimated arrival, not the static guard
-    derived: bool  # the wait bound follows from the arithmetic alone (static guard >= 0)
+    commit_at_call: bool  # every call committed when it appears (the requested bound's guard < 0)
     envelope: dict[str, float] | None  # measured per-step rates per pattern; None: not measured
     rates: dict[str, float]  # the building's configured per-step rates
     standard: dict[str, float]  # the shape's standard rates (scaled by cars)
@@ -81,22 +80,21 @@ class Promise:
 
     def summary(self) -> str:
         scope = "in scope" if self.in_scope else f"OUT OF SCOPE ({self.why_not})"
-        how = "static guard" if not self.commit_by_eta else "commitment by ETA"
-        basis = "derived" if self.derived else "measured"
+        how = f"guard {self.guard_s:.0f} s" if not self.commit_at_call else "calls committed on arrival"
         kept = "" if self.max_wait_s == self.requested_wait_s else \
-            f" (requested {self.requested_wait_s:.0f} s cannot hold)"
+            f" (requested {self.requested_wait_s:.0f} s not derivable)"
         return (f"promise {self.n_floors}x{self.n_elevators}: max wait {self.max_wait_s:.0f} s{kept}, "
                 f"service interval {self.service_interval_s:.0f} s, ride {self.ride_bound_s:.0f} s; "
-                f"{how}, {basis}; {scope}")
+                f"{how}; {scope}")
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
 
 
-def _bound(requested: float, run_s: float, drive_s: float, margin: float) -> float:
-    """The bound kept for a requested one: itself while a plain run of the shaft fits, else the
-    drive bound plus the margin (rounded up to whole steps' worth of seconds)."""
-    if run_s + margin <= requested:
+def _bound(requested: float, drive_s: float, margin: float) -> float:
+    """The bound kept for a requested one: itself while the drive bound and the margin fit in
+    it, else the drive bound plus the margin (a call committed when it appears is reached by then)."""
+    if drive_s + margin <= requested:
         return requested
     return float(math.ceil(drive_s + margin))
 
@@ -108,8 +106,8 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
     drive_s = drive_bound_steps(c) * step
     run_s = ((c.n_floors - 1) * c.ticks_per_floor + c.dwell_steps + 1) * step
     margin = s.guard_margin_s
-    wait = _bound(s.max_wait_s, run_s, drive_s, margin)
-    service = _bound(s.service_interval_s, run_s, drive_s, margin)
+    wait = _bound(s.max_wait_s, drive_s, margin)
+    service = _bound(s.service_interval_s, drive_s, margin)
     guard = wait - drive_s - margin
     service_guard = service - drive_s - margin
     lines = [
@@ -118,21 +116,17 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
         f" + {c.dwell_steps} + 1) * {step:g} = {drive_s:.0f} s",
         f"plain run of the shaft = ((floors-1)*ticks_per_floor + dwell + 1) * step = {run_s:.0f} s",
     ]
-    if guard >= 0 and wait == s.max_wait_s:
-        lines.append(f"static guard = {wait:.0f} - {drive_s:.0f} - {margin:.0f} = {guard:.0f} s >= 0:"
+    if wait == s.max_wait_s:
+        lines.append(f"static guard = {wait:.0f} - {drive_s:.0f} - {margin:.0f} = {guard:.0f} s:"
                      f" a call that old is committed whatever the cars' positions")
-    elif wait == s.max_wait_s:
-        lines.append(f"static guard = {wait:.0f} - {drive_s:.0f} - {margin:.0f} = {guard:.0f} s < 0:"
-                     f" not used; a call is committed once its wait + {s.eta_reserve:g} x the best car's ETA"
-                     f" + {margin:.0f} s"
-                     f" reaches the bound (the plain run {run_s:.0f} s + {margin:.0f} s fits in it)")
     else:
-        lines.append(f"plain run {run_s:.0f} s + margin {margin:.0f} s > requested {s.max_wait_s:.0f} s:"
-                     f" the bound is the drive bound + margin = {wait:.0f} s (committed by ETA,"
-                     f" at the latest when a call appears)")
+        lines.append(f"static guard = {s.max_wait_s:.0f} - {drive_s:.0f} - {margin:.0f}"
+                     f" = {s.max_wait_s - drive_s - margin:.0f} s < 0: the requested {s.max_wait_s:.0f} s"
+                     f" cannot be derived; every call is committed when it appears, to the car with"
+                     f" the best ETA, and the bound is drive bound + margin = {wait:.0f} s")
     if service != s.service_interval_s:
-        lines.append(f"service interval: plain run + margin > requested {s.service_interval_s:.0f} s,"
-                     f" kept at drive bound + margin = {service:.0f} s")
+        lines.append(f"service interval: drive bound + margin > requested {s.service_interval_s:.0f} s:"
+                     f" the bound is drive bound + margin = {service:.0f} s")
     ride = ride_bound_s(c, s)
     lines.append(f"ride bound = ride_guard {s.ride_guard_s:.0f} + 2 * drive bound = {ride:.0f} s")
     rates = {p: c.traffic.rate(p) for p in PATTERNS}
@@ -142,21 +136,23 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
     envelope = MEASURED_ENVELOPES.get((c.n_floors, c.n_elevators)) if same_car and same_bounds else None
     reasons = []
     if wait != s.max_wait_s:
-        reasons.append(f"the requested {s.max_wait_s:.0f} s cannot hold: a plain run of the shaft"
-                       f" takes {run_s:.0f} s")
-    if envelope is None:
+        reasons.append(f"the requested {s.max_wait_s:.0f} s cannot be derived: the drive bound is"
+                       f" {drive_s:.0f} s (a plain run of the shaft {run_s:.0f} s)")
+    known = NOT_HELD.get((c.n_floors, c.n_elevators)) if same_car and same_bounds else None
+    if known:
+        reasons.append(known)
+    elif envelope is None:
         reasons.append("no measured envelope for this building (shape, cars' speed/dwell/capacity"
                        " or bounds differ from a measured one)")
     else:
         over = [f"{p} {rates[p]:g}/step > {envelope[p]:g}" for p in PATTERNS if rates[p] > envelope[p] + 1e-9]
         if over:
             reasons.append("rates outside the envelope: " + ", ".join(over))
-    in_scope = envelope is not None and not any(r.startswith("rates") for r in reasons)
+    in_scope = envelope is not None and not known and not any(r.startswith("rates") for r in reasons)
     return Promise(
         n_floors=c.n_floors, n_elevators=c.n_elevators, max_wait_s=wait, service_interval_s=service,
         ride_bound_s=ride, requested_wait_s=s.max_wait_s, drive_bound_s=drive_s, run_s=run_s,
-        guard_s=guard, service_guard_s=service_guard, commit_by_eta=guard < 0 or wait != s.max_wait_s,
-        derived=guard >= 0,
+        guard_s=guard, service_guard_s=service_guard, commit_at_call=wait != s.max_wait_s,
         envelope=None if envelope is None else dict(envelope), rates=rates,
         standard=standard_rates(c), in_scope=in_scope, why_not="; ".join(reasons),
         derivation=tuple(lines))

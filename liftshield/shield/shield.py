@@ -174,19 +174,20 @@ class Shield:
                         k.reason = f"moved from car {k.car} (ETA {e * step_s:.0f} s) to car {j} " \
                                    f"(ETA {e2 * step_s:.0f} s); " + k.reason.split("; ")[-1]
                         k.car = j
-            by_eta = self.promise.commit_by_eta
+            at_call = self.promise.commit_at_call
             for f, d, w in state.hall_calls():  # oldest first
                 if w < self.guard_s:
-                    break
+                    break  # (never, where the guard is negative: every call committed at once)
                 if (f, d) in self.calls:
                     continue
                 free = [i for i in range(n) if i not in busy]
                 if not free:
                     break
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, d) is not None]
-                e, best = min((self._eta(state, i, f, d), i) for i in (sent or free))
-                if by_eta and w + s.eta_reserve * e * step_s + s.guard_margin_s < self.max_wait_s:
-                    continue  # the best car still makes it with the reserve to spare: not yet
+                pool = sent or free
+                if at_call and not sent:  # a car that would carry its riders away comes last
+                    pool = [i for i in free if not _carries_away(state.cars[i], f)] or free
+                e, best = min((self._eta(state, i, f, d), i) for i in pool)
                 way = "up" if d == UP else "down"
                 self.calls[(f, d)] = Commitment(
                     f, d, best, self._oldest_arrival(state, f, d), state.time_s,
@@ -252,6 +253,18 @@ class Shield:
                 if e is not None and e * state.step_s + s.guard_margin_s <= budget:
                     out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
                     continue
+                if self.promise.commit_at_call:
+                    # Committed at call time, long before it is urgent: when another car's own
+                    # target already serves the call in time, the promise moves to that car
+                    # (the shield adds a promise, not a new plan).
+                    held = {x.car for x in self.commitments()} | set(out)
+                    j = next((j for j in range(len(state.cars)) if j not in held and (
+                        (ej := route_eta(state, self.config, j, base[j], k.floor, k.direction)) is not None
+                        and ej * state.step_s + s.guard_margin_s <= budget)), None)
+                    if j is not None:
+                        k.car = j
+                        out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
+                        continue
             out[k.car] = (drive_target(state, k), MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
         return out
 
@@ -405,6 +418,12 @@ class Shield:
 def _idle(car, target: int) -> bool:
     """An empty car parked at a floor and told to stay there."""
     return car.load == 0 and car.at_floor and target == int(car.position)
+
+
+def _carries_away(car, floor: int) -> bool:
+    """Driving the car to `floor` takes some rider away from their floor first."""
+    lo, hi = sorted((car.position, floor))
+    return any(not lo <= g <= hi for g in car_call_floors(car))
 
 
 def _passes(car, floor: int, capacity: int) -> bool:
