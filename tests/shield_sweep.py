@@ -107,6 +107,8 @@ def main(argv=None) -> int:
     print(f"{'all':13s} {len(results):4d} episodes  {len(bad):3d} with a violation  "
           f"{sum(r[3] for r in results):3d} passengers  worst {max(r[4] for r in results):5.0f} s"
           f"  ({time.time() - t0:.0f} s wall)")
+    print("  worst per policy: " + ", ".join(
+        f"{n} {max(r[4] for r in results if r[0] == n):.0f} s" for n in policies))
     for name, t, s, v, w in bad:
         print(f"  violation: {name} {t} seed {s}: {v} passenger(s), worst {w:.0f} s")
     top = sorted(results, key=lambda r: -r[4])[:a.top]

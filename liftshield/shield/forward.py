@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..sim.building import Building, Car, Passenger
+from ..sim.building import Building
 from ..sim.config import BuildingConfig
 from ..sim.dispatch.base import car_call_floors
 from ..sim.dispatch.nearest import nearest_car_targets
@@ -85,15 +85,14 @@ class ForwardResult:
 class ForwardModel:
     def __init__(self, config: BuildingConfig):
         self.config = config
-        self.sim = Building(config, "quiet")
+        self.sim = Building(config, "quiet")  # one building, restored from each snapshot checked
         self.arrivals = _ExpectedArrivals(config.n_floors)
-        self.sim.traffic = self.arrivals
         self._layout_of: BuildingState | None = None
         self._layout_cache: tuple[list[tuple], list[tuple]] = ([], [])
 
     def _layout(self, state: BuildingState) -> tuple[list[tuple], list[tuple]]:
-        """The assumed cars and queues behind a snapshot, as plain values: per car (tick,
-        direction, dwell, doors, far call, rider destinations) and per waiting passenger
+        """The assumed cars and queues behind a snapshot, as plain values (`Building.restore`'s):
+        per car (tick, direction, dwell, doors, rider destinations) and per waiting passenger
         (arrival, floor, direction, destination) in pid order. The last snapshot's is kept: the
         shield checks one snapshot twice (the proposal, then nearest-car from now)."""
         if state is self._layout_of:
@@ -108,7 +107,7 @@ class ForwardModel:
                 far = max(calls, key=lambda f: (abs(f - cs.position), f))
                 dests = calls + [far] * max(0, cs.load - len(calls))
             cars.append((round(cs.position * tpf), cs.direction,
-                         c.dwell_steps if cs.doors_open else 0, cs.doors_open, far, dests))
+                         c.dwell_steps if cs.doors_open else 0, cs.doors_open, dests))
         pending = []  # (arrival, floor, direction, destination)
         top = state.n_floors - 1
         for f in range(state.n_floors):
@@ -130,30 +129,9 @@ class ForwardModel:
         return cars, pending
 
     def _load(self, state: BuildingState) -> None:
-        b = self.sim
-        now = state.step
-        b.t = now
-        b.passengers = []
-        b.energy_floors = 0.0
-        b.registered = {UP: list(state.registered_up), DOWN: list(state.registered_down)}
-        b.cars = []
         cars, pending = self._layout(state)
-        for tick, direction, dwell, doors, far, dests in cars:
-            car = Car(tick)
-            car.direction, car.dwell, car.doors = direction, dwell, doors
-            if dests:
-                car.riders = [Passenger(-1, far, f, now) for f in dests]
-                for p in car.riders:
-                    p.board = now
-            b.cars.append(car)
-        for floor in b.queues:  # cleared in place: the building keeps views of these deques
-            floor[UP].clear()
-            floor[DOWN].clear()
-        queues, passengers = b.queues, b.passengers
-        for pid, (arrival, f, d, dest) in enumerate(pending):
-            p = Passenger(pid, f, dest, arrival)
-            passengers.append(p)
-            queues[f][d].append(p)
+        self.sim.restore(state.step, cars, pending, (state.registered_up, state.registered_down),
+                         self.arrivals)
 
     def check(self, state: BuildingState, first: list[int], limit_s: float,
               rates: tuple[list[float], list[float]] | None = None, hold_steps: int = 2,

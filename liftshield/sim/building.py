@@ -260,6 +260,88 @@ class Building:
             tuple(map(add, map(len, ups), map(len, downs))),
             tuple(self.registered[UP]), tuple(self.registered[DOWN]))
 
+    # -- copies: the shield's forward model and the rollout teacher build their worlds here --
+    def clone(self, arrivals=None) -> "Building":
+        """A copy at the current step that evolves alone: cars, riders and queues are copied
+        (this building's passengers are never touched), arrivals come from `arrivals` (anything
+        with `arrivals(step) -> [(origin, destination)]`; default none). The copy's ledger holds
+        only the copied waiting and riding passengers, renumbered in their order here (so who is
+        oldest stays who is oldest), and those who arrive in the copy after them."""
+        b = Building.__new__(Building)
+        b.config, b.traffic_name, b._log, b.seed = self.config, self.traffic_name, None, self.seed
+        b.traffic = arrivals if arrivals is not None else _NO_ARRIVALS
+        b.t, b.tpf = self.t, self.tpf
+        copies: dict[int, Passenger] = {}
+
+        def copy(p: Passenger) -> Passenger:
+            q = copies[p.pid] = Passenger(p.pid, p.origin, p.dest, p.arrival)
+            q.board = p.board
+            return q
+
+        b.cars = []
+        for c in self.cars:
+            n = Car(c.tick)
+            n.target, n.direction, n.dwell, n.doors = c.target, c.direction, c.dwell, c.doors
+            n.riders = [copy(p) for p in c.riders]
+            n.moved_steps, n.load_moving = c.moved_steps, c.load_moving
+            b.cars.append(n)
+        b.queues = [{UP: deque(map(copy, fq[UP])), DOWN: deque(map(copy, fq[DOWN]))} for fq in self.queues]
+        b._index_queues()
+        b.passengers = [copies[k] for k in sorted(copies)]
+        for i, p in enumerate(b.passengers):
+            p.pid = i
+        b.registered = {UP: list(self.registered[UP]), DOWN: list(self.registered[DOWN])}
+        b.energy_floors = self.energy_floors
+        return b
+
+    @classmethod
+    def from_snapshot(cls, config: BuildingConfig, t: int, cars, waiting, registered=None,
+                      arrivals=None) -> "Building":
+        """A building rebuilt from plain values (a snapshot and assumptions about what it does not
+        hold): see `restore`."""
+        b = cls(config, "quiet")
+        b.restore(t, cars, waiting, registered, arrivals)
+        return b
+
+    def restore(self, t: int, cars, waiting, registered=None, arrivals=None) -> None:
+        """Put this building in a given state at step t, in place (the shield's forward model
+        reuses one building for every check). `cars`: per car (tick, direction, dwell, doors,
+        rider destinations); `waiting`: (arrival, floor, direction, destination) per waiting
+        passenger, oldest first (the ledger's pid order); `registered`: the kiosk counts
+        (up, down) per floor; `arrivals` as for `clone` (default none)."""
+        self.t = t
+        self.traffic = arrivals if arrivals is not None else _NO_ARRIVALS
+        self.energy_floors = 0.0
+        nf = self.config.n_floors
+        up, down = registered if registered is not None else ([0] * nf, [0] * nf)
+        self.registered = {UP: list(up), DOWN: list(down)}
+        self.cars = []
+        for tick, direction, dwell, doors, dests in cars:
+            car = Car(tick)
+            car.direction, car.dwell, car.doors = direction, dwell, doors
+            if dests:
+                car.riders = [Passenger(-1, f, f, t) for f in dests]
+                for p in car.riders:
+                    p.board = t
+            self.cars.append(car)
+        for floor in self.queues:  # cleared in place: the building keeps views of these deques
+            floor[UP].clear()
+            floor[DOWN].clear()
+        queues = self.queues
+        self.passengers = passengers = []
+        for pid, (arrival, f, d, dest) in enumerate(waiting):
+            p = Passenger(pid, f, dest, arrival)
+            passengers.append(p)
+            queues[f][d].append(p)
+
+    def _index_queues(self) -> None:
+        self._ups = [floor[UP] for floor in self.queues]
+        self._downs = [floor[DOWN] for floor in self.queues]
+        self._all_queues = self._ups + self._downs
+
+    def waiting_count(self) -> int:
+        return sum(len(q) for q in self._all_queues)
+
     # -- ledger views (for metrics and tests; never shown to dispatchers) ---------------------
     def counts(self) -> dict[str, int]:
         waiting = sum(len(q) for floor in self.queues for q in floor.values())
@@ -272,6 +354,14 @@ class Building:
         moved = sum(car.moved_steps for car in self.cars)
         load = sum(car.load_moving for car in self.cars)
         return load / (moved * self.config.capacity) if moved else 0.0
+
+
+class _NoArrivals:
+    def arrivals(self, step: int) -> list:
+        return []
+
+
+_NO_ARRIVALS = _NoArrivals()
 
 
 def _is_integral(x) -> bool:

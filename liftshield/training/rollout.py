@@ -54,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..sim.building import Building, Car, Passenger
+from ..sim.building import Building
 from ..sim.config import PATTERNS, BuildingConfig
 from ..sim.context import ContextEstimator
 from ..sim.dispatch.etd import ETDDispatcher
@@ -68,52 +68,21 @@ EVAL_SEEDS = range(0, 50)
 
 
 # -- cloning ----------------------------------------------------------------------------------
-class _Rollout(Building):
-    """A clone of a building that draws its arrivals from a sampled future, not the true one."""
+class _Future:
+    """Arrivals of a sampled future: future[h] at step t0 + h, none after."""
 
-    def _arrive(self) -> None:
-        h = self.t - self._t0
-        arrivals = self._future[h] if h < len(self._future) else ()
-        for origin, dest in arrivals:
-            p = Passenger(self._next_pid, origin, dest, self.t)
-            self._next_pid += 1
-            d = UP if dest > origin else DOWN
-            self.queues[origin][d].append(p)
-            self.registered[d][origin] += 1
+    def __init__(self, future: list[list[tuple[int, int]]], t0: int):
+        self.future, self.t0 = future, t0
+
+    def arrivals(self, step: int) -> list[tuple[int, int]]:
+        h = step - self.t0
+        return self.future[h] if 0 <= h < len(self.future) else []
 
 
-def _copy_p(p: Passenger) -> Passenger:
-    q = Passenger(p.pid, p.origin, p.dest, p.arrival)
-    q.board = p.board
-    return q
-
-
-def clone_building(b: Building, future: list[list[tuple[int, int]]]) -> _Rollout:
-    """A rollout copy of `b` at its current step: cars, riders and queues copied (the real
-    passengers are never mutated), arrivals from `future[h]` for step `b.t + h`, none after.
-    The copy keeps no passenger ledger (the cost is counted from the queues)."""
-    s = _Rollout.__new__(_Rollout)
-    s.config, s.traffic_name, s._log, s.seed = b.config, b.traffic_name, None, b.seed
-    s.traffic = None  # the true traffic is not reachable from a rollout
-    s.t, s.tpf = b.t, b.tpf
-    s._t0, s._future, s._next_pid = b.t, future, len(b.passengers)
-    cars = []
-    for c in b.cars:
-        n = Car.__new__(Car)
-        n.tick, n.target, n.direction, n.dwell, n.doors = c.tick, c.target, c.direction, c.dwell, c.doors
-        n.riders = [_copy_p(p) for p in c.riders]
-        n.moved_steps, n.load_moving = c.moved_steps, c.load_moving
-        cars.append(n)
-    s.cars = cars
-    s.queues = [{UP: deque(map(_copy_p, fq[UP])), DOWN: deque(map(_copy_p, fq[DOWN]))}
-                for fq in b.queues]
-    s._ups = [fq[UP] for fq in s.queues]
-    s._downs = [fq[DOWN] for fq in s.queues]
-    s._all_queues = s._ups + s._downs
-    s.registered = {UP: list(b.registered[UP]), DOWN: list(b.registered[DOWN])}
-    s.passengers = []
-    s.energy_floors = b.energy_floors
-    return s
+def clone_building(b: Building, future: list[list[tuple[int, int]]]) -> Building:
+    """A rollout copy of `b` at its current step (`Building.clone`: the real passengers are
+    never touched), arrivals from `future[h]` for step `b.t + h`, none after."""
+    return b.clone(_Future(future, b.t))
 
 
 def clone_etd(e: ETDDispatcher) -> ETDDispatcher:
@@ -126,10 +95,6 @@ def clone_etd(e: ETDDispatcher) -> ETDDispatcher:
     k._sums, k._last_step = list(c._sums), c._last_step
     n.context = k
     return n
-
-
-def waiting_count(b: Building) -> int:
-    return sum(len(q) for q in b._all_queues)
 
 
 # -- the teacher ------------------------------------------------------------------------------
@@ -217,7 +182,7 @@ class RolloutETD:
         sim = clone_building(building, future)
         etd = clone_etd(self.etd)
         commits = {i: list(v) for i, v in commits.items()}
-        waiting, cost = waiting_count(building), 0
+        waiting, cost = building.waiting_count(), 0
         targets = _apply(first, commits)
         for k in range(h):
             if k:
