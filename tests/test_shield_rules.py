@@ -248,7 +248,7 @@ def test_shield_imports_only_the_simulator():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-# -- rule 2's switch cannot be starved (issue 9, item 2) ----------------------------------------
+# -- rule 2 (fallback): the switch cannot be starved (issue 9, item 2) ----------------------------------------
 class _NoArrivals:
     def arrivals(self, step):
         return []
@@ -329,3 +329,38 @@ def test_promise_command(capsys):
     assert json.loads(capsys.readouterr().out)["max_wait_s"] == 120
     assert cli.main(["promise", "--n-floors", "1"]) == 2
     assert "n_floors" in capsys.readouterr().err
+
+
+# -- the public copies the forward model and the rollout teacher use (issue 9, item 8) ----------
+def test_building_clone_evolves_alone_and_alike():
+    b = Building(CONFIG, "evening_rush")
+    state = b.reset(11)
+    nearest = NearestCarDispatcher(CONFIG)
+    for _ in range(80):
+        b.step(nearest.decide(state))
+        state = b.state()
+    twin = b.clone(arrivals=b.traffic)  # the same future: the copy must step exactly alike
+    assert twin.state() == state
+    for _ in range(60):
+        targets = nearest.decide(b.state())
+        b.step(targets)
+        twin.step(targets)
+        assert twin.state() == b.state()
+    quiet = Building(CONFIG, "evening_rush")
+    quiet.reset(11)
+    for _ in range(80):
+        quiet.step(nearest.decide(quiet.state()))
+    before = [(p.board, p.alight) for p in quiet.passengers]
+    copy = quiet.clone()  # no arrivals: the real passengers are never touched
+    for _ in range(60):
+        copy.step([0, 5, 9])
+    assert [(p.board, p.alight) for p in quiet.passengers] == before
+    assert copy.counts()["spawned"] == quiet.waiting_count() + sum(len(c.riders) for c in quiet.cars)
+
+
+def test_building_from_snapshot_places_cars_and_queues():
+    b = Building.from_snapshot(CONFIG, 7, [(4, 1, 0, False, [5, 9]), (0, 0, 1, True, []), (18, -1, 0, False, [0])],
+                               [(2, 3, 1, 8), (5, 3, 1, 6), (6, 7, -1, 0)])
+    s = b.state()
+    assert s.step == 7 and [c.position for c in s.cars] == [2.0, 0.0, 9.0] and s.cars[0].load == 2
+    assert s.hall_up[3] and s.hall_down[7] and s.waiting[3] == 2 and s.wait_up[3] == (7 - 2) * CONFIG.step_s

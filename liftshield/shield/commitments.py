@@ -1,4 +1,4 @@
-"""Rules 2 and 3: commit a car to a hall call (or a floor) early enough to keep the promise.
+"""Rules 4 (max_wait) and 5 (service_interval): commit a car to a hall call (or a floor) early enough to keep the promise.
 
 A commitment names one car and holds until served: a call commitment until the passenger who was
 oldest when it was made has boarded (the call goes dark or its oldest wait restarts), a floor

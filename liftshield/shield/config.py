@@ -11,13 +11,13 @@ class ShieldConfig(BaseModel):
     """Promises (max wait, service interval, ride guard) and the decision module's tuning."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    max_wait_s: float = Field(120.0, gt=0)  # rule 2: no passenger waits longer
-    service_interval_s: float = Field(90.0, gt=0)  # rule 3: a floor with demand gets a stop with room
+    max_wait_s: float = Field(120.0, gt=0)  # rule 4 (max_wait): no passenger waits longer
+    service_interval_s: float = Field(90.0, gt=0)  # rule 5 (service_interval): a floor with demand gets a stop with room
     guard_margin_s: float = Field(8.0, ge=0)  # slack on top of a commitment's ETA estimate
     # A call this old with no car on its way is committed early to a car the controller leaves idle.
     idle_guard_s: float = Field(30.0, ge=0)
-    ride_guard_s: float = Field(100.0, gt=0)  # rule 4: a car call this old forces the car to it
-    # Rule 5: the backup window (implicit Simplex). In policy mode the proposal is checked by
+    ride_guard_s: float = Field(100.0, gt=0)  # rule 3 (ride_bound): a car call this old forces the car to it
+    # Rule 2 (fallback): the backup window (implicit Simplex). In policy mode the proposal is checked by
     # simulating nearest-car forward from the state it leads to; every waiting passenger must
     # board by max_wait_s - backup_margin_s, else the building switches to the fallback now.
     backup_margin_s: float = Field(40.0, ge=0)
@@ -69,6 +69,6 @@ def drive_bound_steps(config: BuildingConfig) -> int:
 
 
 def ride_bound_s(config: BuildingConfig, shield: ShieldConfig) -> float:
-    """Rule 4's stated bound on a rider's time aboard: the guard, then at most two forced sweeps
+    """Rule 3's (ride_bound) stated bound on a rider's time aboard: the guard, then at most two forced sweeps
     (riders of one car can be bound both ways when a policy turned it round)."""
     return shield.ride_guard_s + 2 * drive_bound_steps(config) * config.step_s

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-# Rule names, in priority order (docs/shield.md).
+# Rule names, in priority order; the rules are numbered this way everywhere (shield.py's
+# docstring, docs/shield.md): 1 validity, 2 fallback (mode records included), 3 ride_bound,
+# 4 max_wait, 5 service_interval, 6 pass unchanged (no record).
 VALIDITY, FALLBACK, RIDE, MAX_WAIT, SERVICE, MODE = (
     "validity", "fallback", "ride_bound", "max_wait", "service_interval", "mode")
+RULE_NUMBER = {VALIDITY: 1, FALLBACK: 2, MODE: 2, RIDE: 3, MAX_WAIT: 4, SERVICE: 5}
 POLICY_MODE, FALLBACK_MODE = "policy", "fallback"
 
 

@@ -5,10 +5,12 @@ Rules, in priority order (docs/shield.md):
 2. fallback mode   - the whole building runs nearest-car (entered on red flags or when the backup
                      window fails, left after a minimum dwell once healthy again);
 3. ride bound      - a car whose oldest car call is ride_guard_s old is sent to it;
-4. max wait        - calls committed to a car early enough to board by max_wait_s;
-5. service interval- floors with demand get a stop with room within service_interval_s;
+4. max wait        - calls committed to a car early enough to board by the promised wait;
+5. service interval- floors with demand get a stop with room within the promised interval;
 6. otherwise the proposal passes unchanged.
 Rules 3-5 hold in both modes (in fallback mode nearest-car works around the cars they drive).
+The bounds are the building's promise (`self.promise`, shield/promise.py), not the settings'
+requested ones: where a requested bound cannot be derived for the shape, the promise says so.
 All memory is in the instance and cleared by `reset()`; `observe` is idempotent per snapshot, so
 `safe_actions` and `filter` can both read the same step.
 """
@@ -45,12 +47,12 @@ class Shield:
         self.promise = derive_promise(config, s)
         self.max_wait_s = self.promise.max_wait_s
         self.service_interval_s = self.promise.service_interval_s
-        # Rule 4's static guard: a call this old is committed whatever the cars' positions, since
+        # Rule 4's (max_wait) static guard: a call this old is committed whatever the cars' positions, since
         # even the worst drive (full shaft, a stop at every floor) then still arrives in time.
         # Negative on tall buildings: calls are then committed by the best car's ETA instead.
         self.guard_s = self.promise.guard_s
         self.ride_bound_s = self.promise.ride_bound_s
-        # Rule 5 considers a floor once even the longest drive could make it late (from the
+        # Rule 5 (service_interval) considers a floor once even the longest drive could make it late (from the
         # first second of demand when the drive bound alone exceeds the interval).
         self.service_guard_s = max(0.0, self.promise.service_guard_s)
         # The rolling-wait red flag scales with the bound where the requested one cannot hold.
@@ -112,7 +114,7 @@ class Shield:
     def commitments(self) -> list[Commitment]:
         return [*self.calls.values(), *self.floors.values()]
 
-    # -- rules 2 and 3: commitments ----------------------------------------------------------
+    # -- rules 4 and 5: commitments ----------------------------------------------------------
     @staticmethod
     def _oldest_arrival(state: BuildingState, f: int, d: int) -> int:
         wait = state.wait_up[f] if d == UP else state.wait_down[f]
@@ -268,7 +270,7 @@ class Shield:
             out[k.car] = (drive_target(state, k), MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
         return out
 
-    # -- rule 5: the decision module ---------------------------------------------------------
+    # -- rule 2: the decision module (fallback mode) -----------------------------------------------------
     def _red_flag(self, strict: bool = False) -> str:
         s = self.settings
         bad = sum(self._bad)
