@@ -65,6 +65,43 @@ def one(job: tuple) -> tuple[str, str, int, int, float]:
     return name, pattern, seed, sum(w > limit for w in waits), max(waits, default=0.0)
 
 
+def compare(job: tuple) -> tuple:
+    """One episode of a policy unshielded and shielded: the censored eval metrics (avg wait,
+    served) and the drained worst wait of each, plus the shield's interventions and fallback steps."""
+    name, pattern, seed, overrides, shape, drain = job
+    config = BuildingConfig().with_shape(*shape)
+    make = _factory(name, config)
+    off, _b = run_episode(config, pattern, seed, make())
+    shielded = ShieldedDispatcher(make(), config, ShieldConfig(**overrides))
+    on, _b = run_episode(config, pattern, seed, shielded)
+    w_off, _b = drained_episode(config, pattern, seed, make(), drain)
+    w_on, _b = drained_episode(config, pattern, seed, ShieldedDispatcher(make(), config, ShieldConfig(**overrides)), drain)
+    return (pattern, seed, off.avg_wait_s, on.avg_wait_s, off.served, on.served, on.interventions,
+            on.fallback_steps, max(w_off, default=0.0), max(w_on, default=0.0),
+            sum(w > 120 for w in w_off), sum(w > 120 for w in w_on))
+
+
+def main_compare(a, overrides, patterns) -> int:
+    shape = (a.n_floors, a.n_elevators)
+    jobs = [(a.compare, t, s, overrides, shape, a.drain or 300) for t in patterns
+            for s in range(a.seed, a.seed + a.seeds)]
+    with ProcessPoolExecutor(a.jobs) as pool:
+        results = list(pool.map(compare, jobs, chunksize=4))
+    print(f"{a.compare} unshielded -> shielded, {shape[0]}x{shape[1]}, seeds {a.seed}..{a.seed + a.seeds - 1}"
+          f" (avg wait and served as liftshield eval; worst wait and >120 s drained)")
+    for t in patterns:
+        rows = [r for r in results if r[0] == t]
+        n = len(rows)
+        aw0, aw1 = sum(r[2] for r in rows) / n, sum(r[3] for r in rows) / n
+        sv0, sv1 = sum(r[4] for r in rows) / n, sum(r[5] for r in rows) / n
+        print(f"{t:13s} avg wait {aw0:7.3f} -> {aw1:7.3f} s ({100 * (aw1 - aw0) / aw0:+.2f}%)  served"
+              f" {sv0:6.2f} -> {sv1:6.2f}  interv/ep {sum(r[6] for r in rows) / n:5.1f}  fallback"
+              f" {sum(r[7] for r in rows) / (n * BuildingConfig().episode_steps):5.1%}  worst"
+              f" {max(r[8] for r in rows):4.0f} -> {max(r[9] for r in rows):4.0f} s  >120 s"
+              f" {sum(r[10] for r in rows)} -> {sum(r[11] for r in rows)}")
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--policy", default=",".join(POLICIES), help="comma list (default: all adversaries, random)")
@@ -75,6 +112,8 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a ShieldConfig field (repeatable), e.g. --set hold_steps=4")
     p.add_argument("--top", type=int, default=5, help="list this many worst episodes")
+    p.add_argument("--compare", metavar="POLICY",
+                   help="instead: this policy unshielded vs shielded (avg wait, served, worst wait)")
     p.add_argument("--n-floors", type=int, default=10)
     p.add_argument("--n-elevators", type=int, default=3)
     p.add_argument("--drain", type=int, default=0, metavar="STEPS",
@@ -91,6 +130,8 @@ def main(argv=None) -> int:
         overrides[key] = fields[key].annotation(value) if fields[key].annotation is not bool \
             else value.lower() in ("1", "true", "yes", "on")
     ShieldConfig(**overrides)  # fail fast on a bad value
+    if a.compare:
+        return main_compare(a, overrides, patterns)
     shape = (a.n_floors, a.n_elevators)
     promise = ShieldedDispatcher(None, BuildingConfig().with_shape(*shape), ShieldConfig(**overrides)).shield.promise
     print(promise.summary() + (f"  [drain {a.drain} steps]" if a.drain else "  [no drain: censored at the end]"))
