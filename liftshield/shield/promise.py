@@ -42,10 +42,13 @@ def standard_rates(config: BuildingConfig) -> dict[str, float]:
 # (tests/shield_sweep.py; figures and commands in docs/shield.md).
 MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
     (10, 3): {"morning_rush": 0.45, "evening_rush": 0.45, "lunch_time": 0.30, "quiet": 0.24},
+    # 304 s held: worst 268 s (seeds 500..509) and 274 s (holdout 7000..7009), every adversary.
+    (50, 10): {"morning_rush": 0.45, "evening_rush": 0.45, "lunch_time": 0.30, "quiet": 0.15},
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured: not held (docs/shield.md)",
+    (20, 5): "measured at the default rates: not held, adversaries reach 136 s > 124 s on"
+             " fresh seeds 7000..7019 (docs/shield.md)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
