@@ -1,0 +1,101 @@
+"""Rule 2, the decision module: the monitors (red flags), the backup window's verdict and the
+mode with its dwell and hysteresis (docs/shield.md, G2 and G5). A part of `Shield`: the state it
+reads and writes (the rolling windows, the mode, the anchor of a failing streak) is the shield's,
+set up and cleared by `Shield.reset`."""
+
+from __future__ import annotations
+
+from ..sim.dispatch.nearest import nearest_car_targets
+from ..sim.state import BuildingState
+from .records import FALLBACK_MODE, MODE, Intervention
+
+
+class DecisionModule:
+    def _red_flag(self, strict: bool = False) -> str:
+        s = self.settings
+        bad = sum(self._bad)
+        if bad >= (1 if strict else s.invalid_limit):
+            return f"{bad} invalid or missing proposals in the last {len(self._bad)} steps"
+        turns = sum(self._turns)
+        if turns >= (1 if strict else s.turn_limit):
+            return f"{turns} proposals turning a moving car between floors in the last {len(self._turns)} steps"
+        if len(self._waits) == s.red_flag_window:
+            mean = sum(self._waits) / len(self._waits)
+            if mean > self.red_flag_wait_s * (0.75 if strict else 1.0):
+                return f"rolling oldest wait {mean:.0f} s over {len(self._waits)} steps"
+        if len(self._repairs) >= min(s.red_flag_window, 10):
+            rate = sum(self._repairs) / len(self._repairs)
+            if rate > s.red_flag_intervention_rate:
+                return f"interventions on {rate:.0%} of the last {len(self._repairs)} steps"
+        return ""
+
+    def dwell_steps(self) -> int:
+        """Minimum stay in fallback mode: doubles with each entry this episode (a policy caught
+        again and again earns less trust), up to 8x."""
+        return self.settings.fallback_dwell_steps * 2 ** min(3, max(0, self._entries - 1))
+
+    def arrival_rates(self) -> tuple[list[float], list[float]]:
+        """Per floor and direction, registrations per step over the recent window."""
+        (t0, up0, down0), (t1, up1, down1) = self._registered[0], self._registered[-1]
+        dt = max(1, t1 - t0)
+        return [(b - a) / dt for a, b in zip(up0, up1)], [(b - a) / dt for a, b in zip(down0, down1)]
+
+    def _oldest_ride(self, state: BuildingState) -> float:
+        """Age of the oldest lit car call: an upper bound on how long any rider has been aboard."""
+        ages = [t for since in self._call_since for t in since if t is not None]
+        return state.time_s - min(ages) if ages else 0.0
+
+    def suspect(self, state: BuildingState) -> bool:
+        return bool(self._entries) and state.step - self._last_entry < self.settings.suspicion_steps
+
+    def _backup_fails(self, state: BuildingState, cand: list[int], margin_s: float,
+                      entering: bool = True) -> str:
+        """The backup window: the proposal held for a few steps, then nearest-car, must board
+        everyone within max_wait_s - margin_s. Entering the fallback helps only when nearest-car
+        from now does better: otherwise the state is beyond what any switch repairs and the
+        commitments carry the promise. Leaving it (entering=False) needs the window to pass."""
+        if (self._waits[-1] < self.settings.check_wait_s
+                and self._oldest_ride(state) < self.settings.check_ride_s):
+            return ""
+        suspect = self.suspect(state)
+        limit = self.max_wait_s - margin_s
+        # A trusted policy whose last window passed with room to spare is re-checked every few
+        # steps only (waits grow 2 s a step); a suspect one every step.
+        last_step, last_slack = self._last_check
+        if (entering and not suspect and state.step - last_step < self.settings.recheck_steps
+                and last_slack >= self.settings.recheck_slack_s):
+            return ""
+        rates = self.arrival_rates()
+        hold = self.settings.suspect_hold_steps if suspect else self.settings.hold_steps
+        res = self.forward.check(state, cand, limit, rates, hold_steps=hold)
+        self._last_check = (state.step, limit - res.worst_wait_s)
+        if res.ok:
+            if entering:
+                self._anchor = None
+            return ""
+        if not entering:
+            return f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait"
+        plain = nearest_car_targets(state)
+        alt = res if cand == plain else self.forward.check(state, plain, limit, rates, hold_steps=0)
+        # The window failed: the shield acts. The policy keeps control only while its plan is
+        # predicted no worse than the fallback's from now AND the fallback's prospect is no worse
+        # than when the window first failed (by switch_gain_s at most): a policy that loses a
+        # little each step runs out of that slack (docs/shield.md, "The switch cannot be starved").
+        if self._anchor is None:
+            self._anchor = alt.worst_wait_s
+        if (not alt.ok and res.worst_wait_s <= alt.worst_wait_s
+                and alt.worst_wait_s <= self._anchor + self.settings.switch_gain_s):
+            return ""
+        return (f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait, "
+                f"nearest-car from now to {alt.worst_wait_s:.0f} s (limit {limit:.0f} s)")
+
+    def _switch(self, mode: str, reason: str, state: BuildingState, events: list[Intervention]) -> None:
+        events.append(Intervention(MODE, -1, None, -1, f"{self.mode} -> {mode}: {reason}", state.time_s))
+        self.mode = mode
+        self._mode_since = state.step
+        if mode == FALLBACK_MODE:
+            self._entries += 1
+            self._last_entry = state.step
+        self._repairs.clear()
+        self._anchor = None
+        self.switches += 1
