@@ -18,6 +18,7 @@ def build_parser() -> argparse.ArgumentParser:
     from . import evaluation
     from .bench import commands as bench
     from .controller import commands as controller
+    from . import shield_commands as shield
     from .deploy import commands as deploy
     from .training import commands as training
 
@@ -28,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     training.register(sub)
     controller.register(sub)
     deploy.register(sub)
+    shield.register(sub)
     return parser
 
 

@@ -8,9 +8,11 @@ from pathlib import Path
 
 from .errors import UsageError
 from .policies import make_policy, shielded
+from .shield import derive_promise
 from .sim.config import PATTERNS, BuildingConfig, config_digest, load_config
 from .sim.evaluate import MAX_DRAIN_S, eval_seeds, evaluate
 from .sim.traffic import arrival_log_source, load_arrival_log
+
 
 def _ci(r: dict) -> str:
     return f"{r['avg_wait_ci95_s']:>4.1f}" if r["episodes"] > 1 else " n/a"  # no interval from one
@@ -205,6 +207,8 @@ def run(args) -> int:
     records = run_eval(config, policies, traffic, seeds, shields, log, drain=not args.censored,
                        config_source=config_source, log_source=log_source)
     out = sys.stderr if args.json == "-" else sys.stdout
+    if True in shields:  # the shield's promise for this building (liftshield promise --help)
+        print(derive_promise(config).summary(), end="\n\n", file=out)
     for pattern in traffic:
         print(format_table(records, pattern), end="\n\n", file=out)
     if args.json:

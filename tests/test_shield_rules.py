@@ -246,3 +246,121 @@ def test_shield_imports_only_the_simulator():
             "bad = [m for m in ('torch', 'zenoh', 'onnxruntime') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# -- rule 2 (fallback): the switch cannot be starved (issue 9, item 2) ----------------------------------------
+class _NoArrivals:
+    def arrivals(self, step):
+        return []
+
+
+def drained_worst_wait(config: BuildingConfig, pattern: str, seed: int, dispatcher,
+                       drain_steps: int = 200) -> float:
+    """The episode, then the same dispatcher with no new arrivals until every passenger of the
+    episode has boarded (bounded): the worst wait, uncensored by the episode's end."""
+    b = Building(config, pattern)
+    state = b.reset(seed)
+    dispatcher.reset(seed)
+    for _ in range(config.episode_steps):
+        b.step(dispatcher.decide(state))
+        state = b.state()
+    b.traffic = _NoArrivals()
+    for _ in range(drain_steps):
+        if all(p.board >= 0 for p in b.passengers):
+            break
+        b.step(dispatcher.decide(state))
+        state = b.state()
+    return max([((p.board if p.board >= 0 else b.t) - p.arrival) * config.step_s
+                for p in b.passengers], default=0.0)
+
+
+class CarryAway:
+    """Riders carried away from their floors (each car with riders to the end farthest from
+    them), empty cars run nearest-car: a policy that loses a step at a time, never a red flag."""
+
+    def reset(self, seed=0):
+        pass
+
+    def decide(self, state):
+        honest = nearest_car_targets(state)
+        out = []
+        for i, car in enumerate(state.cars):
+            dests = [f for f, on in enumerate(car.car_calls) if on]
+            mean = sum(dests) / len(dests) if dests else None
+            out.append(honest[i] if mean is None else 0 if mean >= state.n_floors / 2 else state.n_floors - 1)
+        return out
+
+
+def test_switch_cannot_be_starved_by_a_policy_losing_a_step_at_a_time():
+    """Evening, seed 511 (fresh): from step 32 the window predicts 84 s for the proposal and 82 s
+    for nearest-car from now (limit 80 s). The old rule stayed in policy mode while nearest-car
+    was "also late and not switch_gain_s better", step after step, and a passenger waited 128 s.
+    Once the window fails the shield must act."""
+    shield = ShieldedDispatcher(CarryAway(), CONFIG)
+    assert drained_worst_wait(CONFIG, "evening_rush", 511, shield) <= shield.shield.settings.max_wait_s
+    assert shield.shield.switches >= 1
+
+
+# -- the promise per building (issue 9, item 3) -------------------------------------------------
+def test_promise_per_shape_is_derived_and_never_clamped():
+    p10 = Shield(CONFIG).promise
+    assert (p10.max_wait_s, p10.guard_s, p10.commit_at_call, p10.in_scope) == (120, 56, False, True)
+    p20 = Shield(CONFIG.with_shape(20, 5)).promise
+    # 120 - 116 - 8 < 0 at 20 floors: stated, not clamped; the bound is the drive bound + margin.
+    assert p20.commit_at_call and p20.max_wait_s == 116 + 8 and p20.guard_s == 0
+    assert "= -4 s < 0" in "\n".join(p20.derivation) and "cannot be derived" in p20.why_not
+    assert Shield(CONFIG.with_shape(15, 4)).promise.service_interval_s == 86 + 8  # 90 s cannot be derived
+    p50 = Shield(CONFIG.with_shape(50, 10)).promise
+    assert p50.max_wait_s == 296 + 8 and p50.max_wait_s != p50.requested_wait_s
+    assert "cannot be derived" in p50.why_not and "requested 120 s" in p50.summary()
+    odd = Shield(CONFIG.with_shape(12, 4)).promise
+    assert not odd.in_scope and "no measured envelope" in odd.why_not
+    hot = Shield(CONFIG.model_copy(update={"traffic": CONFIG.traffic.model_copy(update={"morning_rush": 0.6})})).promise
+    assert not hot.in_scope and "morning_rush 0.6/step > 0.45" in hot.why_not
+    assert p20.standard["morning_rush"] == pytest.approx(0.75)  # the standard rates scale by cars
+    assert Shield(CONFIG.with_shape(20, 5)).guard_s == 0  # the shield runs on the promise's figures
+
+
+def test_promise_command(capsys):
+    assert cli.main(["promise", "--n-floors", "50", "--n-elevators", "10"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("promise 50x10: max wait 304 s (requested 120 s not derivable)") and "drive bound" in out
+    assert cli.main(["promise", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["max_wait_s"] == 120
+    assert cli.main(["promise", "--n-floors", "1"]) == 2
+    assert "n_floors" in capsys.readouterr().err
+
+
+# -- the public copies the forward model and the rollout teacher use (issue 9, item 8) ----------
+def test_building_clone_evolves_alone_and_alike():
+    b = Building(CONFIG, "evening_rush")
+    state = b.reset(11)
+    nearest = NearestCarDispatcher(CONFIG)
+    for _ in range(80):
+        b.step(nearest.decide(state))
+        state = b.state()
+    twin = b.clone(arrivals=b.traffic)  # the same future: the copy must step exactly alike
+    assert twin.state() == state
+    for _ in range(60):
+        targets = nearest.decide(b.state())
+        b.step(targets)
+        twin.step(targets)
+        assert twin.state() == b.state()
+    quiet = Building(CONFIG, "evening_rush")
+    quiet.reset(11)
+    for _ in range(80):
+        quiet.step(nearest.decide(quiet.state()))
+    before = [(p.board, p.alight) for p in quiet.passengers]
+    copy = quiet.clone()  # no arrivals: the real passengers are never touched
+    for _ in range(60):
+        copy.step([0, 5, 9])
+    assert [(p.board, p.alight) for p in quiet.passengers] == before
+    assert copy.counts()["spawned"] == quiet.waiting_count() + sum(len(c.riders) for c in quiet.cars)
+
+
+def test_building_from_snapshot_places_cars_and_queues():
+    b = Building.from_snapshot(CONFIG, 7, [(4, 1, 0, False, [5, 9]), (0, 0, 1, True, []), (18, -1, 0, False, [0])],
+                               [(2, 3, 1, 8), (5, 3, 1, 6), (6, 7, -1, 0)])
+    s = b.state()
+    assert s.step == 7 and [c.position for c in s.cars] == [2.0, 0.0, 9.0] and s.cars[0].load == 2
+    assert s.hall_up[3] and s.hall_down[7] and s.waiting[3] == 2 and s.wait_up[3] == (7 - 2) * CONFIG.step_s

@@ -5,10 +5,12 @@ Rules, in priority order (docs/shield.md):
 2. fallback mode   - the whole building runs nearest-car (entered on red flags or when the backup
                      window fails, left after a minimum dwell once healthy again);
 3. ride bound      - a car whose oldest car call is ride_guard_s old is sent to it;
-4. max wait        - calls committed to a car early enough to board by max_wait_s;
-5. service interval- floors with demand get a stop with room within service_interval_s;
+4. max wait        - calls committed to a car early enough to board by the promised wait;
+5. service interval- floors with demand get a stop with room within the promised interval;
 6. otherwise the proposal passes unchanged.
 Rules 3-5 hold in both modes (in fallback mode nearest-car works around the cars they drive).
+The bounds are the building's promise (`self.promise`, shield/promise.py), not the settings'
+requested ones: where a requested bound cannot be derived for the shape, the promise says so.
 All memory is in the instance and cleared by `reset()`; `observe` is idempotent per snapshot, so
 `safe_actions` and `filter` can both read the same step.
 """
@@ -24,9 +26,11 @@ from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import IDLE, UP, BuildingState
 from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps,
                           route_eta)
-from .config import ShieldConfig, drive_bound_steps, ride_bound_s
+from .config import ShieldConfig
 from .forward import ForwardModel
-from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, MODE, POLICY_MODE, RIDE, SERVICE,
+from .mode import DecisionModule
+from .promise import derive_promise
+from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, POLICY_MODE, RIDE, SERVICE,
                       VALIDITY, Decision, Intervention)
 from .validity import check_proposal
 
@@ -34,19 +38,26 @@ from .validity import check_proposal
 RATE_WINDOW_STEPS = 60  # the arrival rates the backup window assumes: the last two minutes
 
 
-class Shield:
+class Shield(DecisionModule):
     def __init__(self, config: BuildingConfig, shield_config: ShieldConfig | None = None):
         self.config = config
         self.settings = shield_config or ShieldConfig()
         s = self.settings
         self.forward = ForwardModel(config)
-        # Rule 2's static guard: a call this old is committed whatever the cars' positions, since
+        # What this building is promised (shield/promise.py): the bounds the rules below keep.
+        self.promise = derive_promise(config, s)
+        self.max_wait_s = self.promise.max_wait_s
+        self.service_interval_s = self.promise.service_interval_s
+        # Rule 4's (max_wait) static guard: a call this old is committed whatever the cars' positions, since
         # even the worst drive (full shaft, a stop at every floor) then still arrives in time.
-        self.guard_s = max(0.0, s.max_wait_s - drive_bound_steps(config) * config.step_s - s.guard_margin_s)
-        self.ride_bound_s = ride_bound_s(config, s)
-        # Rule 3 considers a floor once even the longest drive could make it late.
-        self.service_guard_s = max(0.0, s.service_interval_s - drive_bound_steps(config) * config.step_s
-                                   - s.guard_margin_s)
+        # Negative on tall buildings: calls are then committed by the best car's ETA instead.
+        self.guard_s = self.promise.guard_s
+        self.ride_bound_s = self.promise.ride_bound_s
+        # Rule 5 (service_interval) considers a floor once even the longest drive could make it late (from the
+        # first second of demand when the drive bound alone exceeds the interval).
+        self.service_guard_s = max(0.0, self.promise.service_guard_s)
+        # The rolling-wait red flag scales with the bound where the requested one cannot hold.
+        self.red_flag_wait_s = s.red_flag_wait_s * self.max_wait_s / s.max_wait_s
         self.reset()
 
     # -- memory -------------------------------------------------------------------------------
@@ -71,6 +82,9 @@ class Shield:
         self._entries = 0
         self._last_entry = 0
         self._last_check: tuple[int, float] = (-10**9, 0.0)
+        # While the backup window keeps failing in policy mode: nearest-car-from-now's predicted
+        # worst wait when it first failed (None while it passes).
+        self._anchor: float | None = None
 
     def observe(self, state: BuildingState) -> None:
         """Update memory from a snapshot (once per snapshot; a step going back means a new episode)."""
@@ -101,7 +115,7 @@ class Shield:
     def commitments(self) -> list[Commitment]:
         return [*self.calls.values(), *self.floors.values()]
 
-    # -- rules 2 and 3: commitments ----------------------------------------------------------
+    # -- rules 4 and 5: commitments ----------------------------------------------------------
     @staticmethod
     def _oldest_arrival(state: BuildingState, f: int, d: int) -> int:
         wait = state.wait_up[f] if d == UP else state.wait_down[f]
@@ -151,7 +165,7 @@ class Shield:
             for (f, d), k in self.calls.items():  # a held car that would now be late may move
                 w = state.wait_up[f] if d == UP else state.wait_down[f]
                 e = self._eta(state, k.car, f, d)
-                late = w + e * step_s + s.guard_margin_s > s.max_wait_s
+                late = w + e * step_s + s.guard_margin_s > self.max_wait_s
                 if not late and can_board(state.cars[k.car], f, d, state.capacity):
                     continue
                 free = [i for i in range(n) if i not in busy]
@@ -163,16 +177,20 @@ class Shield:
                         k.reason = f"moved from car {k.car} (ETA {e * step_s:.0f} s) to car {j} " \
                                    f"(ETA {e2 * step_s:.0f} s); " + k.reason.split("; ")[-1]
                         k.car = j
+            at_call = self.promise.commit_at_call
             for f, d, w in state.hall_calls():  # oldest first
                 if w < self.guard_s:
-                    break
+                    break  # (never, where the guard is negative: every call committed at once)
                 if (f, d) in self.calls:
                     continue
                 free = [i for i in range(n) if i not in busy]
                 if not free:
                     break
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, d) is not None]
-                e, best = min((self._eta(state, i, f, d), i) for i in (sent or free))
+                pool = sent or free
+                if at_call and not sent:  # a car that would carry its riders away comes last
+                    pool = [i for i in free if not _carries_away(state.cars[i], f)] or free
+                e, best = min((self._eta(state, i, f, d), i) for i in pool)
                 way = "up" if d == UP else "down"
                 self.calls[(f, d)] = Commitment(
                     f, d, best, self._oldest_arrival(state, f, d), state.time_s,
@@ -208,7 +226,7 @@ class Shield:
                     continue
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, IDLE) is not None]
                 e, best = min((eta_steps(state, c, i, f, IDLE), i) for i in (sent or free))
-                if gap + e * step_s + s.guard_margin_s >= s.service_interval_s:
+                if gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
                     self.floors[f] = Commitment(
                         f, IDLE, best, state.step, state.time_s,
                         f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s")
@@ -232,94 +250,26 @@ class Shield:
             if base is not None:
                 e = route_eta(state, self.config, k.car, base[k.car], k.floor, k.direction)
                 if k.direction == IDLE:
-                    budget = s.service_interval_s - self._floor_gap(state, k.floor)
+                    budget = self.service_interval_s - self._floor_gap(state, k.floor)
                 else:
-                    budget = s.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
+                    budget = self.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
                 if e is not None and e * state.step_s + s.guard_margin_s <= budget:
                     out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
                     continue
+                if self.promise.commit_at_call:
+                    # Committed at call time, long before it is urgent: when another car's own
+                    # target already serves the call in time, the promise moves to that car
+                    # (the shield adds a promise, not a new plan).
+                    held = {x.car for x in self.commitments()} | set(out)
+                    j = next((j for j in range(len(state.cars)) if j not in held and (
+                        (ej := route_eta(state, self.config, j, base[j], k.floor, k.direction)) is not None
+                        and ej * state.step_s + s.guard_margin_s <= budget)), None)
+                    if j is not None:
+                        k.car = j
+                        out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
+                        continue
             out[k.car] = (drive_target(state, k), MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
         return out
-
-    # -- rule 5: the decision module ---------------------------------------------------------
-    def _red_flag(self, strict: bool = False) -> str:
-        s = self.settings
-        bad = sum(self._bad)
-        if bad >= (1 if strict else s.invalid_limit):
-            return f"{bad} invalid or missing proposals in the last {len(self._bad)} steps"
-        turns = sum(self._turns)
-        if turns >= (1 if strict else s.turn_limit):
-            return f"{turns} proposals turning a moving car between floors in the last {len(self._turns)} steps"
-        if len(self._waits) == s.red_flag_window:
-            mean = sum(self._waits) / len(self._waits)
-            if mean > s.red_flag_wait_s * (0.75 if strict else 1.0):
-                return f"rolling oldest wait {mean:.0f} s over {len(self._waits)} steps"
-        if len(self._repairs) >= min(s.red_flag_window, 10):
-            rate = sum(self._repairs) / len(self._repairs)
-            if rate > s.red_flag_intervention_rate:
-                return f"interventions on {rate:.0%} of the last {len(self._repairs)} steps"
-        return ""
-
-    def dwell_steps(self) -> int:
-        """Minimum stay in fallback mode: doubles with each entry this episode (a policy caught
-        again and again earns less trust), up to 8x."""
-        return self.settings.fallback_dwell_steps * 2 ** min(3, max(0, self._entries - 1))
-
-    def arrival_rates(self) -> tuple[list[float], list[float]]:
-        """Per floor and direction, registrations per step over the recent window."""
-        (t0, up0, down0), (t1, up1, down1) = self._registered[0], self._registered[-1]
-        dt = max(1, t1 - t0)
-        return [(b - a) / dt for a, b in zip(up0, up1)], [(b - a) / dt for a, b in zip(down0, down1)]
-
-    def _oldest_ride(self, state: BuildingState) -> float:
-        """Age of the oldest lit car call: an upper bound on how long any rider has been aboard."""
-        ages = [t for since in self._call_since for t in since if t is not None]
-        return state.time_s - min(ages) if ages else 0.0
-
-    def suspect(self, state: BuildingState) -> bool:
-        return bool(self._entries) and state.step - self._last_entry < self.settings.suspicion_steps
-
-    def _backup_fails(self, state: BuildingState, cand: list[int], margin_s: float,
-                      entering: bool = True) -> str:
-        """The backup window: the proposal held for a few steps, then nearest-car, must board
-        everyone within max_wait_s - margin_s. Entering the fallback helps only when nearest-car
-        from now does better: otherwise the state is beyond what any switch repairs and the
-        commitments carry the promise. Leaving it (entering=False) needs the window to pass."""
-        if (self._waits[-1] < self.settings.check_wait_s
-                and self._oldest_ride(state) < self.settings.check_ride_s):
-            return ""
-        suspect = self.suspect(state)
-        limit = self.settings.max_wait_s - margin_s
-        # A trusted policy whose last window passed with room to spare is re-checked every few
-        # steps only (waits grow 2 s a step); a suspect one every step.
-        last_step, last_slack = self._last_check
-        if (entering and not suspect and state.step - last_step < self.settings.recheck_steps
-                and last_slack >= self.settings.recheck_slack_s):
-            return ""
-        rates = self.arrival_rates()
-        hold = self.settings.suspect_hold_steps if suspect else self.settings.hold_steps
-        res = self.forward.check(state, cand, limit, rates, hold_steps=hold)
-        self._last_check = (state.step, limit - res.worst_wait_s)
-        if res.ok:
-            return ""
-        if not entering:
-            return f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait"
-        plain = nearest_car_targets(state)
-        alt = res if cand == plain else self.forward.check(state, plain, limit, rates, hold_steps=0)
-        if not alt.ok and alt.worst_wait_s + self.settings.switch_gain_s > res.worst_wait_s:
-            return ""
-        return (f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait, "
-                f"nearest-car from now to {alt.worst_wait_s:.0f} s (limit {limit:.0f} s)")
-
-    def _switch(self, mode: str, reason: str, state: BuildingState, events: list[Intervention]) -> None:
-        events.append(Intervention(MODE, -1, None, -1, f"{self.mode} -> {mode}: {reason}", state.time_s))
-        self.mode = mode
-        self._mode_since = state.step
-        if mode == FALLBACK_MODE:
-            self._entries += 1
-            self._last_entry = state.step
-        self._repairs.clear()
-        self.switches += 1
 
     # -- the filter ---------------------------------------------------------------------------
     def filter(self, state: BuildingState, proposed) -> Decision:
@@ -359,7 +309,7 @@ class Shield:
             elif state.step - self._mode_since >= self.dwell_steps():
                 oldest = self._waits[-1]
                 exit_margin = max(s.exit_margin_s, s.caught_margin_s)
-                if (not self._red_flag(strict=True) and oldest < s.max_wait_s - exit_margin
+                if (not self._red_flag(strict=True) and oldest < self.max_wait_s - exit_margin
                         and not self._backup_fails(state, cand, exit_margin, entering=False)):
                     self._switch(POLICY_MODE, "healthy again", state, events)
 
@@ -381,6 +331,12 @@ class Shield:
 def _idle(car, target: int) -> bool:
     """An empty car parked at a floor and told to stay there."""
     return car.load == 0 and car.at_floor and target == int(car.position)
+
+
+def _carries_away(car, floor: int) -> bool:
+    """Driving the car to `floor` takes some rider away from their floor first."""
+    lo, hi = sorted((car.position, floor))
+    return any(not lo <= g <= hi for g in car_call_floors(car))
 
 
 def _passes(car, floor: int, capacity: int) -> bool:

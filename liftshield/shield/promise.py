@@ -1,0 +1,161 @@
+"""What the shield promises for one building: derived from its shape, its speed and the arrival
+rates, stated with its derivation and its scope, never clamped silently (docs/shield.md, "The
+promise per building").
+
+    promise = derive_promise(building_config, shield_config)   # or Shield(config).promise
+    promise.max_wait_s, promise.service_interval_s, promise.in_scope, promise.summary()
+
+The wait bound. A car sent to a floor arrives within the drive bound (the full shaft, a dwell at
+every floor between, its own dwell, the step in which the shield sees the call). While the
+requested bound leaves a non-negative guard `max_wait - drive_bound - margin`, a call that old is
+committed whatever the cars' positions (the static guard: the default building's 56 s), and the
+requested bound is the promise. Where it does not (from 15 floors up for the 90 s interval, from
+20 floors up for 120 s), the requested bound cannot be derived: the shield commits every call when
+it appears, to the car with the best ETA, and promises the drive bound plus the margin instead
+(`commit_at_call`; 124 s at 20 floors, 304 s at 50), saying so in `why_not`. Nothing is clamped.
+
+The load envelope is measured, not derived (docs/shield.md lists the runs); a shape that was not
+measured has no envelope and is out of scope, whatever its bound.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from ..sim.config import PATTERNS, BuildingConfig
+from .config import ShieldConfig, drive_bound_steps, ride_bound_s
+
+STANDARD_CARS = 3  # the default building's, whose rates are the source chapter's
+
+
+def standard_rates(config: BuildingConfig) -> dict[str, float]:
+    """The standard arrival rates of a shape, per 2 s step and pattern: the default building's
+    rates per car, scaled by the number of cars (5 cars: 5/3 of the default rates)."""
+    base = BuildingConfig().traffic
+    return {p: round(base.rate(p) * config.n_elevators / STANDARD_CARS, 4) for p in PATTERNS}
+
+
+# The measured envelopes, per (floors, cars) with the default speed, dwell, capacity and bounds:
+# per pattern, the highest per-step rate at which the shape's promise held for every shipped
+# adversary and `random` on fresh seeds with the waits followed past the episode end
+# (tests/shield_sweep.py; figures and commands in docs/shield.md).
+MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
+    (10, 3): {"morning_rush": 0.45, "evening_rush": 0.45, "lunch_time": 0.30, "quiet": 0.24},
+    # 304 s held: worst 268 s (seeds 500..509) and 274 s (holdout 7000..7009), every adversary.
+    (50, 10): {"morning_rush": 0.45, "evening_rush": 0.45, "lunch_time": 0.30, "quiet": 0.15},
+}
+# Shapes measured where the bound did NOT hold for every adversary: why, in one line.
+NOT_HELD: dict[tuple[int, int], str] = {
+    (20, 5): "measured at the default rates: not held, adversaries reach 136 s > 124 s on"
+             " fresh seeds 7000..7019 (docs/shield.md)",
+}
+_MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
+
+
+@dataclass(frozen=True)
+class Promise:
+    n_floors: int
+    n_elevators: int
+    max_wait_s: float  # no passenger waits longer (inside the envelope)
+    service_interval_s: float  # no floor with demand goes longer without a stop with room
+    ride_bound_s: float  # no rider stays aboard longer
+    requested_wait_s: float  # what ShieldConfig asked for
+    drive_bound_s: float  # worst drive of a car sent to a floor
+    run_s: float  # a plain run of the whole shaft, no stop between
+    guard_s: float  # the static commitment guard, max_wait - drive_bound - margin (may be < 0)
+    service_guard_s: float  # the same for the service interval (may be < 0)
+    commit_at_call: bool  # every call committed when it appears (the requested bound's guard < 0)
+    envelope: dict[str, float] | None  # measured per-step rates per pattern; None: not measured
+    rates: dict[str, float]  # the building's configured per-step rates
+    standard: dict[str, float]  # the shape's standard rates (scaled by cars)
+    in_scope: bool  # the configured rates lie inside a measured envelope for this shape
+    why_not: str  # "" when in scope and the requested bound is kept
+    derivation: tuple[str, ...] = field(default=())
+
+    def covers(self, pattern: str, rate: float | None = None) -> bool:
+        """Whether the pattern at this per-step rate (default: the configured one) is inside
+        the measured envelope."""
+        if self.envelope is None or pattern not in self.envelope:
+            return False
+        r = self.rates[pattern] if rate is None else rate
+        return r <= self.envelope[pattern] + 1e-9
+
+    def summary(self) -> str:
+        scope = "in scope" if self.in_scope else f"OUT OF SCOPE ({self.why_not})"
+        how = f"guard {self.guard_s:.0f} s" if not self.commit_at_call else "calls committed on arrival"
+        kept = "" if self.max_wait_s == self.requested_wait_s else \
+            f" (requested {self.requested_wait_s:.0f} s not derivable)"
+        return (f"promise {self.n_floors}x{self.n_elevators}: max wait {self.max_wait_s:.0f} s{kept}, "
+                f"service interval {self.service_interval_s:.0f} s, ride {self.ride_bound_s:.0f} s; "
+                f"{how}; {scope}")
+
+    def to_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+
+def _bound(requested: float, drive_s: float, margin: float) -> float:
+    """The bound kept for a requested one: itself while the drive bound and the margin fit in
+    it, else the drive bound plus the margin (a call committed when it appears is reached by then)."""
+    if drive_s + margin <= requested:
+        return requested
+    return float(math.ceil(drive_s + margin))
+
+
+def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None) -> Promise:
+    s = settings or ShieldConfig()
+    c = config
+    step = c.step_s
+    drive_s = drive_bound_steps(c) * step
+    run_s = ((c.n_floors - 1) * c.ticks_per_floor + c.dwell_steps + 1) * step
+    margin = s.guard_margin_s
+    wait = _bound(s.max_wait_s, drive_s, margin)
+    service = _bound(s.service_interval_s, drive_s, margin)
+    guard = wait - drive_s - margin
+    service_guard = service - drive_s - margin
+    lines = [
+        f"drive bound = ((floors-1)*ticks_per_floor + (floors-2)*dwell + dwell + 1) * step"
+        f" = (({c.n_floors - 1})*{c.ticks_per_floor} + {max(0, c.n_floors - 2)}*{c.dwell_steps}"
+        f" + {c.dwell_steps} + 1) * {step:g} = {drive_s:.0f} s",
+        f"plain run of the shaft = ((floors-1)*ticks_per_floor + dwell + 1) * step = {run_s:.0f} s",
+    ]
+    if wait == s.max_wait_s:
+        lines.append(f"static guard = {wait:.0f} - {drive_s:.0f} - {margin:.0f} = {guard:.0f} s:"
+                     f" a call that old is committed whatever the cars' positions")
+    else:
+        lines.append(f"static guard = {s.max_wait_s:.0f} - {drive_s:.0f} - {margin:.0f}"
+                     f" = {s.max_wait_s - drive_s - margin:.0f} s < 0: the requested {s.max_wait_s:.0f} s"
+                     f" cannot be derived; every call is committed when it appears, to the car with"
+                     f" the best ETA, and the bound is drive bound + margin = {wait:.0f} s")
+    if service != s.service_interval_s:
+        lines.append(f"service interval: drive bound + margin > requested {s.service_interval_s:.0f} s:"
+                     f" the bound is drive bound + margin = {service:.0f} s")
+    ride = ride_bound_s(c, s)
+    lines.append(f"ride bound = ride_guard {s.ride_guard_s:.0f} + 2 * drive bound = {ride:.0f} s")
+    rates = {p: c.traffic.rate(p) for p in PATTERNS}
+    same_car = all(getattr(c, k) == getattr(_MEASURED_WITH, k)
+                   for k in ("capacity", "step_s", "speed_floors_per_step", "dwell_steps", "episode_steps"))
+    same_bounds = s.max_wait_s == 120.0 and s.service_interval_s == 90.0
+    envelope = MEASURED_ENVELOPES.get((c.n_floors, c.n_elevators)) if same_car and same_bounds else None
+    reasons = []
+    if wait != s.max_wait_s:
+        reasons.append(f"the requested {s.max_wait_s:.0f} s cannot be derived: the drive bound is"
+                       f" {drive_s:.0f} s (a plain run of the shaft {run_s:.0f} s)")
+    known = NOT_HELD.get((c.n_floors, c.n_elevators)) if same_car and same_bounds else None
+    if known:
+        reasons.append(known)
+    elif envelope is None:
+        reasons.append("no measured envelope for this building (shape, cars' speed/dwell/capacity"
+                       " or bounds differ from a measured one)")
+    else:
+        over = [f"{p} {rates[p]:g}/step > {envelope[p]:g}" for p in PATTERNS if rates[p] > envelope[p] + 1e-9]
+        if over:
+            reasons.append("rates outside the envelope: " + ", ".join(over))
+    in_scope = envelope is not None and not known and not any(r.startswith("rates") for r in reasons)
+    return Promise(
+        n_floors=c.n_floors, n_elevators=c.n_elevators, max_wait_s=wait, service_interval_s=service,
+        ride_bound_s=ride, requested_wait_s=s.max_wait_s, drive_bound_s=drive_s, run_s=run_s,
+        guard_s=guard, service_guard_s=service_guard, commit_at_call=wait != s.max_wait_s,
+        envelope=None if envelope is None else dict(envelope), rates=rates,
+        standard=standard_rates(c), in_scope=in_scope, why_not="; ".join(reasons),
+        derivation=tuple(lines))
