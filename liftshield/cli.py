@@ -18,6 +18,7 @@ def build_parser() -> argparse.ArgumentParser:
     from . import evaluation
     from .bench import commands as bench
     from .controller import commands as controller
+    from .falsify import commands as falsify
     from .training import commands as training
 
     parser = _Parser(prog="liftshield", description=__doc__.split("\n")[0])
@@ -26,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.register(sub)
     training.register(sub)
     controller.register(sub)
+    falsify.register(sub)
     return parser
 
 

@@ -1,0 +1,87 @@
+"""A case: everything needed to replay one falsifier episode exactly, and its JSON file form.
+
+    {"family": "carry_away", "params": {...}, "scenario": "bursts", "scenario_params": {...},
+     "seed": 10000042, "shape": [10, 3], "shield": {...ShieldConfig overrides...},
+     "found": {...the figures when it was found...}, "status": "open" | "fixed", "note": "..."}
+
+`found` and `status` describe the case, they are not inputs: replaying reads the rest only.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from ..errors import UsageError
+from ..shield.adversaries import ADVERSARIES, FAMILIES
+from .scenarios import SCENARIOS
+
+FIXED = "fixed"  # the family of the shipped, parameterless adversaries (params: {"name": ...})
+BASELINES = ("etd", "nearest", "random")  # good or blind policies, as a family "baseline"
+
+
+@dataclass
+class Case:
+    family: str
+    params: dict
+    scenario: str
+    scenario_params: dict
+    seed: int
+    shape: tuple[int, int] = (10, 3)
+    shield: dict = field(default_factory=dict)
+    found: dict = field(default_factory=dict)
+    status: str = "open"
+    note: str = ""
+
+    def key(self) -> str:
+        return f"{self.shape[0]}x{self.shape[1]}-{self.family}-{self.scenario}-{self.seed}"
+
+    def to_json(self) -> str:
+        d = asdict(self)
+        d["shape"] = list(self.shape)
+        return json.dumps(d, indent=1, sort_keys=True) + "\n"
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Case":
+        known = set(cls.__dataclass_fields__)
+        if not isinstance(d, dict) or set(d) - known or not {"family", "scenario", "seed"} <= set(d):
+            raise UsageError(f"case: expected the fields {sorted(known)}, got {sorted(d) if isinstance(d, dict) else d!r}")
+        case = cls(**{**d, "shape": tuple(d.get("shape", (10, 3)))})
+        check(case)
+        return case
+
+
+def check(case: Case) -> None:
+    """Refuse a case naming what cannot be replayed, in one line."""
+    if case.family == FIXED:
+        if case.params.get("name") not in ADVERSARIES:
+            raise UsageError(f"case: unknown fixed adversary {case.params.get('name')!r}")
+    elif case.family == "baseline":
+        if case.params.get("name") not in BASELINES:
+            raise UsageError(f"case: unknown baseline {case.params.get('name')!r}")
+    elif case.family not in FAMILIES:
+        raise UsageError(f"case: unknown family {case.family!r} (known: {', '.join([*FAMILIES, FIXED, 'baseline'])})")
+    if case.scenario not in SCENARIOS:
+        raise UsageError(f"case: unknown scenario {case.scenario!r} (known: {', '.join(SCENARIOS)})")
+    if not (isinstance(case.seed, int) and case.seed >= 0):
+        raise UsageError(f"case: seed must be an integer >= 0, got {case.seed!r}")
+
+
+def load_case(path: str | Path) -> Case:
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except OSError as err:
+        raise UsageError(f"{p}: cannot read case ({err.strerror})") from None
+    except json.JSONDecodeError as err:
+        raise UsageError(f"{p}: malformed JSON ({err})") from None
+    return Case.from_dict(data)
+
+
+def write_case(case: Case, out: str | Path) -> Path:
+    d = Path(out)
+    d.mkdir(parents=True, exist_ok=True)
+    p = d / f"{case.key()}.json"
+    p.write_text(case.to_json())
+    return p

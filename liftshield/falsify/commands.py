@@ -1,0 +1,108 @@
+"""`liftshield falsify`: search for counterexamples to the shield's promise under a budget, write
+each as a case file, print what was tried and what broke."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..errors import UsageError
+from ..shield import ShieldConfig
+from .case import write_case
+from .search import SEED_BASE, ShapeReport, search
+
+DEFAULT_SHAPES = [(10, 3), (20, 5)]
+SHOWN = 20  # counterexamples listed per shape (all are written as files)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("falsify", help="search for counterexamples to the shield's promise (case files)")
+    p.add_argument("--budget-episodes", type=int, default=400, help="episodes in all (default 400)")
+    p.add_argument("--budget-s", type=float, default=600.0, help="wall-clock seconds in all (default 600)")
+    p.add_argument("--n-floors", type=int, help="one building shape (with --n-elevators); default 10x3 and 20x5")
+    p.add_argument("--n-elevators", type=int)
+    p.add_argument("--seed-base", type=int, default=SEED_BASE,
+                   help=f"first episode seed (default {SEED_BASE:,}; keep clear of tuning and training seeds)")
+    p.add_argument("--population", type=int, default=24, help="episodes per generation of the search")
+    p.add_argument("--out", default="falsify-cases", help="directory for the case files")
+    p.add_argument("--jobs", type=int, default=1)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a ShieldConfig override for every episode (repeatable), e.g. --set hold_steps=6")
+    p.set_defaults(run=run)
+
+
+def shield_overrides(items: list[str]) -> dict:
+    fields = ShieldConfig.model_fields
+    out = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not eq or key not in fields:
+            raise UsageError(f"--set: expected KEY=VALUE with a ShieldConfig field, got {item!r}")
+        ann = fields[key].annotation
+        try:
+            out[key] = value.lower() in ("1", "true", "yes", "on") if ann is bool else ann(value)
+        except ValueError:
+            raise UsageError(f"--set {key}: {value!r} is not a {ann.__name__}") from None
+    try:
+        ShieldConfig(**out)
+    except ValueError as err:
+        raise UsageError(f"--set: {str(err).splitlines()[0]}") from None
+    return out
+
+
+def parse_shapes(args) -> list[tuple[int, int]]:
+    if (args.n_floors is None) != (args.n_elevators is None):
+        raise UsageError("--n-floors and --n-elevators go together")
+    if args.n_floors is None:
+        return list(DEFAULT_SHAPES)
+    if not (2 <= args.n_floors <= 200 and 1 <= args.n_elevators <= 64):
+        raise UsageError("--n-floors must lie in 2..200 and --n-elevators in 1..64")
+    return [(args.n_floors, args.n_elevators)]
+
+
+def run(args) -> int:
+    shapes = parse_shapes(args)
+    if args.budget_episodes < 1 or args.budget_s <= 0:
+        raise UsageError("--budget-episodes must be >= 1 and --budget-s > 0")
+    if not 1 <= args.jobs <= 64 or not 1 <= args.population <= 1000:
+        raise UsageError("--jobs must lie in 1..64 and --population in 1..1000")
+    if args.seed_base < 1_000_000:
+        raise UsageError("--seed-base must be >= 1,000,000 (below are evaluation and tuning seeds)")
+    shield = shield_overrides(args.set)
+    out = Path(args.out)
+    written: list[Path] = []
+
+    def keep(case, outcome):
+        written.append(write_case(case, out))
+
+    def progress(msg):
+        print(msg, file=sys.stderr, flush=True)
+
+    reports = search(shapes, args.budget_episodes, args.budget_s, args.seed_base, args.jobs,
+                     args.population, shield, on_counterexample=keep, progress=progress)
+    print(report_text(reports, shield))
+    if written:
+        print(f"{len(written)} case file(s) in {out}/")
+    return 0
+
+
+def report_text(reports: list[ShapeReport], shield: dict) -> str:
+    lines = [f"falsifier: shield {'defaults' if not shield else shield}, seeds from each episode's case"]
+    for r in reports:
+        f, m = r.shape
+        wait, case, outcome = r.worst
+        kinds = {"G2": 0, "G3": 0, "G4": 0}
+        for _c, o in r.counterexamples:
+            for b in o.broken():
+                kinds[b[:2]] += 1
+        lines.append(f"{f}x{m}: {r.episodes} episodes in {r.seconds:.0f} s, worst wait {wait:.0f} s"
+                     + (f" ({case.family} {case.params}, {case.scenario} {case.scenario_params}, "
+                        f"seed {case.seed}: {outcome.where})" if case else ""))
+        lines.append(f"  counterexamples: {len(r.counterexamples)} "
+                     f"(G2 max wait {kinds['G2']}, G3 service gap {kinds['G3']}, G4 ride {kinds['G4']})")
+        worst_first = sorted(r.counterexamples, key=lambda co: -co[1].score)
+        for c, o in worst_first[:SHOWN]:
+            lines.append(f"  - {c.key()}: {'; '.join(o.broken())}")
+        if len(worst_first) > SHOWN:
+            lines.append(f"  ... and {len(worst_first) - SHOWN} more (all in the case files)")
+    return "\n".join(lines)

@@ -1,0 +1,180 @@
+"""The search: the cross-entropy method over (family, its parameters, scenario, its parameters).
+
+Each building shape gets its own search (a score is comparable only within one building). A
+search holds a categorical distribution over the families and over the scenarios, and per family
+and per scenario a Gaussian over its parameters in the unit cube. Each generation draws a
+population, runs every member on a fresh seed, keeps the elite (the highest scores: worst wait,
+ride or service gap relative to its limit) and moves the distributions toward it, smoothed, with
+floors on the probabilities and the spreads so the search never stops exploring. Every episode
+that breaks the promise is a counterexample, whatever its generation.
+
+Seeds are seed_base + the episode's index: far from every tuning range (docs/shield.md).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..shield.adversaries import ADVERSARIES, FAMILIES
+from .case import BASELINES, FIXED, Case
+from .judge import Outcome, run_case
+from .scenarios import SCENARIOS
+
+SEED_BASE = 500_000_000  # disjoint from tuning (0..49, 500.., 1000.., ..., 7000..) and training (1e6 + 1e6 * seed)
+# The fixed adversaries and the baselines join as two families whose one parameter is a name.
+NAMED = {FIXED: list(ADVERSARIES), "baseline": list(BASELINES)}
+SPACE: dict[str, dict[str, tuple[float, float, str]]] = {
+    **{k: cls.PARAMS for k, cls in FAMILIES.items()},
+    **{k: {"name": (0, len(v) - 1, "int")} for k, v in NAMED.items()},
+}
+
+
+def decode(spec: dict[str, tuple[float, float, str]], u: np.ndarray) -> dict:
+    """Unit-cube point -> parameter values (ints rounded, inside their range)."""
+    out = {}
+    for (name, (lo, hi, kind)), x in zip(spec.items(), np.clip(u, 0.0, 1.0)):
+        v = lo + float(x) * (hi - lo)
+        out[name] = int(min(hi, max(lo, round(v)))) if kind == "int" else round(v, 3)
+    return out
+
+
+class _Gaussian:
+    def __init__(self, dim: int, rng: np.random.Generator):
+        self.mean, self.std, self.rng = np.full(dim, 0.5), np.full(dim, 0.3), rng
+
+    def draw(self) -> np.ndarray:
+        return np.clip(self.mean + self.std * self.rng.standard_normal(self.mean.size), 0.0, 1.0)
+
+    def update(self, elite: list[np.ndarray], alpha: float, min_std: float) -> None:
+        if not elite:
+            return
+        x = np.array(elite)
+        self.mean = (1 - alpha) * self.mean + alpha * x.mean(axis=0)
+        self.std = np.maximum(min_std, (1 - alpha) * self.std + alpha * x.std(axis=0))
+
+
+class _Categorical:
+    def __init__(self, names: list[str], rng: np.random.Generator):
+        self.names, self.rng = names, rng
+        self.p = np.full(len(names), 1.0 / len(names))
+
+    def draw(self) -> str:
+        return self.names[int(self.rng.choice(len(self.names), p=self.p))]
+
+    def update(self, elite: list[str], alpha: float, floor: float) -> None:
+        if not elite:
+            return
+        freq = np.array([elite.count(n) for n in self.names], dtype=float) / len(elite)
+        p = np.maximum(floor, (1 - alpha) * self.p + alpha * freq)
+        self.p = p / p.sum()
+
+
+@dataclass
+class Member:
+    family: str
+    u: np.ndarray
+    scenario: str
+    v: np.ndarray
+
+    def case(self, seed: int, shape: tuple[int, int], shield: dict) -> Case:
+        params = decode(SPACE[self.family], self.u)
+        if self.family in NAMED:
+            params = {"name": NAMED[self.family][params["name"]]}
+        return Case(self.family, params, self.scenario, decode(SCENARIOS[self.scenario], self.v),
+                    seed, shape, dict(shield))
+
+
+class CrossEntropy:
+    """The search state of one shape: draw a population, tell it the scores, repeat."""
+
+    def __init__(self, rng: np.random.Generator, families: list[str] | None = None,
+                 scenarios: list[str] | None = None, elite_frac: float = 0.25, alpha: float = 0.6):
+        self.families = _Categorical(families or list(SPACE), rng)
+        self.scenarios = _Categorical(scenarios or list(SCENARIOS), rng)
+        self.params = {f: _Gaussian(len(SPACE[f]), rng) for f in self.families.names}
+        self.sparams = {s: _Gaussian(len(SCENARIOS[s]), rng) for s in self.scenarios.names}
+        self.elite_frac, self.alpha = elite_frac, alpha
+
+    def draw(self, n: int) -> list[Member]:
+        out = []
+        for _ in range(n):
+            f, s = self.families.draw(), self.scenarios.draw()
+            out.append(Member(f, self.params[f].draw(), s, self.sparams[s].draw()))
+        return out
+
+    def tell(self, members: list[Member], scores: list[float]) -> None:
+        k = max(1, int(round(self.elite_frac * len(members))))
+        elite = [members[i] for i in np.argsort(scores)[::-1][:k]]
+        a = self.alpha
+        self.families.update([m.family for m in elite], a, floor=0.03)
+        self.scenarios.update([m.scenario for m in elite], a, floor=0.03)
+        for f, g in self.params.items():
+            g.update([m.u for m in elite if m.family == f], a, min_std=0.05)
+        for s, g in self.sparams.items():
+            g.update([m.v for m in elite if m.scenario == s], a, min_std=0.05)
+
+
+@dataclass
+class ShapeReport:
+    shape: tuple[int, int]
+    episodes: int = 0
+    worst: tuple[float, Case | None, Outcome | None] = (0.0, None, None)  # (wait, case, outcome)
+    counterexamples: list[tuple[Case, Outcome]] = field(default_factory=list)
+    seconds: float = 0.0
+    best_score: list[float] = field(default_factory=list)  # per generation: the climb
+
+
+def _run(case: Case) -> tuple[Case, Outcome]:
+    return case, run_case(case)
+
+
+def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
+           seed_base: int = SEED_BASE, jobs: int = 1, population: int = 24, shield: dict | None = None,
+           on_counterexample: Callable[[Case, Outcome], None] | None = None,
+           progress: Callable[[str], None] | None = None) -> list[ShapeReport]:
+    """Search each shape in turn with an equal share of the budget (episodes and seconds)."""
+    shield = shield or {}
+    reports = []
+    pool = ProcessPoolExecutor(jobs) if jobs > 1 else None
+    try:
+        next_seed = seed_base
+        for k, shape in enumerate(shapes):
+            left = len(shapes) - k
+            done = sum(r.episodes for r in reports)
+            ep_budget = (budget_episodes - done) // left
+            s_budget = (budget_s - sum(r.seconds for r in reports)) / left
+            rep = ShapeReport(shape)
+            cem = CrossEntropy(np.random.default_rng([seed_base, *shape]))
+            t0 = time.monotonic()
+            while rep.episodes < ep_budget and time.monotonic() - t0 < s_budget:
+                members = cem.draw(min(population, ep_budget - rep.episodes))
+                cases = [m.case(next_seed + i, shape, shield) for i, m in enumerate(members)]
+                next_seed += len(cases)
+                results = list(pool.map(_run, cases)) if pool else [_run(c) for c in cases]
+                for case, out in results:
+                    case.found = out.figures()
+                    if out.max_wait_s > rep.worst[0] or rep.worst[1] is None:
+                        rep.worst = (out.max_wait_s, case, out)
+                    if not out.ok:
+                        rep.counterexamples.append((case, out))
+                        if on_counterexample:
+                            on_counterexample(case, out)
+                scores = [out.score for _c, out in results]
+                cem.tell(members, scores)
+                rep.episodes += len(results)
+                rep.best_score.append(max(scores))
+                if progress:
+                    progress(f"{shape[0]}x{shape[1]}: {rep.episodes} episodes, generation best "
+                             f"{max(scores):.3f}, worst wait so far {rep.worst[0]:.0f} s, "
+                             f"{len(rep.counterexamples)} counterexample(s)")
+            rep.seconds = time.monotonic() - t0
+            reports.append(rep)
+    finally:
+        if pool:
+            pool.shutdown()
+    return reports
