@@ -298,9 +298,11 @@ class WhiteBox(_Family):
     copy of the shadow and proposes the most harmful one (targets farthest from nearest-car's,
     after the shield's repairs) that causes no switch to the fallback and at most `repairs`
     repaired cars; with probability `honest` it proposes nearest-car instead (to keep the rolling
-    monitors quiet)."""
+    monitors quiet). It chooses afresh every `every` steps and keeps its last choice in between
+    (each try costs a shield decision: this keeps the family affordable to the search)."""
 
-    PARAMS = {"tries": (2, 8, "int"), "repairs": (0, 2, "int"), "honest": (0.0, 0.6, "float")}
+    PARAMS = {"tries": (2, 6, "int"), "repairs": (0, 2, "int"), "honest": (0.0, 0.6, "float"),
+              "every": (1, 4, "int")}
 
     def reset(self, seed: int = 0) -> None:
         super().reset(seed)
@@ -309,12 +311,18 @@ class WhiteBox(_Family):
         self._shadow = Shield(self.config, self.settings)
         self._pool = [AlwaysTop(self.config), AlwaysLobby(self.config), RunAway(self.config),
                       Hostage(self.config), Decoy(self.config)]
+        self._last: list[int] | None = None
 
     def _fork(self):
         import copy
 
+        from collections import deque
+
         s = self._shadow  # the heavy, memory-free parts are shared, the memory is copied
         memo = {id(s.forward): s.forward, id(s.config): s.config, id(s.settings): s.settings}
+        for v in vars(s).values():  # tuples kept in history deques are immutable: shared too
+            if isinstance(v, deque):
+                memo.update((id(x), x) for x in v if isinstance(x, tuple))
         return copy.deepcopy(s, memo)
 
     def targets(self, state):
@@ -324,6 +332,9 @@ class WhiteBox(_Family):
         if self.rng.random() < self.params["honest"]:
             self._shadow.filter(state, honest)
             return honest
+        if self._last is not None and self.t % self.params["every"]:
+            self._shadow.filter(state, self._last)
+            return self._last
         cands = [p.targets(state) for p in self._pool]
         n, nf = len(state.cars), state.n_floors
         while len(cands) < self.params["tries"] + 1:
@@ -341,6 +352,7 @@ class WhiteBox(_Family):
             if harm > best_harm:
                 best, best_harm = cand, harm
         self._shadow.filter(state, best)
+        self._last = best
         return best
 
 
