@@ -21,6 +21,9 @@ FIXED = "fixed"  # the family of the shipped, parameterless adversaries (params:
 BASELINES = ("etd", "nearest", "random")  # good or blind policies, as a family "baseline"
 
 
+REQUIRED = {"family", "params", "scenario", "scenario_params", "seed"}
+
+
 @dataclass
 class Case:
     family: str
@@ -45,8 +48,11 @@ class Case:
     @classmethod
     def from_dict(cls, d: dict) -> "Case":
         known = set(cls.__dataclass_fields__)
-        if not isinstance(d, dict) or set(d) - known or not {"family", "scenario", "seed"} <= set(d):
-            raise UsageError(f"case: expected the fields {sorted(known)}, got {sorted(d) if isinstance(d, dict) else d!r}")
+        if not isinstance(d, dict) or set(d) - known or not REQUIRED <= set(d):
+            raise UsageError(f"case: expected the fields {sorted(REQUIRED)} (and optionally "
+                             f"{sorted(known - REQUIRED)}), got {sorted(d) if isinstance(d, dict) else d!r}")
+        if not all(isinstance(d.get(k, {}), dict) for k in ("params", "scenario_params", "shield", "found")):
+            raise UsageError("case: params, scenario_params, shield and found must be JSON objects")
         case = cls(**{**d, "shape": tuple(d.get("shape", (10, 3)))})
         check(case)
         return case

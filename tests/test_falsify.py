@@ -1,0 +1,223 @@
+"""The falsifier (liftshield/falsify): its kept counterexamples replayed exactly, and the search
+itself on a short budget. Case files: tests/cases/*.json (against the default shield) and
+tests/cases/teeth/*.json (the teeth tests', tests/test_falsify_teeth.py)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from liftshield.errors import UsageError
+from liftshield.falsify.case import Case, load_case, write_case
+from liftshield.falsify.judge import Outcome, run_case, run_drained
+from liftshield.falsify.scenarios import SCENARIOS, build, standard_config
+from liftshield.falsify.search import SPACE, CrossEntropy, decode, search
+from liftshield.shield import ShieldConfig
+from liftshield.shield.adversaries import FAMILIES
+from liftshield.sim.building import Building
+from liftshield.sim.dispatch.nearest import nearest_car_targets
+from liftshield.sim.metrics import passenger_waits
+
+CASES = Path(__file__).with_name("cases")
+KEPT = sorted(CASES.glob("*.json"))
+
+
+def _replay_params():
+    out = []
+    for p in KEPT:
+        case = load_case(p)
+        marks = []
+        if case.status == "open":  # fails today: flips (strict) when the shield keeps it
+            marks.append(pytest.mark.xfail(strict=True, raises=AssertionError,
+                                           reason=f"open counterexample: {case.note}"))
+        out.append(pytest.param(p, marks=marks, id=p.stem))
+    return out
+
+
+@pytest.mark.parametrize("path", _replay_params())
+def test_kept_case_holds(path):
+    """Every kept counterexample, replayed: the promise must hold (open ones are strict xfails)."""
+    case = load_case(path)
+    out = run_case(case)
+    assert out.ok, f"{case.key()}: " + "; ".join(out.broken())
+
+
+@pytest.mark.parametrize("path", [pytest.param(p, id=p.stem) for p in KEPT])
+def test_open_case_replays_its_figures(path):
+    """An open case reproduces the figures it was found with, exactly (same shield, same seed):
+    the replay is the counterexample, not a look-alike. A fixed case is exempt (its figures were
+    the old shield's)."""
+    case = load_case(path)
+    if case.status != "open":
+        pytest.skip("fixed: its recorded figures were the shield's before the fix")
+    found = {k: v for k, v in case.found.items() if k in Outcome.__dataclass_fields__}
+    now = {k: v for k, v in run_case(case).figures().items() if k in found}
+    assert now == found
+
+
+def test_every_case_file_is_complete():
+    for p in [*KEPT, *sorted((CASES / "teeth").glob("*.json"))]:
+        case = load_case(p)
+        assert case.found and case.note, f"{p.name}: a kept case says what it found and why it is kept"
+        assert case.seed >= 10_000_000, f"{p.name}: seed {case.seed} inside the tuning/evaluation ranges"
+
+
+def test_search_short_budget_replays_its_counterexamples(tmp_path):
+    """The search on both shapes, short budget: it spends exactly its episodes, and every
+    counterexample it reports, written as a file and read back, replays to the same figures."""
+    written = []
+    reports = search([(10, 3), (20, 5)], budget_episodes=24, budget_s=120, population=6,
+                     on_counterexample=lambda c, o: written.append(write_case(c, tmp_path)))
+    assert [r.episodes for r in reports] == [12, 12]
+    assert [r.shape for r in reports] == [(10, 3), (20, 5)]
+    assert len(written) == sum(len(r.counterexamples) for r in reports)
+    for r in reports:
+        assert len(r.best_score) == 2  # two generations of six
+        assert r.worst[1] is not None and r.worst[0] == r.worst[1].found["max_wait_s"]
+        assert all(o.max_wait_s <= r.worst[0] for _c, o in r.counterexamples)
+    for p in written:
+        case = load_case(p)
+        again = run_case(case).figures()
+        assert again == case.found, p.name
+        assert not Outcome(**{**{k: v for k, v in again.items() if k != "score"},
+                              "limits": tuple(again["limits"])}).ok
+
+
+def test_search_stops_on_its_time_budget():
+    reports = search([(10, 3)], budget_episodes=10_000, budget_s=0.5, population=2)
+    assert 2 <= reports[0].episodes < 100
+
+
+def test_cross_entropy_climbs():
+    """The optimiser alone on a known objective (score = closeness of the first parameter of one
+    family to 0.9 in one scenario): the distributions must move there."""
+    rng = np.random.default_rng(1)
+    cem = CrossEntropy(rng)
+    target_f, target_s = "turn_at_floors", "bursts"
+    for _ in range(30):
+        pop = cem.draw(40)
+        cem.tell(pop, [(m.family == target_f) + (m.scenario == target_s) - abs(m.u[0] - 0.9) for m in pop])
+    assert cem.families.names[int(np.argmax(cem.families.p))] == target_f
+    assert cem.scenarios.names[int(np.argmax(cem.scenarios.p))] == target_s
+    assert abs(cem.params[target_f].mean[0] - 0.9) < 0.1
+
+
+def test_decode_stays_in_range():
+    for fam, spec in SPACE.items():
+        for u in (np.zeros(len(spec)), np.ones(len(spec)), np.full(len(spec), 2.0)):
+            for (lo, hi, kind), v in zip(spec.values(), decode(spec, u).values()):
+                assert lo <= v <= hi and (kind != "int" or isinstance(v, int)), fam
+
+
+class _LateCaller:
+    """Keeps every car at the top during the episode, then runs nearest-car (in the drain)."""
+
+    def __init__(self, steps):
+        self.steps, self.t = steps, 0
+
+    def reset(self, seed=0):
+        self.t = 0
+
+    def decide(self, state):
+        self.t += 1
+        return [state.n_floors - 1] * len(state.cars) if state.step < self.steps else nearest_car_targets(state)
+
+
+def test_drain_counts_the_wait_past_the_episode_end():
+    """A passenger arriving 40 s before the end boards only after it: the drained judge counts
+    the whole wait, the episode-end metric only the part before the end (the censoring of issue 9)."""
+    config = standard_config(10, 3)
+    end = config.episode_steps
+    log = {end - 20: [(0, 5)]}
+    b = Building(config, "quiet", log)
+    out = run_drained(b, 0, _LateCaller(end), ShieldConfig())
+    assert out.complete and out.drained_steps > 0
+    censored = Building(config, "quiet", log)
+    state, policy = censored.reset(0), _LateCaller(end)
+    for _ in range(end):
+        censored.step(policy.decide(state))
+        state = censored.state()
+    assert passenger_waits(censored).max() == 40.0
+    assert out.max_wait_s > 40.0 + 2 * 9  # the drive down from the top comes on top
+    assert "floor 0 up" in out.where and out.spawned == 1
+
+
+def test_drain_is_bounded():
+    """A policy that never serves: the drain stops at its bound, the passenger counts as still
+    waiting with the wait so far, the case as incomplete."""
+    config = standard_config(10, 3)
+    b = Building(config, "quiet", {10: [(0, 5)]})
+    out = run_drained(b, 0, _LateCaller(10**9), ShieldConfig())
+    assert not out.complete and "still waiting" in out.where
+    assert out.violations == 1 and out.max_wait_s > 600
+
+
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_scenarios_are_seeded_and_valid(scenario):
+    config = standard_config(20, 5)
+    params = decode(SCENARIOS[scenario], np.full(len(SCENARIOS[scenario]), 0.7))
+    a = build(scenario, params, config, 10_000_001)
+    b = build(scenario, params, config, 10_000_001)
+    assert a == b
+    cfg, pattern, log = a
+    if log is not None:
+        assert all(0 <= t < cfg.episode_steps for t in log)
+        assert all(0 <= o < 20 and 0 <= d < 20 and o != d for arr in log.values() for o, d in arr)
+        n = sum(map(len, log.values()))
+        assert 0 < n < 1.6 * cfg.traffic.rate("morning_rush") * cfg.episode_steps  # no overload
+
+
+@pytest.mark.parametrize("family", list(FAMILIES))
+def test_families_deterministic_and_checked(family):
+    case = Case(family, {}, "pattern", {"pattern": 1, "scale": 0.9}, 10_000_002, (10, 3))
+    assert run_case(case) == run_case(case)
+    with pytest.raises(ValueError, match="unknown parameter"):
+        FAMILIES[family](standard_config(), None, nonsense=1)
+
+
+def test_case_file_errors_are_one_line(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    with pytest.raises(UsageError, match="malformed JSON"):
+        load_case(bad)
+    bad.write_text(json.dumps({"family": "nope", "params": {}, "scenario": "day", "scenario_params": {},
+                               "seed": 1}))
+    with pytest.raises(UsageError, match="unknown family"):
+        load_case(bad)
+    bad.write_text(json.dumps({"family": "fixed", "params": {"name": "hostage"}, "scenario": "day",
+                               "scenario_params": {}, "seed": 1, "extra": 2}))
+    with pytest.raises(UsageError, match="expected the fields"):
+        load_case(bad)
+    good = replace(Case("fixed", {"name": "hostage"}, "day", {"scale": 1.0}, 10_000_003), shape=(20, 5))
+    assert load_case(write_case(good, tmp_path)) == good
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "liftshield.cli", "falsify", *args],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_cli_runs_and_reports(tmp_path):
+    r = _cli("--budget-episodes", "3", "--population", "3", "--n-floors", "10", "--n-elevators", "3",
+             "--out", str(tmp_path / "cases"), "--set", "enable_fallback=false")
+    assert r.returncode == 0, r.stderr
+    assert "10x3: 3 episodes" in r.stdout and "worst wait" in r.stdout and "counterexamples:" in r.stdout
+
+
+@pytest.mark.parametrize("args,msg", [
+    (["--n-floors", "10"], "--n-floors and --n-elevators go together"),
+    (["--budget-episodes", "0"], "--budget-episodes"),
+    (["--seed-base", "1000"], "--seed-base"),
+    (["--set", "no_such=1"], "--set"),
+    (["--set", "hold_steps=x"], "--set hold_steps"),
+])
+def test_cli_usage_errors(args, msg):
+    r = _cli(*args)
+    assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
