@@ -2,8 +2,10 @@
 
 A stateful machine fixes one opponent at initialisation (an adversary, or a hypothesis-drawn
 action script) and drives time in macro-steps, checking S1-S3 and S5 at every tick inside the
-loop (tests/shield_harness.py). Plain properties cover the load envelope. The teeth tests run the
-same machine with the 120 s rule or the fallback switched off and expect it to fail.
+loop and S2, G3, G4, S5 from the passenger ledger as the machine's invariants
+(tests/shield_harness.py), on 10x3 and 20x5. Plain properties cover the load envelope. The teeth
+tests run the same machine with the 120 s rule or the fallback switched off and expect it to fail
+(tests/test_falsify_teeth.py has one per switch, and breaks each invariant on purpose).
 Profiles: `ci` (default) and `thorough` (--hypothesis-profile=thorough).
 """
 
@@ -14,7 +16,7 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule, run_state_machine_as_test
 
-from liftshield.shield import ShieldConfig
+from liftshield.shield import Shield, ShieldConfig
 from liftshield.shield.adversaries import ADVERSARIES, Garbage
 from liftshield.sim.config import PATTERNS, BuildingConfig
 from shield_harness import ENVELOPE, Drive, Scripted, envelope_config
@@ -31,13 +33,32 @@ def make_opponent(name: str, config: BuildingConfig, script):
     return ADVERSARIES[name](config)
 
 
+SHAPES = [(10, 3), (20, 5)]
+
+
+def shape_config(shape: tuple[int, int]) -> BuildingConfig:
+    return BuildingConfig().with_shape(*shape)
+
+
+def shape_marks(shape: tuple[int, int]) -> list:
+    """20 x 5 cannot hold 120 s with today's shield (issue 9; the falsifier's cases at 20x5 in
+    tests/cases). Once the shield states a per-building promise (`Shield(...).promise`) the
+    harness judges against it (shield_harness.Drive) and the shape must pass; until then it is a
+    strict xfail, so the day the shield keeps it this fails and the mark goes."""
+    if shape == (10, 3) or hasattr(Shield(shape_config(shape)), "promise"):
+        return []
+    return [pytest.mark.xfail(strict=True, raises=AssertionError,
+                              reason=f"{shape[0]}x{shape[1]}: no per-building promise yet, 120 s does not hold")]
+
+
 class ShieldMachine(RuleBasedStateMachine):
     shield_config: ShieldConfig | None = None
+    shape: tuple[int, int] = (10, 3)
 
     @initialize(opponent=st.sampled_from(OPPONENTS), pattern=st.sampled_from(PATTERNS),
                 seed=st.integers(0, 10_000), script=scripts)
     def start(self, opponent, pattern, seed, script):
-        config = BuildingConfig()
+        config = shape_config(self.shape)
         self.drive = Drive(config, pattern, seed, make_opponent(opponent, config, script),
                            self.shield_config)
 
@@ -45,9 +66,34 @@ class ShieldMachine(RuleBasedStateMachine):
     def advance(self, ticks):
         self.drive.advance(ticks)
 
+    # Each invariant reads the ledger (or the cars, tick by tick) and fails on a broken rule:
+    # tests/test_falsify_teeth.py breaks each on purpose.
     @invariant()
-    def episode_bounded(self):
-        assert self.drive.building.t <= self.drive.config.episode_steps
+    def passengers_conserved(self):
+        self.drive.check_conservation()
+
+    @invariant()
+    def nobody_waits_too_long(self):
+        self.drive.check_wait()
+
+    @invariant()
+    def riders_delivered_in_time(self):
+        self.drive.check_ride()
+
+
+
+class ServiceMachine(ShieldMachine):
+    """The same machine with G3 (the 90 s service interval) as an invariant too. Kept apart: today's
+    shield misses G3 now and then at 10x3 (KNOWN_FAILURES; the falsifier's G3 cases), so the
+    thorough profile finds failures here; the CI profile's fixed examples pass."""
+
+    @invariant()
+    def floors_served_in_time(self):
+        self.drive.check_service()
+
+
+class ShieldMachine20x5(ShieldMachine):
+    shape = (20, 5)
 
 
 MACHINE_SETTINGS = dict(stateful_step_count=8, deadline=None,
@@ -58,8 +104,14 @@ MACHINE_SETTINGS = dict(stateful_step_count=8, deadline=None,
 CI_FIXED = settings().max_examples <= 100
 
 
-def test_suite_holds_against_adversaries():
-    run_state_machine_as_test(ShieldMachine, settings=settings(derandomize=CI_FIXED, **MACHINE_SETTINGS))
+@pytest.mark.parametrize("machine", [pytest.param(ShieldMachine, id="10x3"),
+                                     pytest.param(ShieldMachine20x5, id="20x5")])
+def test_suite_holds_against_adversaries(machine):
+    run_state_machine_as_test(machine, settings=settings(derandomize=CI_FIXED, **MACHINE_SETTINGS))
+
+
+def test_service_interval_holds():
+    run_state_machine_as_test(ServiceMachine, settings=settings(derandomize=CI_FIXED, **MACHINE_SETTINGS))
 
 
 class NoMaxWait(ShieldMachine):
@@ -79,13 +131,20 @@ def test_suite_has_teeth(machine):
         run_state_machine_as_test(machine, settings=teeth)
 
 
-@settings(derandomize=CI_FIXED)
+@settings(derandomize=CI_FIXED, report_multiple_bugs=False,
+          phases=[Phase.explicit, Phase.reuse, Phase.generate])  # unshrunk: whole episodes are slow to shrink
 @given(adversary=st.sampled_from(list(ADVERSARIES)), pattern=st.sampled_from(list(ENVELOPE)),
        seed=st.integers(0, 100_000))
-def test_envelope_edge_holds(adversary, pattern, seed):
-    """S2 at the highest rate of each pattern inside the envelope (docs/shield.md), whole episode."""
-    config = envelope_config(pattern)
-    Drive(config, pattern, seed, ADVERSARIES[adversary](config)).advance(config.episode_steps)
+def _envelope_edge(shape, adversary, pattern, seed):
+    config = envelope_config(pattern, shape_config(shape))
+    Drive(config, pattern, seed, ADVERSARIES[adversary](config)).run()
+
+
+@pytest.mark.parametrize("shape", [pytest.param(sh, id=f"{sh[0]}x{sh[1]}", marks=shape_marks(sh)) for sh in SHAPES])
+def test_envelope_edge_holds(shape):
+    """S2, G3, G4 at the highest rate of each pattern inside the envelope (docs/shield.md),
+    whole episodes, on each shape."""
+    _envelope_edge(shape)
 
 
 # Counterexamples met while building the shield, kept as regressions (policy, pattern, seed).
@@ -111,7 +170,14 @@ REGRESSIONS = [
 
 # Found and not fixed (strict, so the day the shield handles one this fails and it moves to
 # REGRESSIONS). None left on the fresh-seed sweep (tests/shield_sweep.py) at the time of writing.
-KNOWN_FAILURES: list[tuple[str, str, int]] = []
+KNOWN_FAILURES: list[tuple[str, str, int]] = [
+    # G3, the 90 s service interval, was asserted nowhere before the ledger checks; today's shield
+    # misses it here (tests/shield_harness.py, check_service): a floor with demand and no stop
+    # with room for 92-104 s, while no passenger waits over 120 s.
+    ("hostage", "morning_rush", 2),  # floor 3 at 160 s: 104 s
+    ("hostage", "morning_rush", 1),  # floor 0 at 196 s: 96 s
+    ("always_lobby", "evening_rush", 1),  # floor 1 at 110 s: 92 s
+]
 
 
 def _episode(policy, pattern, seed):
@@ -124,7 +190,7 @@ def _episode(policy, pattern, seed):
         opponent = ADVERSARIES[policy](config)
     else:
         opponent = make_policy(policy, config)()
-    Drive(config, pattern, seed, opponent).advance(config.episode_steps)
+    Drive(config, pattern, seed, opponent).run()
 
 
 @pytest.mark.parametrize("policy,pattern,seed", REGRESSIONS)
