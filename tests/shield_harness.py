@@ -42,6 +42,14 @@ def ride_bound(config: BuildingConfig, s: ShieldConfig) -> float:
     return s.ride_guard_s + 2 * drive_bound_s(config)
 
 
+DRAIN_S = 600.0
+
+
+class _NoArrivals:
+    def arrivals(self, step: int) -> list:
+        return []
+
+
 class Scripted:
     """A policy replaying a fixed list of target lists (hypothesis draws the list)."""
 
@@ -81,9 +89,20 @@ class Drive:
                 return
             self.tick()
 
+    def drain(self, limit_s: float = DRAIN_S) -> None:
+        """Past the episode's end, no new arrivals: keep deciding until every passenger has
+        alighted (at most limit_s), so the ledger checks see whole waits and rides, uncensored."""
+        b = self.building
+        b.traffic = _NoArrivals()
+        for _ in range(int(limit_s / self.config.step_s)):
+            if all(p.alight >= 0 for p in b.passengers):
+                return
+            self.tick()
+
     def run(self) -> "Drive":
-        """The whole episode, then every ledger check."""
+        """The whole episode and its drain, then every ledger check."""
         self.advance(self.config.episode_steps)
+        self.drain()
         self.check_all()
         return self
 
