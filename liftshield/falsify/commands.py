@@ -9,7 +9,7 @@ from pathlib import Path
 from ..errors import UsageError
 from ..shield import ShieldConfig
 from .case import write_case
-from .search import SEED_BASE, ShapeReport, search
+from .search import OBJECTIVES, SEED_BASE, ShapeReport, search
 
 DEFAULT_SHAPES = [(10, 3), (20, 5)]
 SHOWN = 20  # counterexamples listed per shape (all are written as files)
@@ -26,6 +26,8 @@ def register(sub) -> None:
     p.add_argument("--population", type=int, default=24, help="episodes per generation of the search")
     p.add_argument("--out", default="falsify-cases", help="directory for the case files")
     p.add_argument("--jobs", type=int, default=1)
+    p.add_argument("--objective", choices=OBJECTIVES, default="wait",
+                   help="what the search climbs: the worst wait (G2, default) or any guarantee's margin")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a ShieldConfig override for every episode (repeatable), e.g. --set hold_steps=6")
     p.set_defaults(run=run)
@@ -79,7 +81,8 @@ def run(args) -> int:
         print(msg, file=sys.stderr, flush=True)
 
     reports = search(shapes, args.budget_episodes, args.budget_s, args.seed_base, args.jobs,
-                     args.population, shield, on_counterexample=keep, progress=progress)
+                     args.population, shield, on_counterexample=keep, progress=progress,
+                     objective=args.objective)
     print(report_text(reports, shield))
     if written:
         print(f"{len(written)} case file(s) in {out}/")
@@ -87,7 +90,7 @@ def run(args) -> int:
 
 
 def report_text(reports: list[ShapeReport], shield: dict) -> str:
-    lines = [f"falsifier: shield {'defaults' if not shield else shield}, seeds from each episode's case"]
+    lines = [f"falsifier: shield {'defaults' if not shield else shield}"]
     for r in reports:
         f, m = r.shape
         wait, case, outcome = r.worst
@@ -95,7 +98,8 @@ def report_text(reports: list[ShapeReport], shield: dict) -> str:
         for _c, o in r.counterexamples:
             for b in o.broken():
                 kinds[b[:2]] += 1
-        lines.append(f"{f}x{m}: {r.episodes} episodes in {r.seconds:.0f} s, worst wait {wait:.0f} s"
+        lines.append(f"{f}x{m}: {r.episodes} episodes (seeds {r.seeds[0]}..{r.seeds[1]}) in {r.seconds:.0f} s, "
+                     f"worst wait {wait:.0f} s"
                      + (f" ({case.family} {case.params}, {case.scenario} {case.scenario_params}, "
                         f"seed {case.seed}: {outcome.where})" if case else ""))
         lines.append(f"  counterexamples: {len(r.counterexamples)} "

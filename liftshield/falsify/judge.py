@@ -58,9 +58,14 @@ class Outcome:
 
     @property
     def score(self) -> float:
-        """How close to breaking the promise, 1.0 at a limit: the search climbs this."""
+        """How close to breaking any part of the promise, 1.0 at a limit."""
         w, r, g = self.limits
         return max(self.max_wait_s / w, self.max_ride_s / r, self.max_gap_s / g)
+
+    def objective(self, kind: str) -> float:
+        """What the search climbs: "wait" (the worst wait over the limit: G2, the headline
+        promise) or "any" (the score: whichever of G2, G3, G4 is closest to breaking)."""
+        return self.max_wait_s / self.limits[0] if kind == "wait" else self.score
 
     def figures(self) -> dict:
         d = asdict(self)

@@ -25,6 +25,7 @@ from .case import BASELINES, FIXED, Case
 from .judge import Outcome, run_case
 from .scenarios import SCENARIOS
 
+OBJECTIVES = ("wait", "any")
 SEED_BASE = 500_000_000  # disjoint from tuning (0..49, 500.., 1000.., ..., 7000..) and training (1e6 + 1e6 * seed)
 # The fixed adversaries and the baselines join as two families whose one parameter is a name.
 NAMED = {FIXED: list(ADVERSARIES), "baseline": list(BASELINES)}
@@ -127,6 +128,7 @@ class ShapeReport:
     counterexamples: list[tuple[Case, Outcome]] = field(default_factory=list)
     seconds: float = 0.0
     best_score: list[float] = field(default_factory=list)  # per generation: the climb
+    seeds: tuple[int, int] = (0, -1)  # first and last episode seed
 
 
 def _run(case: Case) -> tuple[Case, Outcome]:
@@ -136,8 +138,11 @@ def _run(case: Case) -> tuple[Case, Outcome]:
 def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
            seed_base: int = SEED_BASE, jobs: int = 1, population: int = 24, shield: dict | None = None,
            on_counterexample: Callable[[Case, Outcome], None] | None = None,
-           progress: Callable[[str], None] | None = None) -> list[ShapeReport]:
-    """Search each shape in turn with an equal share of the budget (episodes and seconds)."""
+           progress: Callable[[str], None] | None = None, objective: str = "wait") -> list[ShapeReport]:
+    """Search each shape in turn with an equal share of the budget (episodes and seconds),
+    climbing `objective` (Outcome.objective); every broken guarantee is a counterexample."""
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     shield = shield or {}
     reports = []
     pool = ProcessPoolExecutor(jobs) if jobs > 1 else None
@@ -149,6 +154,7 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
             ep_budget = (budget_episodes - done) // left
             s_budget = (budget_s - sum(r.seconds for r in reports)) / left
             rep = ShapeReport(shape)
+            first_seed = next_seed
             cem = CrossEntropy(np.random.default_rng([seed_base, *shape]))
             t0 = time.monotonic()
             while rep.episodes < ep_budget and time.monotonic() - t0 < s_budget:
@@ -164,7 +170,7 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
                         rep.counterexamples.append((case, out))
                         if on_counterexample:
                             on_counterexample(case, out)
-                scores = [out.score for _c, out in results]
+                scores = [out.objective(objective) for _c, out in results]
                 cem.tell(members, scores)
                 rep.episodes += len(results)
                 rep.best_score.append(max(scores))
@@ -173,6 +179,7 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
                              f"{max(scores):.3f}, worst wait so far {rep.worst[0]:.0f} s, "
                              f"{len(rep.counterexamples)} counterexample(s)")
             rep.seconds = time.monotonic() - t0
+            rep.seeds = (first_seed, next_seed - 1)
             reports.append(rep)
     finally:
         if pool:
