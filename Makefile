@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 RUNTIME := $(VENV)/.installed-runtime
 FULL := $(VENV)/.installed-full
 
-.PHONY: demo test test-thorough bench install model results clean
+.PHONY: demo test test-thorough bench falsify install model results clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -34,6 +34,11 @@ test-thorough: $(FULL)
 
 bench: $(RUNTIME)
 	$(BIN)/liftshield bench sim
+
+# The falsifier's long budget (not in CI): 5,000 episodes per shape, 10x3 and 20x5, case files in
+# runs/falsify (docs/shield.md, Falsifier). About 15-30 min on 2 cores.
+falsify: $(RUNTIME)
+	$(BIN)/liftshield falsify --budget-episodes 10000 --budget-s 7200 --jobs 2 --out runs/falsify
 
 # The shipped policy and its results page (docs/training.md explains each step).
 model: $(FULL)

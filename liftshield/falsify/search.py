@@ -167,6 +167,7 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
                     if out.max_wait_s > rep.worst[0] or rep.worst[1] is None:
                         rep.worst = (out.max_wait_s, case, out)
                     if not out.ok:
+                        case.note = "; ".join(out.broken())
                         rep.counterexamples.append((case, out))
                         if on_counterexample:
                             on_counterexample(case, out)
