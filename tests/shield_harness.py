@@ -50,6 +50,13 @@ class _NoArrivals:
         return []
 
 
+def promised_wait_s(shield) -> float:
+    """The wait the shield promises for its building: its per-building promise where it states
+    one (`shield.promise.max_wait_s`, issue 9 item 3), else the configured max_wait_s."""
+    promise = getattr(shield, "promise", None)
+    return float(getattr(promise, "max_wait_s", shield.settings.max_wait_s))
+
+
 class Scripted:
     """A policy replaying a fixed list of target lists (hypothesis draws the list)."""
 
@@ -78,6 +85,7 @@ class Drive:
         self.shielded = ShieldedDispatcher(policy, config, shield_config)
         self.shielded.reset(seed)
         self.shield = self.shielded.shield
+        self.max_wait_s = promised_wait_s(self.shield)
         self.guard_s = guard_s(config, self.settings)
         self.last_service = [-10**9] * config.n_floors
         self.max_gap_s = 0.0
@@ -149,7 +157,7 @@ class Drive:
     # -- ledger checks (any time: the ledger keeps the whole history) -----------------------
     def check_wait(self) -> None:
         """S2: nobody has waited over the limit so far (boarded, or still waiting)."""
-        b, limit = self.building, self.settings.max_wait_s
+        b, limit = self.building, self.max_wait_s
         for p in b.passengers:
             w = ((p.board if p.board >= 0 else b.t) - p.arrival) * self.config.step_s
             assert w <= limit, f"S2: passenger {p.pid} at floor {p.origin} waited {w:.0f} s (limit {limit:.0f} s)"

@@ -102,6 +102,7 @@ def report_text(reports: list[ShapeReport], shield: dict) -> str:
                      f"worst wait {wait:.0f} s"
                      + (f" ({case.family} {case.params}, {case.scenario} {case.scenario_params}, "
                         f"seed {case.seed}: {outcome.where})" if case else ""))
+        lines.append(f"  the search ended leaning to: {r.leaning}")
         lines.append(f"  counterexamples: {len(r.counterexamples)} "
                      f"(G2 max wait {kinds['G2']}, G3 service gap {kinds['G3']}, G4 ride {kinds['G4']})")
         worst_first = sorted(r.counterexamples, key=lambda co: -co[1].score)

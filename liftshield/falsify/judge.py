@@ -7,7 +7,8 @@ had, not the wait so far at the end (issue 9: a 128 s wait read as 104 s). The j
 Building's own records (arrival, boarding, alighting; cars' doors and loads), never the shield's
 tables, and checks the promise of docs/shield.md:
 
-- G2: no passenger waits over max_wait_s (arrival to boarding);
+- G2: no passenger waits over max_wait_s, or the shield's per-building promise where it states
+  one (arrival to boarding);
 - G4: no rider is aboard over ride_bound_s (boarding to alighting);
 - G3: no floor's service gap exceeds service_interval_s: with someone waiting there, the time
   since the later of the last stop with doors open and room (before or after its exchange) and
@@ -135,13 +136,20 @@ def run_drained(building: Building, seed: int, dispatcher, settings: ShieldConfi
             heads = [q[0].arrival for q in floor.values() if q]
             if heads:
                 max_gap = max(max_gap, t - max(last_service[f], min(heads)))
-    return _judge(building, settings, max_gap * step_s, drained)
+    return _judge(building, settings, max_gap * step_s, drained, promised_wait_s(dispatcher, settings))
 
 
-def _judge(b: Building, settings: ShieldConfig, max_gap_s: float, drained: int) -> Outcome:
+def promised_wait_s(dispatcher, settings: ShieldConfig) -> float:
+    """The wait promised for this building: the shield's per-building promise where it states one
+    (`Shield.promise.max_wait_s`, issue 9 item 3), else the configured max_wait_s."""
+    promise = getattr(getattr(dispatcher, "shield", None), "promise", None)
+    return float(getattr(promise, "max_wait_s", settings.max_wait_s))
+
+
+def _judge(b: Building, settings: ShieldConfig, max_gap_s: float, drained: int, limit: float) -> Outcome:
     c, now = b.config, b.t
     step_s = c.step_s
-    limit, ride_limit = settings.max_wait_s, ride_bound_s(c, settings)
+    ride_limit = ride_bound_s(c, settings)
     worst, where, viol, ride_viol, max_ride = 0.0, "", 0, 0, 0.0
     for p in b.passengers:
         wait = ((p.board if p.board >= 0 else now) - p.arrival) * step_s

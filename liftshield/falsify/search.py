@@ -108,6 +108,13 @@ class CrossEntropy:
             out.append(Member(f, self.params[f].draw(), s, self.sparams[s].draw()))
         return out
 
+    def leaning(self, k: int = 3) -> str:
+        def top(cat):
+            order = np.argsort(cat.p)[::-1][:k]
+            return ", ".join(f"{cat.names[i]} {cat.p[i]:.2f}" for i in order)
+
+        return f"families {top(self.families)}; scenarios {top(self.scenarios)}"
+
     def tell(self, members: list[Member], scores: list[float]) -> None:
         k = max(1, int(round(self.elite_frac * len(members))))
         elite = [members[i] for i in np.argsort(scores)[::-1][:k]]
@@ -129,6 +136,7 @@ class ShapeReport:
     seconds: float = 0.0
     best_score: list[float] = field(default_factory=list)  # per generation: the climb
     seeds: tuple[int, int] = (0, -1)  # first and last episode seed
+    leaning: str = ""  # where the search ended up: its most likely families and scenarios
 
 
 def _run(case: Case) -> tuple[Case, Outcome]:
@@ -181,6 +189,7 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
                              f"{len(rep.counterexamples)} counterexample(s)")
             rep.seconds = time.monotonic() - t0
             rep.seeds = (first_seed, next_seed - 1)
+            rep.leaning = cem.leaning()
             reports.append(rep)
     finally:
         if pool:
