@@ -1,4 +1,6 @@
-"""Hypothesis profiles: `ci` (default, fast) and `thorough` (long runs: --hypothesis-profile=thorough)."""
+"""Hypothesis profiles: `ci` (default, fast) and `thorough` (long runs: --hypothesis-profile=thorough).
+Tests that are not hypothesis tests read the profile too (max_examples > 100 means thorough): the
+shield suite then explores freely, and tests/test_falsify.py's search gets 200 episodes a shape."""
 
 from hypothesis import HealthCheck, settings
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from liftshield.errors import UsageError
 from liftshield.falsify.case import Case, load_case, write_case
@@ -25,6 +26,8 @@ from liftshield.sim.dispatch.nearest import nearest_car_targets
 from liftshield.sim.metrics import passenger_waits
 
 CASES = Path(__file__).with_name("cases")
+# The short search's budget: 12 episodes per shape under the `ci` profile, 200 under `thorough`.
+PER_SHAPE = 12 if settings().max_examples <= 100 else 200
 KEPT = sorted(CASES.glob("*.json"))
 
 
@@ -72,13 +75,15 @@ def test_search_short_budget_replays_its_counterexamples(tmp_path):
     """The search on both shapes, short budget: it spends exactly its episodes, and every
     counterexample it reports, written as a file and read back, replays to the same figures."""
     written = []
-    reports = search([(10, 3), (20, 5)], budget_episodes=24, budget_s=120, population=6,
+    reports = search([(10, 3), (20, 5)], budget_episodes=2 * PER_SHAPE, budget_s=3600, population=6,
                      on_counterexample=lambda c, o: written.append(write_case(c, tmp_path)))
-    assert [r.episodes for r in reports] == [12, 12]
+    assert [r.episodes for r in reports] == [PER_SHAPE, PER_SHAPE]
     assert [r.shape for r in reports] == [(10, 3), (20, 5)]
+    assert reports[0].seeds == (500_000_000, 500_000_000 + PER_SHAPE - 1)
+    assert reports[1].seeds[0] == reports[0].seeds[1] + 1  # fresh seeds, never reused
     assert len(written) == sum(len(r.counterexamples) for r in reports)
     for r in reports:
-        assert len(r.best_score) == 2  # two generations of six
+        assert len(r.best_score) == -(-PER_SHAPE // 6)  # generations of six
         assert r.worst[1] is not None and r.worst[0] == r.worst[1].found["max_wait_s"]
         assert all(o.max_wait_s <= r.worst[0] for _c, o in r.counterexamples)
     for p in written:
