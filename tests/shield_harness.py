@@ -12,6 +12,7 @@ from __future__ import annotations
 from liftshield.shield import ShieldConfig, ShieldedDispatcher
 from liftshield.sim.building import Building
 from liftshield.sim.config import BuildingConfig, make_config
+from liftshield.sim.evaluate import MAX_DRAIN_S, drain_building
 
 # The load envelope of docs/shield.md: per pattern, the highest rate (passengers per 2 s step)
 # at which the 120 s promise was confirmed on the default building.
@@ -40,14 +41,6 @@ def guard_s(config: BuildingConfig, s: ShieldConfig) -> float:
 
 def ride_bound(config: BuildingConfig, s: ShieldConfig) -> float:
     return s.ride_guard_s + 2 * drive_bound_s(config)
-
-
-DRAIN_S = 600.0
-
-
-class _NoArrivals:
-    def arrivals(self, step: int) -> list:
-        return []
 
 
 def promised_wait_s(shield) -> float:
@@ -97,15 +90,24 @@ class Drive:
                 return
             self.tick()
 
-    def drain(self, limit_s: float = DRAIN_S) -> None:
-        """Past the episode's end, no new arrivals: keep deciding until every passenger has
-        alighted (at most limit_s), so the ledger checks see whole waits and rides, uncensored."""
-        b = self.building
-        b.traffic = _NoArrivals()
-        for _ in range(int(limit_s / self.config.step_s)):
-            if all(p.alight >= 0 for p in b.passengers):
-                return
-            self.tick()
+    def drain(self, limit_s: float = MAX_DRAIN_S) -> None:
+        """Past the episode's end, sim.evaluate's drain (no new arrivals, until every passenger
+        has alighted, at most limit_s), with the per-tick checks, so the ledger checks see whole
+        waits and rides, uncensored."""
+        started = False
+
+        def decide(state):
+            nonlocal started
+            if started:
+                self._after()
+            started = True
+            self.state = state
+            return self._decide(state)
+
+        drain_building(self.building, decide, limit_s)
+        if started:
+            self._after()
+            self.state = self.building.state()
 
     def run(self) -> "Drive":
         """The whole episode and its drain, then every ledger check."""
@@ -115,17 +117,24 @@ class Drive:
         return self
 
     def tick(self) -> None:
-        b, state, c = self.building, self.state, self.config
+        self.building.step(self._decide(self.state))
+        self._after()
+        self.state = self.building.state()
+
+    def _decide(self, state) -> list[int]:
         targets = self.shielded.decide(state)
         # S1: valid output whatever the policy said.
         assert len(targets) == len(state.cars), f"S1: {len(targets)} targets for {len(state.cars)} cars"
         assert all(type(t) is int and 0 <= t < state.n_floors for t in targets), f"S1: invalid {targets}"
         self._check_heading(targets)
-        before = [len(car.riders) for car in b.cars]
-        b.step(targets)
-        self.state = b.state()
+        self._before = [len(car.riders) for car in self.building.cars]
+        return targets
+
+    def _after(self) -> None:
+        """After a step: capacity, and the service gaps (G3) from the cars' doors and loads."""
+        b, c = self.building, self.config
         tpf = c.ticks_per_floor
-        for car, n0 in zip(b.cars, before):
+        for car, n0 in zip(b.cars, self._before):
             # S5: capacity holds at every moment.
             assert len(car.riders) <= c.capacity, f"S5: {len(car.riders)} riders over capacity {c.capacity}"
             if car.tick % tpf == 0 and (car.doors or car.dwell > 0) and min(n0, len(car.riders)) < c.capacity:

@@ -14,8 +14,7 @@ tables, and checks the promise of docs/shield.md:
   since the later of the last stop with doors open and room (before or after its exchange) and
   the arrival of the floor's oldest waiting passenger.
 
-TODO(lead): eval-trust adds a drain to sim.evaluate.run_episode; this one is the falsifier's own
-(it also tracks G3 per step), dedupe when both are merged.
+The drain is sim.evaluate's (`drain_building`, the one behind `liftshield eval`).
 """
 
 from __future__ import annotations
@@ -27,16 +26,12 @@ from ..shield import ShieldConfig, ShieldedDispatcher
 from ..shield.adversaries import ADVERSARIES, FAMILIES
 from ..shield.config import ride_bound_s
 from ..sim.building import Building
+from ..sim.evaluate import MAX_DRAIN_S, drain_building
 from ..sim.state import UP
 from . import scenarios
 from .case import FIXED, Case
 
-DRAIN_S = 600.0  # the drain's bound: past it, whoever is still waiting counts with the wait so far
-
-
-class _NoArrivals:
-    def arrivals(self, step: int) -> list:
-        return []
+DRAIN_S = MAX_DRAIN_S  # past it, whoever is still waiting counts with the wait so far
 
 
 @dataclass(frozen=True)
@@ -109,34 +104,53 @@ def run_case(case: Case, shielded: bool = True) -> Outcome:
     return run_drained(building, case.seed, dispatcher, settings)
 
 
-def run_drained(building: Building, seed: int, dispatcher, settings: ShieldConfig) -> Outcome:
-    c = building.config
-    step_s, tpf, cap = c.step_s, c.ticks_per_floor, c.capacity
-    state = building.reset(seed)
-    dispatcher.reset(seed)
-    last_service = [-10**9] * c.n_floors
-    max_gap = 0
-    drain_limit = c.episode_steps + int(DRAIN_S / step_s)
-    drained = 0
-    while True:
-        if building.t >= c.episode_steps:
-            if building.t == c.episode_steps:
-                building.traffic = _NoArrivals()
-            if all(p.alight >= 0 for p in building.passengers) or building.t >= drain_limit:
-                break
-            drained += 1
-        before = [len(car.riders) for car in building.cars]
-        building.step(dispatcher.decide(state))
-        state = building.state()
-        t = building.t
-        for car, n0 in zip(building.cars, before):
-            if car.tick % tpf == 0 and (car.doors or car.dwell > 0) and min(n0, len(car.riders)) < cap:
-                last_service[car.tick // tpf] = t
-        for f, floor in enumerate(building.queues):
+class _ServiceGaps:
+    """G3 from the building, step by step: per floor the last step a car stood there with doors
+    open and room (before or after its exchange), and the longest gap seen (steps)."""
+
+    def __init__(self, building: Building):
+        self.b = building
+        self.last = [-10**9] * building.config.n_floors
+        self.loads: list[int] | None = None
+        self.max_gap = 0
+
+    def before(self) -> None:
+        self.loads = [len(car.riders) for car in self.b.cars]
+
+    def after(self) -> None:
+        if self.loads is None:
+            return
+        b, c = self.b, self.b.config
+        tpf, t = c.ticks_per_floor, b.t
+        for car, n0 in zip(b.cars, self.loads):
+            if car.tick % tpf == 0 and (car.doors or car.dwell > 0) and min(n0, len(car.riders)) < c.capacity:
+                self.last[car.tick // tpf] = t
+        for f, floor in enumerate(b.queues):
             heads = [q[0].arrival for q in floor.values() if q]
             if heads:
-                max_gap = max(max_gap, t - max(last_service[f], min(heads)))
-    return _judge(building, settings, max_gap * step_s, drained, promised_wait_s(dispatcher, settings))
+                self.max_gap = max(self.max_gap, t - max(self.last[f], min(heads)))
+        self.loads = None
+
+
+def run_drained(building: Building, seed: int, dispatcher, settings: ShieldConfig) -> Outcome:
+    """The episode, then the drain of sim.evaluate (no arrivals, until everyone has alighted,
+    at most DRAIN_S), tracking service gaps at every step of both."""
+    state = building.reset(seed)
+    dispatcher.reset(seed)
+    gaps = _ServiceGaps(building)
+
+    def decide(state):
+        gaps.after()  # the step before this decision
+        gaps.before()
+        return dispatcher.decide(state)
+
+    for _ in range(building.config.episode_steps):
+        building.step(decide(state))
+        state = building.state()
+    drained = drain_building(building, decide, DRAIN_S)
+    gaps.after()
+    return _judge(building, settings, gaps.max_gap * building.config.step_s, drained,
+                  promised_wait_s(dispatcher, settings))
 
 
 def promised_wait_s(dispatcher, settings: ShieldConfig) -> float:

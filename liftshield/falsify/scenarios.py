@@ -91,7 +91,8 @@ def replay_log(config: BuildingConfig, offset: int) -> Log:
     REPLAY_SHAPE, seed 9_999_999: `python -m liftshield.falsify.scenarios` rewrites it), started
     `offset` steps in and wrapped round, folded onto the building's floors (pairs that fold onto
     one floor are dropped). Replayed as it is: the seed plays no part."""
-    src = load_arrival_log(REPLAY_LOG, BuildingConfig(n_floors=REPLAY_SHAPE[0]))
+    day = sum(p.steps for p in config.traffic.day)  # the log is one day long, longer than an episode
+    src = load_arrival_log(REPLAY_LOG, BuildingConfig(n_floors=REPLAY_SHAPE[0], episode_steps=day))
     span = max(src) + 1 if src else 1
     nf, top = config.n_floors, REPLAY_SHAPE[0] - 1
     out: Log = {}
