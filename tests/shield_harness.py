@@ -43,11 +43,10 @@ def ride_bound(config: BuildingConfig, s: ShieldConfig) -> float:
     return s.ride_guard_s + 2 * drive_bound_s(config)
 
 
-def promised_wait_s(shield) -> float:
-    """The wait the shield promises for its building: its per-building promise where it states
-    one (`shield.promise.max_wait_s`, issue 9 item 3), else the configured max_wait_s."""
-    promise = getattr(shield, "promise", None)
-    return float(getattr(promise, "max_wait_s", shield.settings.max_wait_s))
+def promised(shield, name: str) -> float:
+    """What the shield promises for its building: its per-building promise where it states one
+    (`shield.promise.max_wait_s` / `.service_interval_s`, issue 9 item 3), else the setting."""
+    return float(getattr(getattr(shield, "promise", None), name, getattr(shield.settings, name)))
 
 
 class Scripted:
@@ -78,7 +77,8 @@ class Drive:
         self.shielded = ShieldedDispatcher(policy, config, shield_config)
         self.shielded.reset(seed)
         self.shield = self.shielded.shield
-        self.max_wait_s = promised_wait_s(self.shield)
+        self.max_wait_s = promised(self.shield, "max_wait_s")
+        self.service_interval_s = promised(self.shield, "service_interval_s")
         self.guard_s = guard_s(config, self.settings)
         self.last_service = [-10**9] * config.n_floors
         self.max_gap_s = 0.0
@@ -181,7 +181,7 @@ class Drive:
 
     def check_service(self) -> None:
         """G3: no floor has had waiting demand for longer than the interval without a stop with room."""
-        limit = self.settings.service_interval_s
+        limit = self.service_interval_s
         assert self.max_gap_s <= limit, f"G3: {self.where_gap} had no stop with room for {self.max_gap_s:.0f} s"
 
     def check_conservation(self) -> None:

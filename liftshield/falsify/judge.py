@@ -7,12 +7,13 @@ had, not the wait so far at the end (issue 9: a 128 s wait read as 104 s). The j
 Building's own records (arrival, boarding, alighting; cars' doors and loads), never the shield's
 tables, and checks the promise of docs/shield.md:
 
-- G2: no passenger waits over max_wait_s, or the shield's per-building promise where it states
-  one (arrival to boarding);
+- G2: no passenger waits over max_wait_s (arrival to boarding);
 - G4: no rider is aboard over ride_bound_s (boarding to alighting);
 - G3: no floor's service gap exceeds service_interval_s: with someone waiting there, the time
   since the later of the last stop with doors open and room (before or after its exchange) and
   the arrival of the floor's oldest waiting passenger.
+Where the shield states a per-building promise (`Shield.promise`), its max wait and service
+interval are the limits.
 
 The drain is sim.evaluate's (`drain_building`, the one behind `liftshield eval`).
 """
@@ -149,18 +150,19 @@ def run_drained(building: Building, seed: int, dispatcher, settings: ShieldConfi
         state = building.state()
     drained = drain_building(building, decide, DRAIN_S)
     gaps.after()
+    shield = getattr(dispatcher, "shield", None)
     return _judge(building, settings, gaps.max_gap * building.config.step_s, drained,
-                  promised_wait_s(dispatcher, settings))
+                  promised(shield, settings, "max_wait_s"), promised(shield, settings, "service_interval_s"))
 
 
-def promised_wait_s(dispatcher, settings: ShieldConfig) -> float:
-    """The wait promised for this building: the shield's per-building promise where it states one
-    (`Shield.promise.max_wait_s`, issue 9 item 3), else the configured max_wait_s."""
-    promise = getattr(getattr(dispatcher, "shield", None), "promise", None)
-    return float(getattr(promise, "max_wait_s", settings.max_wait_s))
+def promised(shield, settings: ShieldConfig, name: str) -> float:
+    """What is promised for this building: the shield's per-building promise where it states one
+    (`Shield.promise.max_wait_s` / `.service_interval_s`, issue 9 item 3), else the setting."""
+    return float(getattr(getattr(shield, "promise", None), name, getattr(settings, name)))
 
 
-def _judge(b: Building, settings: ShieldConfig, max_gap_s: float, drained: int, limit: float) -> Outcome:
+def _judge(b: Building, settings: ShieldConfig, max_gap_s: float, drained: int, limit: float,
+           interval: float) -> Outcome:
     c, now = b.config, b.t
     step_s = c.step_s
     ride_limit = ride_bound_s(c, settings)
@@ -177,6 +179,5 @@ def _judge(b: Building, settings: ShieldConfig, max_gap_s: float, drained: int, 
             max_ride = max(max_ride, ride)
             ride_viol += ride > ride_limit
     complete = all(p.alight >= 0 for p in b.passengers)
-    return Outcome(worst, max_ride, max_gap_s, viol, ride_viol, max_gap_s > settings.service_interval_s,
-                   len(b.passengers), drained, complete, where,
-                   (limit, ride_limit, settings.service_interval_s))
+    return Outcome(worst, max_ride, max_gap_s, viol, ride_viol, max_gap_s > interval,
+                   len(b.passengers), drained, complete, where, (limit, ride_limit, interval))
