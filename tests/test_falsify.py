@@ -18,7 +18,7 @@ from liftshield.errors import UsageError
 from liftshield.falsify.case import Case, load_case, write_case
 from liftshield.falsify.judge import Outcome, run_case, run_drained
 from liftshield.falsify.scenarios import SCENARIOS, build, standard_config
-from liftshield.falsify.search import SPACE, CrossEntropy, decode, search
+from liftshield.falsify.search import SPACE, CrossEntropy, decode, fallback_alone, search
 from liftshield.shield import ShieldConfig
 from liftshield.shield.adversaries import FAMILIES
 from liftshield.sim.building import Building
@@ -89,7 +89,11 @@ def test_search_short_budget_replays_its_counterexamples(tmp_path):
     for p in written:
         case = load_case(p)
         again = run_case(case).figures()
+        ref = case.found.pop("fallback_alone")  # the reference run, below
         assert again == case.found, p.name
+        alone = run_case(fallback_alone(case), shielded=False)
+        assert [b[:2] for b in alone.broken()] == ref["broken"] and alone.max_wait_s == ref["max_wait_s"]
+        assert case.note.startswith("; ".join(run_case(case).broken()))
         assert not Outcome(**{**{k: v for k, v in again.items() if k != "score"},
                               "limits": tuple(again["limits"])}).ok
 

@@ -104,7 +104,8 @@ def report_text(reports: list[ShapeReport], shield: dict) -> str:
                         f"seed {case.seed}: {outcome.where})" if case else ""))
         lines.append(f"  the search ended leaning to: {r.leaning}")
         lines.append(f"  counterexamples: {len(r.counterexamples)} "
-                     f"(G2 max wait {kinds['G2']}, G3 service gap {kinds['G3']}, G4 ride {kinds['G4']})")
+                     f"(G2 max wait {kinds['G2']}, G3 service gap {kinds['G3']}, G4 ride {kinds['G4']}); "
+                     f"{len(r.inside)} break a guarantee that nearest-car alone keeps on the same arrivals")
         worst_first = sorted(r.counterexamples, key=lambda co: -co[1].score)
         for c, o in worst_first[:SHOWN]:
             lines.append(f"  - {c.key()}: {'; '.join(o.broken())}")

@@ -3,7 +3,9 @@
 The named patterns and the day profile use the simulator's own traffic; the others are arrival
 logs generated here from the seed (Poisson counts per step, like the simulator's), so that they
 keep the mean rate of the standard pattern they stand for: a burst moves arrivals in time, it
-does not add load (the promise is stated inside the load envelope, not beyond it).
+does not add load, and holds at most one car load (the promise is stated inside the load
+envelope, not beyond it). Whether a counterexample's arrivals were inside what the building can
+serve at all is checked per case (search.py: the fallback alone on the same arrivals).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ SCENARIOS: dict[str, dict[str, tuple[float, float, str]]] = {
     "pattern": {"pattern": (0, len(PATTERNS) - 1, "int"), "scale": (0.7, 1.0, "float")},
     "day": {"scale": (0.7, 1.0, "float")},
     "bursts": {"pattern": (0, len(PATTERNS) - 1, "int"), "scale": (0.7, 1.0, "float"),
-               "share": (0.1, 0.5, "float"), "bursts": (1, 8, "int"), "length": (1, 6, "int")},
+               "share": (0.1, 0.5, "float"), "size": (0.25, 1.0, "float"), "length": (1, 6, "int")},
     "second_entrance": {"floor": (0.1, 0.9, "float"), "share": (0.2, 0.5, "float"),
                         "evening": (0, 1, "int"), "scale": (0.7, 1.0, "float")},
     "interfloor": {"scale": (0.7, 1.0, "float")},
@@ -52,6 +54,9 @@ def build(name: str, params: dict, config: BuildingConfig, seed: int) -> tuple[B
     """(building config with the scenario's rates, traffic pattern name, arrival log or None)."""
     if name not in SCENARIOS:
         raise ConfigError(f"scenario: unknown {name!r} (known: {', '.join(SCENARIOS)})")
+    spec = SCENARIOS[name]
+    if set(params) != set(spec):
+        raise ConfigError(f"scenario {name}: parameters must be {sorted(spec)}, got {sorted(params)}")
     rng = np.random.default_rng([seed, 0x5CE])
     steps, nf = config.episode_steps, config.n_floors
     if name == "pattern":
@@ -69,15 +74,18 @@ def build(name: str, params: dict, config: BuildingConfig, seed: int) -> tuple[B
         rate = config.traffic.rate(pattern) * params["scale"]
         return config, "quiet", _log(rng, np.full(steps, rate),
                                      lambda n: _entrances(rng, n, nf, e, params["share"], params["evening"]))
-    # bursts: a share of the pattern's arrivals moved into short bursts at one floor each
+    # bursts: a share of the pattern's arrivals moved into bursts at one floor each, of at most
+    # one car load (`size` x capacity) over `length` steps: a meeting letting out, not a crowd
+    # no building of this shape could clear in time (that would be outside the envelope)
     pattern = PATTERNS[params["pattern"]]
     rate = config.traffic.rate(pattern) * params["scale"]
     rates = np.full(steps, rate * (1 - params["share"]))
     log = _log(rng, rates, lambda n: _pattern_pairs(rng, pattern, n, nf))
-    total = rng.poisson(rate * params["share"] * steps)
-    k, length = params["bursts"], params["length"]
-    for b in range(k):
-        n = total // k + (1 if b < total % k else 0)
+    total = int(rng.poisson(rate * params["share"] * steps))
+    size = max(1, round(params["size"] * config.capacity))
+    length = params["length"]
+    while total > 0:
+        n, total = min(size, total), total - size
         start = int(rng.integers(0, max(1, steps - length)))
         floor = int(rng.integers(0, nf))
         for j in range(n):

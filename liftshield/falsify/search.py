@@ -16,7 +16,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -133,14 +133,24 @@ class ShapeReport:
     episodes: int = 0
     worst: tuple[float, Case | None, Outcome | None] = (0.0, None, None)  # (wait, case, outcome)
     counterexamples: list[tuple[Case, Outcome]] = field(default_factory=list)
+    # those breaking a guarantee that nearest-car alone keeps on the same arrivals: the shield's own
+    inside: list[tuple[Case, Outcome]] = field(default_factory=list)
     seconds: float = 0.0
     best_score: list[float] = field(default_factory=list)  # per generation: the climb
     seeds: tuple[int, int] = (0, -1)  # first and last episode seed
     leaning: str = ""  # where the search ended up: its most likely families and scenarios
 
 
-def _run(case: Case) -> tuple[Case, Outcome]:
-    return case, run_case(case)
+def fallback_alone(case: Case) -> Case:
+    """The same arrivals (scenario, seed, shape) served by nearest-car, the shield's trusted
+    fallback, with no shield: the reference that says whether the building could keep the
+    promise on these arrivals at all."""
+    return replace(case, family="baseline", params={"name": "nearest"}, found={}, note="")
+
+
+def _run(case: Case) -> tuple[Case, Outcome, Outcome | None]:
+    out = run_case(case)
+    return case, out, None if out.ok else run_case(fallback_alone(case), shielded=False)
 
 
 def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
@@ -170,16 +180,24 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
                 cases = [m.case(next_seed + i, shape, shield) for i, m in enumerate(members)]
                 next_seed += len(cases)
                 results = list(pool.map(_run, cases)) if pool else [_run(c) for c in cases]
-                for case, out in results:
+                for case, out, ref in results:
                     case.found = out.figures()
                     if out.max_wait_s > rep.worst[0] or rep.worst[1] is None:
                         rep.worst = (out.max_wait_s, case, out)
                     if not out.ok:
-                        case.note = "; ".join(out.broken())
+                        beyond = [b[:2] for b in ref.broken()]
+                        case.found["fallback_alone"] = {"max_wait_s": ref.max_wait_s, "max_gap_s": ref.max_gap_s,
+                                                        "max_ride_s": ref.max_ride_s, "broken": beyond}
+                        inside = [b for b in out.broken() if b[:2] not in beyond]
+                        case.note = "; ".join(out.broken()) + (
+                            f" (nearest-car alone on the same arrivals breaks {', '.join(beyond)} too)" if beyond else
+                            " (nearest-car alone on the same arrivals keeps the promise)")
                         rep.counterexamples.append((case, out))
+                        if inside:
+                            rep.inside.append((case, out))
                         if on_counterexample:
                             on_counterexample(case, out)
-                scores = [out.objective(objective) for _c, out in results]
+                scores = [out.objective(objective) for _c, out, _r in results]
                 cem.tell(members, scores)
                 rep.episodes += len(results)
                 rep.best_score.append(max(scores))
