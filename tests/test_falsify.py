@@ -234,7 +234,7 @@ def test_cli_usage_errors(args, msg):
 
 def test_search_finds_what_a_disabled_rule_lets_through():
     """The falsifier has teeth: with rule 2 and the fallback off, a short search at 10x3 finds
-    passengers over 120 s (today's shield, with both on, showed none in 3,000 episodes)."""
+    passengers over 120 s (today's shield, with both on: 1 episode of 3,000 at 10x3)."""
     reports = search([(10, 3)], budget_episodes=12, budget_s=600, population=6,
                      shield={"enable_max_wait": False, "enable_fallback": False})
     assert any(o.violations for _c, o in reports[0].counterexamples)
