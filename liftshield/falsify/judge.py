@@ -23,7 +23,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 from ..policies import make_policy
-from ..shield import ShieldConfig, ShieldedDispatcher
+from ..shield import Shield, ShieldConfig, ShieldedDispatcher
 from ..shield.adversaries import ADVERSARIES, FAMILIES
 from ..shield.config import ride_bound_s
 from ..sim.building import Building
@@ -101,8 +101,11 @@ def run_case(case: Case, shielded: bool = True) -> Outcome:
     settings = ShieldConfig(**case.shield)
     config, building = building_for(case)
     policy = make_opponent(case, config, settings)
-    dispatcher = ShieldedDispatcher(policy, config, settings) if shielded else policy
-    return run_drained(building, case.seed, dispatcher, settings)
+    if shielded:
+        dispatcher = ShieldedDispatcher(policy, config, settings)
+        return run_drained(building, case.seed, dispatcher, settings)
+    # Unshielded (the fallback-alone reference), judged against the same promise as shielded runs.
+    return run_drained(building, case.seed, policy, settings, Shield(config, settings))
 
 
 class _ServiceGaps:
@@ -133,9 +136,11 @@ class _ServiceGaps:
         self.loads = None
 
 
-def run_drained(building: Building, seed: int, dispatcher, settings: ShieldConfig) -> Outcome:
+def run_drained(building: Building, seed: int, dispatcher, settings: ShieldConfig,
+                shield: Shield | None = None) -> Outcome:
     """The episode, then the drain of sim.evaluate (no arrivals, until everyone has alighted,
-    at most DRAIN_S), tracking service gaps at every step of both."""
+    at most DRAIN_S), tracking service gaps at every step of both. The limits are `shield`'s
+    promise (default: the dispatcher's shield, if it has one)."""
     state = building.reset(seed)
     dispatcher.reset(seed)
     gaps = _ServiceGaps(building)
@@ -150,7 +155,7 @@ def run_drained(building: Building, seed: int, dispatcher, settings: ShieldConfi
         state = building.state()
     drained = drain_building(building, decide, DRAIN_S)
     gaps.after()
-    shield = getattr(dispatcher, "shield", None)
+    shield = shield or getattr(dispatcher, "shield", None)
     return _judge(building, settings, gaps.max_gap * building.config.step_s, drained,
                   promised(shield, settings, "max_wait_s"), promised(shield, settings, "service_interval_s"))
 
