@@ -16,10 +16,11 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     from . import evaluation
+    from . import shield_commands as shield
     from .bench import commands as bench
     from .controller import commands as controller
-    from . import shield_commands as shield
     from .deploy import commands as deploy
+    from .falsify import commands as falsify
     from .training import commands as training
 
     parser = _Parser(prog="liftshield", description=__doc__.split("\n")[0])
@@ -30,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     controller.register(sub)
     deploy.register(sub)
     shield.register(sub)
+    falsify.register(sub)
     return parser
 
 

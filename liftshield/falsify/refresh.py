@@ -1,0 +1,53 @@
+"""Replay kept case files against the current shield and rewrite what they say of it.
+
+    python -m liftshield.falsify.refresh tests/cases [--label TEXT]
+
+A case that now holds becomes `fixed` (its old figures stay in `found`, the note says since when);
+an open case that still fails gets the current figures in `found`, so that its replay test
+(tests/test_falsify.py) checks today's counterexample exactly. Run it after a shield change, read
+the diff, commit it with the change: the case files are the record of what the search found."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .case import load_case
+from .judge import run_case
+
+
+def refresh(directory: Path, label: str) -> list[str]:
+    lines = []
+    for path in sorted(directory.glob("*.json")):
+        case = load_case(path)
+        if case.status != "open":
+            continue
+        out = run_case(case)
+        if out.ok:
+            case.status = "fixed"
+            case.note += (f" | holds since {label}: worst wait {out.max_wait_s:.0f} s, "
+                          f"gap {out.max_gap_s:.0f} s, ride {out.max_ride_s:.0f} s")
+            lines.append(f"{path.name}: fixed (worst wait {out.max_wait_s:.0f} s)")
+        else:
+            before = case.found.get("max_wait_s")
+            case.found = out.figures()
+            lines.append(f"{path.name}: still open: {'; '.join(out.broken())} (found with {before} s)")
+            case.note = (case.note.split(" | replayed against")[0]
+                         + f" | replayed against {label}: {'; '.join(out.broken())}")
+        path.write_text(case.to_json())
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("directory", type=Path)
+    p.add_argument("--label", default="the current shield", help="what to call the shield in notes")
+    args = p.parse_args(argv)
+    for line in refresh(args.directory, args.label):
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
