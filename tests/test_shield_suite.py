@@ -55,16 +55,17 @@ def shape_config(shape: tuple[int, int]) -> BuildingConfig:
 
 
 def shape_marks(shape: tuple[int, int]) -> list:
-    """20 x 5 cannot hold 120 s with today's shield (issue 9; the falsifier's cases at 20x5 in
-    tests/cases). Once the shield states a per-building promise (`Shield(...).promise`) the
-    harness judges against it (shield_harness.Drive) and the shape must pass; until then it is a
-    strict xfail, so the day the shield keeps it this fails and the mark goes."""
+    """A shape whose promise the shield itself says it does not keep (`Shield(...).promise.in_scope`
+    false: 20x5 today, docs/shield.md) is a strict xfail naming why: the day the shield keeps it
+    in scope the mark goes and the test must pass; and if the stated bound were kept all along,
+    strict makes that a failure too, so the promise is corrected."""
     if CANDIDATE and shape != (10, 3):
         return [pytest.mark.skip(reason="the candidate model runs on 10x3 only")]
-    if shape == (10, 3) or hasattr(Shield(shape_config(shape)), "promise"):
+    promise = Shield(shape_config(shape)).promise
+    if promise.in_scope:
         return []
     return [pytest.mark.xfail(strict=True, raises=AssertionError,
-                              reason=f"{shape[0]}x{shape[1]}: no per-building promise yet, 120 s does not hold")]
+                              reason=f"{shape[0]}x{shape[1]}: out of scope: {promise.why_not}")]
 
 
 class ShieldMachine(RuleBasedStateMachine):
