@@ -1,7 +1,10 @@
 """The simulated building as a zenoh peer: publish the state, wait for the command that answers it
-until the deadline, apply it, step. Its own safety net: a missing, late, stale, duplicate or invalid
-command, or a vanished controller, and the building serves that step with local collective control,
-counts it and says so on `events`. Control returns with the next good command.
+until the deadline, apply it, step. One controller holds it at a time (the lease, lease.py); only
+the holder's commands count. Every command passes the gateway's own shield (gateway.py), which
+repairs what the shield would change. Its own safety net: a missing, late, stale, duplicate,
+invalid or unauthorised command, or a vanished controller, and the building serves that step with
+the shield's trusted fallback under its gateway shield, counts it and says so on `events`.
+Control returns with the next good command.
 
 Zenoh callbacks only hand payloads to a queue; this class's own thread does everything else.
 """
@@ -21,9 +24,10 @@ import zenoh
 
 from ..sim.building import Building
 from ..sim.config import BuildingConfig
-from ..sim.dispatch.collective import collective_targets
 from ..sim.metrics import STARVATION_S, VIOLATION_S, aggregate, episode_metrics, passenger_waits
 from . import protocol as P
+from .gateway import Gateway
+from .lease import BuildingAuthority
 from .telemetry import BuildingMetrics, log
 
 ROLLING_PASSENGERS = 200  # rolling wait figures cover the most recent passengers
@@ -90,6 +94,9 @@ class BuildingNode:
         self._cmd_sub = session.declare_subscriber(P.key(self.id, P.COMMAND), self._on_command)
         self._token_sub = session.liveliness().declare_subscriber(
             P.key(self.id, P.TOKEN), self._on_token, history=True)
+        self.authority = BuildingAuthority(session, self.id, self.logger, self.metrics.registry,
+                                           self._event, self._wake)
+        self.gateway = Gateway(config, self.metrics.registry)
 
     # -- zenoh callbacks: no zenoh calls, no blocking ------------------------------------------
     def _on_command(self, sample: zenoh.Sample) -> None:
@@ -109,8 +116,11 @@ class BuildingNode:
         alive = sample.kind == zenoh.SampleKind.PUT
         self.controller_alive = alive
         self.controller_seen = self.controller_seen or alive
+        self._wake()  # a waiting step acts on a lost token at once
+
+    def _wake(self) -> None:
         try:
-            self._inbox.put_nowait(None)  # wake a waiting step so a lost token acts at once
+            self._inbox.put_nowait(None)
         except queue.Full:
             pass
 
@@ -140,10 +150,11 @@ class BuildingNode:
                 extra.update(info)
             agg = aggregate(episodes)
             self.ended_at = time.time()
-            served = extra["commands_applied"] > 0  # else the building ran on its own (SCAN)
-            records.append({"policy": f"zenoh:{self.last_model_id}" if served else "local:scan",
+            served = extra["commands_applied"] > 0  # else the building ran on its own
+            records.append({"policy": f"zenoh:{self.last_model_id}" if served else "local:gateway",
                             "traffic": pattern,
-                            "shield": "on" if served and self.last_shielded else "off",
+                            "shield": "on",  # the gateway's, whatever the controller ran
+                            "controller_shield": "on" if served and self.last_shielded else "off",
                             "seed": self.opt.seeds[0], **agg,
                             "local_fallback_steps": extra["local_fallback_steps"],
                             "commands_applied": extra["commands_applied"],
@@ -154,6 +165,7 @@ class BuildingNode:
         c, opt = self.config, self.opt
         building = Building(c, pattern, opt.log)
         state = building.reset(seed)
+        self.gateway.reset()
         steps = opt.steps or c.episode_steps
         deadline = opt.deadline(c.step_s)
         period = None if opt.speed is None else c.step_s / opt.speed
@@ -169,13 +181,15 @@ class BuildingNode:
             if cmd is not None:
                 self.round_trips.append(time.perf_counter() - sent)
                 self.metrics.round_trip.observe(self.round_trips[-1])
-                targets = cmd.targets
+                targets = self._through_gateway(state, cmd)
                 interventions += cmd.interventions
                 shield_fallback += cmd.shield_fallback
                 applied += 1
                 self._on_applied(cmd)
             else:
-                targets = collective_targets(state)
+                decision = self.gateway.local(state)
+                targets = decision.targets
+                self._gateway_mode(decision, state.step)
                 local += 1
                 self._on_fallback(why, state.step)
             building.step(targets)
@@ -189,8 +203,8 @@ class BuildingNode:
                 now = time.monotonic()
                 if next_at < now:  # a step ran long (a waited-out deadline): no rush to catch up
                     next_at = now
-                else:
-                    time.sleep(next_at - now)
+                else:  # meanwhile, answer lease claims (a takeover must not wait for a step)
+                    self.authority.wait(next_at, self.run_id, self.seq)
         m = episode_metrics(building, interventions, shield_fallback)
         counts = building.counts()
         conserved = counts["spawned"] == counts["waiting"] + counts["riding"] + counts["delivered"]
@@ -215,9 +229,12 @@ class BuildingNode:
         bad = None
         while True:
             self._note_liveliness()
+            self.authority.tick(self.run_id, seq)
             # Nobody to answer: no subscriber, or a controller whose token vanished (killed, hung
-            # past the lease). Serve locally now rather than wait out the deadline every step.
-            if not self.subscribed or (self.controller_seen and not self.controller_alive):
+            # past the lease), or (after the first state) no lease holder and no controller's
+            # token at all. Serve locally now rather than wait out the deadline every step.
+            nobody = self.authority.holder is None and not self.controller_alive and seq > 1
+            if not self.subscribed or (self.controller_seen and not self.controller_alive) or nobody:
                 return None, "no_controller"
             remaining = until - time.perf_counter()
             if remaining <= 0:
@@ -234,9 +251,14 @@ class BuildingNode:
                 self._reject(r.reason, r.detail, seq)
                 bad = "invalid"
                 continue
+            refused = self.authority.check(cmd) if cmd.run_id == self.run_id else None
             if cmd.run_id != self.run_id:
                 self._reject("unknown_run", f"run {cmd.run_id[:16]!r}, ours is {self.run_id}", seq)
+            elif refused:
+                self._reject(*refused, seq)
+                self.authority.tell()
             elif cmd.seq == seq:
+                self.authority.renew()
                 return cmd, None
             elif cmd.seq > seq:
                 self._reject("future", f"seq {cmd.seq} answers no state yet (at {seq})", seq)
@@ -264,6 +286,28 @@ class BuildingNode:
             detail=detail, seq=seq)
         self._event("rejected", seq, {"reason": reason, "detail": detail[:200]})
 
+    def _through_gateway(self, state, cmd: P.CommandMsg) -> list[int]:
+        """The command's targets after the gateway shield: repaired where it would change them."""
+        decision = self.gateway.command(state, cmd.targets)
+        changed = [r for r in decision.interventions if r.car >= 0]
+        if changed:
+            self._event("gateway_repair", cmd.seq, {
+                "controller_id": cmd.controller_id, "proposed": list(cmd.targets),
+                "applied": list(decision.targets),
+                "records": [r.to_dict() for r in changed[:32]]})
+        self._gateway_mode(decision, state.step)
+        return list(decision.targets)
+
+    def _gateway_mode(self, decision, step: int) -> None:
+        g = self.gateway
+        if g.mode_changed():
+            why = next((i.reason for i in decision.interventions if i.rule == "mode"), "")
+            log(self.logger, logging.WARNING, "gateway shield mode change", building=self.id,
+                mode=g.shield.mode, was=g.mode, seq=self.seq, step=step)
+            self._event("gateway_mode_change", self.seq, {"mode": g.shield.mode, "was": g.mode,
+                                                          "reason": why})
+            g.mode = g.shield.mode
+
     def _on_applied(self, cmd: P.CommandMsg) -> None:
         self.applied += 1
         self._applied_seqs.append(cmd.seq)
@@ -289,7 +333,7 @@ class BuildingNode:
         if not self._local:
             self._local = True
             self.metrics.mode.set(1)
-            log(self.logger, logging.WARNING, "local collective control", building=self.id,
+            log(self.logger, logging.WARNING, "local control (gateway shield)", building=self.id,
                 reason=why, seq=self.seq, step=step)
         self._event("fallback", self.seq, {"reason": why, "step": step})
 
@@ -323,6 +367,8 @@ class BuildingNode:
             "spawned": len(building.passengers),
             "waiting": int(sum(building.state().waiting)),
             "commands_applied": self.applied, "local_fallback_steps": sum(self.fallback.values()),
+            **self.gateway.figures(), "lease_holder": self.authority.holder or "",
+            "lease_epoch": self.authority.epoch,
         }
         for stat in ("avg", "p95", "max"):
             self.metrics.wait.labels(stat).set(figures[f"{stat}_wait_s"])
@@ -336,6 +382,7 @@ class BuildingNode:
                 "commands_applied": self.applied, "local_fallback": dict(self.fallback),
                 "control_returns": self.control_returns,
                 "rejected": dict(self.rejected), "dropped": self.dropped,
+                "gateway": self.gateway.figures(), "lease": self.authority.summary(),
                 "started_at": self.started_at, "ended_at": self.ended_at,
                 "round_trip_ms": {"p50": float(np.percentile(rt, 50)) if rt.size else None,
                                   "p99": float(np.percentile(rt, 99)) if rt.size else None}}

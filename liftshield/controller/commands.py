@@ -13,7 +13,7 @@ from ..errors import UsageError
 from ..sim.config import PATTERNS, BuildingConfig, load_config
 from ..sim.evaluate import eval_seeds
 from ..sim.traffic import load_arrival_log
-from .protocol import check_building_id
+from .protocol import check_building_id, check_controller_id
 
 # zenoh, prometheus-client and onnxruntime load only when a command of this module runs.
 
@@ -48,6 +48,11 @@ def register(sub) -> None:
                    help="comma list of building ids to serve, or '*' for any that appears")
     c.add_argument("--config", help="building config TOML the model is checked against at start")
     c.add_argument("--max-buildings", type=int, default=256)
+    c.add_argument("--controller-id", help="this controller's name in the building's lease "
+                                           "(default HOST-PID)")
+    c.add_argument("--standby", action="store_true",
+                   help="expect another controller to hold the buildings: stand by without "
+                        "warnings, take over when its lease ends (any second controller does)")
     c.add_argument("--run-for", type=float, metavar="S", help="exit after S seconds (tests)")
     _common(c)
     c.set_defaults(run=run_controller)
@@ -219,14 +224,21 @@ def run_controller(args) -> int:
         raise UsageError(f"--buildings: {err}") from None
     if args.max_buildings < 1:
         raise UsageError(f"--max-buildings must be at least 1, got {args.max_buildings}")
+    if args.controller_id is not None:
+        try:
+            check_controller_id(args.controller_id)
+        except ValueError as err:
+            raise UsageError(f"--controller-id: {err}") from None
     logger = make_logger("controller", args.log_format, args.log_level)
     metrics = ControllerMetrics()
     conf = zs.from_args(args)
     serve(metrics.registry, args.metrics_port, args.metrics_addr)
     with sigterm_as_interrupt(), zs.open_session(conf) as session:
-        node = ControllerNode(session, source, ids, metrics, logger, args.max_buildings)
+        node = ControllerNode(session, source, ids, metrics, logger, args.max_buildings,
+                              args.controller_id, args.standby)
         log(logger, logging.INFO, "controller ready", model_id=source.model_id, policy=source.spec,
-            shield=source.shield, buildings=args.buildings)
+            shield=source.shield, buildings=args.buildings, controller_id=node.id,
+            standby=args.standby)
         try:
             node.serve(None if args.run_for is None else time.monotonic() + args.run_for)
         except KeyboardInterrupt:

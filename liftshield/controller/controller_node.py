@@ -2,6 +2,12 @@
 publish the command that answers it. One controller serves many buildings (a key-expression
 wildcard); each building has its own policy memory, shield memory and traffic-context estimate.
 
+A controller commands a building only while it holds the building's lease (lease.py); without
+it, it stands by: it follows the states (hot: its memory stays current) and publishes nothing,
+and claims the lease when it falls free. It follows only the run the building names in its own
+lease messages, so a forged run id or sequence jump can neither reset its shield nor lock the
+building out.
+
 Zenoh callbacks only put (kind, key, payload) on the inbox; one worker thread owns every building,
 so no state is shared between threads and nothing needs a lock.
 """
@@ -10,18 +16,23 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
+import re
+import socket
 import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 
 import zenoh
+from prometheus_client import Counter as PromCounter, Gauge
 
 from ..errors import USER_ERRORS
 from ..sim.config import BuildingConfig, make_config
 from ..sim.context import ContextEstimator
 from . import protocol as P
+from .lease import SEQ_WINDOW, LeaseView
 from .policy_source import PolicySource
 from .telemetry import ControllerMetrics, log
 
@@ -52,13 +63,23 @@ class Served:
     policy_errors: int = 0
     rejected: Counter = field(default_factory=Counter)
     last_decision_us: float = 0.0
+    lease: LeaseView | None = None
+    claim_pub: object = None
+    lease_sub: object = None
+    holder_token: object = None
+    pending: tuple | None = None  # the newest state of a run the building has not named yet
+    hot: P.CommandMsg | None = None  # the standby's answer to the latest state, unpublished
+    shield_resets: int = 0
 
 
 class ControllerNode:
     def __init__(self, session: zenoh.Session, source: PolicySource, buildings: list[str] | None = None,
                  metrics: ControllerMetrics | None = None, logger: logging.Logger | None = None,
-                 max_buildings: int = MAX_BUILDINGS):
+                 max_buildings: int = MAX_BUILDINGS, controller_id: str | None = None,
+                 standby: bool = False):
         self.session, self.source = session, source
+        self.id = P.check_controller_id(controller_id or default_controller_id())
+        self.standby = standby
         self.metrics = metrics or ControllerMetrics()
         self.logger = logger or logging.getLogger("liftshield.controller")
         self.max_buildings = max_buildings
@@ -75,6 +96,7 @@ class ControllerNode:
         self._subs = [session.declare_subscriber(P.key(b, P.STATE), self._on_state) for b in chunks]
         self._queryables = [session.declare_queryable(P.key(b, P.STATUS), self._on_query)
                             for b in chunks]
+        self.lease_metrics = LeaseMetrics(self.metrics.registry)
         for b in ids or []:  # named buildings: announce ourselves before their first state
             self._served(b)
         self.metrics.model.labels(source.model_id).set(1)
@@ -82,6 +104,9 @@ class ControllerNode:
     # -- zenoh callbacks: no zenoh calls, no blocking --------------------------------------------
     def _on_state(self, sample: zenoh.Sample) -> None:
         self._put(("state", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_lease(self, sample: zenoh.Sample) -> None:
+        self._put(("lease", str(sample.key_expr), sample.payload.to_bytes()))
 
     def _on_query(self, query: zenoh.Query) -> None:
         self._put(("query", str(query.key_expr), query))
@@ -96,8 +121,9 @@ class ControllerNode:
     def serve(self, until: float | None = None) -> None:
         """Handle messages until stop() (or the monotonic deadline `until`)."""
         while not self._stop.is_set() and (until is None or time.monotonic() < until):
+            self._lease_tick()
             try:
-                batch = [self._inbox.get(timeout=0.1)]
+                batch = [self._inbox.get(timeout=0.05)]
             except queue.Empty:
                 continue
             while True:  # take whatever else is waiting, so a backlog can be coalesced
@@ -112,6 +138,8 @@ class ControllerNode:
                 try:
                     if kind == "query":
                         self._answer(payload)
+                    elif kind == "lease":
+                        self.handle_lease(key_expr, payload)
                     elif newest[key_expr] == i:
                         self.handle_state(key_expr, payload, time.perf_counter())
                     else:
@@ -140,12 +168,26 @@ class ControllerNode:
                 if len(self.buildings) >= self.max_buildings:
                     raise P.Rejected("too_many_buildings", f"already serving {self.max_buildings}")
                 b = self._served(bid)
+            if msg.run_id != b.lease.run_id:
+                # A run the building has not named in its own lease messages: ask it (a claim
+                # is answered with its run and seq) and keep the state until it answers.
+                b.pending = (key_expr, raw, received, msg.run_id)
+                self._claim(b, urgent=True)
+                if not b.lease.run_id:
+                    return  # nothing heard from the building yet: not a fault
+                raise P.Rejected("unknown_run", f"run {msg.run_id[:16]!r}, the building's is "
+                                                f"{b.lease.run_id!r}")
             rebuilt = self._configuration(b, msg)
             config = rebuilt[0] if rebuilt else b.config
-            last = b.last_seq if msg.run_id == b.run_id else 0  # a new run starts at seq 1
+            last = b.last_seq
             if msg.seq <= last:
+                self._claim(b, urgent=True)  # a forged jump may have moved `last`: re-sync
                 raise P.Rejected("duplicate" if msg.seq == last else "stale",
                                  f"state seq {msg.seq}, last was {last}")
+            if msg.seq > max(last, b.lease.seq) + SEQ_WINDOW:
+                self._claim(b, urgent=True)  # the building's answer says where it really is
+                raise P.Rejected("seq_jump", f"state seq {msg.seq}, last was {last}, the "
+                                             f"building said {b.lease.seq}")
             state = P.check_state(msg, config)
         except P.Rejected as r:
             self._reject(b, r)
@@ -154,20 +196,81 @@ class ControllerNode:
         if rebuilt:
             b.config, b.policy, b.shield, b.config_key = rebuilt
             b.context, b.episode = ContextEstimator(config), -1
-        if msg.run_id != b.run_id:
-            b.run_id, b.episode = msg.run_id, -1
         b.last_seq = msg.seq
         if msg.episode != b.episode:  # a new episode: fresh memory, seeded like in-process eval
             b.episode = msg.episode
             b.shield.reset(msg.seed)
+            b.shield_resets += 1
             b.context.reset()
         self._decide(b, msg, state, received)
 
+    # -- the lease ---------------------------------------------------------------------------------
+    def handle_lease(self, key_expr: str, raw: bytes) -> None:
+        """The building's word on who holds it, its run and its seq."""
+        bid = P.building_of(key_expr)
+        b = self.buildings.get(bid) if bid else None
+        if b is None:
+            return  # a building we do not serve
+        try:
+            msg = P.decode_lease(raw, bid)
+        except P.Rejected as r:
+            self._reject(b, r)
+            return
+        was_holder = b.lease.holder
+        changes = b.lease.update(msg, time.monotonic())
+        if "run" in changes:  # a new run (the building restarted): its own word, so follow it
+            b.run_id, b.last_seq, b.episode = msg.run_id, 0, -1
+        elif b.last_seq > msg.seq:
+            b.last_seq = msg.seq  # a forged state moved us ahead of the building: re-sync
+        m = self.lease_metrics
+        m.holder.labels(bid).set(int(b.lease.holds))
+        if "granted" in changes:
+            m.grants.labels(bid).inc()
+            log(self.logger, logging.INFO, "lease granted", building=bid, controller_id=self.id,
+                epoch=msg.epoch, seq=msg.seq)
+            self._event(b, "lease_granted", msg.seq, {"controller_id": self.id, "epoch": msg.epoch})
+            if b.hot is not None and b.hot.run_id == b.run_id and b.hot.seq == b.last_seq:
+                self._publish(b, b.hot)  # take over the step in progress at once
+        if "lost" in changes:
+            log(self.logger, logging.WARNING, "lease lost", building=bid, controller_id=self.id,
+                holder=msg.controller_id, epoch=msg.epoch)
+            self._event(b, "lease_lost", msg.seq, {"holder": msg.controller_id, "epoch": msg.epoch})
+        if not b.lease.holds and msg.controller_id and msg.controller_id != was_holder:
+            m.refused.labels(bid).inc()
+            log(self.logger, logging.INFO if self.standby else logging.WARNING,
+                "standing by: another controller holds the building" if self.standby else
+                "lease refused: another controller holds the building", building=bid,
+                controller_id=self.id, holder=msg.controller_id, epoch=msg.epoch)
+            self._event(b, "lease_refused", msg.seq, {"controller_id": self.id,
+                                                      "holder": msg.controller_id,
+                                                      "epoch": msg.epoch, "standby": self.standby})
+        if b.pending is not None:  # the state that waited for the building's word
+            (key, raw_state, received, run_id), b.pending = b.pending, None
+            if run_id == b.lease.run_id:
+                self.handle_state(key, raw_state, received)
+
+    def _claim(self, b: Served, urgent: bool = False) -> None:
+        now = time.monotonic()
+        if b.lease.claim_due(now, urgent):
+            b.claim_pub.put(b.lease.claim(now, b.building_id))
+
+    def _lease_tick(self) -> None:
+        """Heartbeats from the holder, claims from a standby when the lease is free."""
+        for b in self.buildings.values():
+            self._claim(b)
+
+    def _publish(self, b: Served, cmd: P.CommandMsg) -> None:
+        b.command_pub.put(P.encode(cmd.model_copy(update={"controller_id": self.id,
+                                                           "epoch": b.lease.epoch})))
+
     def _served(self, bid: str) -> Served:
-        b = Served(bid)
+        b = Served(bid, lease=LeaseView(self.id, self.standby))
         b.command_pub = self.session.declare_publisher(P.key(bid, P.COMMAND))
         b.events_pub = self.session.declare_publisher(P.key(bid, P.EVENTS))
         b.token = self.session.liveliness().declare_token(P.key(bid, P.TOKEN))
+        b.holder_token = self.session.liveliness().declare_token(P.holder_token(bid, self.id))
+        b.claim_pub = self.session.declare_publisher(P.key(bid, P.LEASE_CLAIM))
+        b.lease_sub = self.session.declare_subscriber(P.key(bid, P.LEASE), self._on_lease)
         self.buildings[bid] = b
         self.metrics.buildings.set(len(self.buildings))
         log(self.logger, logging.INFO, "serving building", building=bid)
@@ -218,10 +321,14 @@ class ControllerNode:
                            model_id=self.source.model_id, shielded=self.source.shield,
                            interventions=n_int,
                            shield_fallback=fell_back, decision_us=elapsed * 1e6)
-        b.command_pub.put(P.encode(cmd))
+        if b.lease.holds:
+            self._publish(b, cmd)
+            b.hot = None
+        else:  # standing by: ready to answer this step if the lease comes our way
+            b.hot = cmd
         self.metrics.decision.observe(time.perf_counter() - received)
-        self.metrics.commands.labels(b.building_id).inc()
-        b.commands += 1
+        self.metrics.commands.labels(b.building_id).inc(b.lease.holds)
+        b.commands += b.lease.holds
         b.interventions += n_int
         b.shield_fallback_steps += fell_back
         b.last_decision_us = elapsed * 1e6
@@ -258,6 +365,9 @@ class ControllerNode:
     def status(self, b: Served) -> dict:
         return {"schema_version": P.SCHEMA_VERSION, "building_id": b.building_id,
                 "model_id": self.source.model_id, "policy": self.source.spec,
+                "controller_id": self.id, "role": "holder" if b.lease.holds else "standby",
+                "lease_holder": b.lease.holder, "epoch": b.lease.epoch,
+                "lease_refusals": b.lease.refusals, "shield_resets": b.shield_resets,
                 "shield": self.source.shield, "mode": b.mode, "run_id": b.run_id,
                 "last_seq": b.last_seq, "commands": b.commands, "interventions": b.interventions,
                 "shield_fallback_steps": b.shield_fallback_steps, "policy_errors": b.policy_errors,
@@ -277,3 +387,21 @@ class ControllerNode:
                     query.reply(k, json.dumps(self.status(b)))
         finally:
             query.drop()
+
+
+def default_controller_id() -> str:
+    """host-pid: unique per process on a site, readable in logs (the lease's holder name)."""
+    host = re.sub(r"[^A-Za-z0-9_-]", "-", socket.gethostname())[:40] or "controller"
+    return f"{host}-{os.getpid()}"
+
+
+class LeaseMetrics:
+    def __init__(self, registry):
+        self.holder = Gauge("liftshield_controller_lease_holder",
+                            "1 while this controller holds the building's lease", ["building"],
+                            registry=registry)
+        self.grants = PromCounter("liftshield_controller_lease_grants_total",
+                                  "leases granted to this controller", ["building"], registry=registry)
+        self.refused = PromCounter("liftshield_controller_lease_refused_total",
+                                   "times told another controller holds the building", ["building"],
+                                   registry=registry)

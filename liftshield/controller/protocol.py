@@ -117,6 +117,8 @@ class CommandMsg(_Msg):
     interventions: int = Field(0, ge=0)  # shield interventions in this decision
     shield_fallback: bool = False  # the shield spent this step in its nearest-car fallback
     decision_us: float = Field(0.0, ge=0)
+    controller_id: str = Field("", max_length=64)  # the lease holder it comes from (see LeaseMsg)
+    epoch: int = Field(0, ge=0, le=2**53)  # the lease epoch it was sent under
 
 
 class EventMsg(_Msg):
@@ -238,3 +240,61 @@ def decode_command(raw: bytes, building_id: str, config: BuildingConfig) -> Comm
             raise Rejected("out_of_range", f"target of car {i} is floor {t}, "
                                            f"outside 0..{config.n_floors - 1}")
     return msg
+
+
+# -- Authority: the building's lease (docs/protocol.md, "One authority per building") ------------
+# One controller holds a building at a time. A controller claims on `lease/claim`; the building
+# answers on `lease` (grant, renewal or refusal: always who holds it and under which epoch).
+# Commands carry the holder's controller_id and epoch (CommandMsg above); any other is refused.
+
+LEASE, LEASE_CLAIM = "lease", "lease/claim"
+CONTROLLER_ID = BUILDING_ID  # same alphabet: one key chunk
+LEASE_REASONS = ("no_lease", "not_holder", "old_epoch", "seq_jump")
+REASONS = REASONS + LEASE_REASONS
+
+
+def holder_token(building_id: str, controller_id: str) -> str:
+    """Each controller's own liveliness token for a building: the building revokes the lease the
+    moment its holder's token goes (tokens on one shared key would hide one controller's death)."""
+    return f"{ROOT}/{building_id}/{TOKEN}/{controller_id}"
+
+
+def check_controller_id(controller_id: str) -> str:
+    if not CONTROLLER_ID.match(controller_id) or controller_id == "status":
+        raise ValueError(f"controller id {controller_id!r} must be 1-64 letters, digits, '_' or '-' "
+                         "(and not 'status')")
+    return controller_id
+
+
+class LeaseClaimMsg(_Msg):
+    """Controller -> building, `liftshield/{id}/lease/claim`: take the lease, or (from the holder,
+    with its epoch) renew it. A heartbeat when commands are rarer than the lease."""
+
+    kind: Literal["lease_claim"] = "lease_claim"
+    building_id: str
+    controller_id: str = Field(min_length=1, max_length=64, pattern=CONTROLLER_ID.pattern)
+    epoch: int = Field(0, ge=0, le=2**53)  # the epoch it believes it holds (0: none)
+    standby: bool = False  # expects to be refused while another holds the building
+
+
+class LeaseMsg(_Msg):
+    """Building -> controllers, `liftshield/{id}/lease`: who holds the building, under which
+    epoch, for how long without renewal; and where the building is (run, seq) so a controller
+    re-syncs on the building's own word, never on a state's."""
+
+    kind: Literal["lease"] = "lease"
+    building_id: str
+    run_id: str = Field(min_length=1, max_length=64)
+    seq: int = Field(ge=0, le=2**53)  # the building's latest state seq
+    controller_id: str = Field("", max_length=64)  # the holder; "" while the lease is free
+    epoch: int = Field(ge=0, le=2**53)
+    expires_s: float = Field(ge=0, le=3600)
+    refused: str = Field("", max_length=64)  # the claimant this message refuses, if any
+
+
+def decode_lease_claim(raw: bytes, building_id: str) -> LeaseClaimMsg:
+    return _load(raw, LeaseClaimMsg, building_id)
+
+
+def decode_lease(raw: bytes, building_id: str) -> LeaseMsg:
+    return _load(raw, LeaseMsg, building_id)
