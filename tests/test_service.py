@@ -59,6 +59,15 @@ def state_bytes(seq: int, building_id: str = "t1", run_id: str = "r1", **state_c
                        "config": CONFIG.model_dump(mode="json"), "state": state}).encode()
 
 
+def grant(session, node: ControllerNode, bid: str, run_id: str = "r1", seq: int = 5) -> None:
+    """Play the building's side of the lease: grant it to `node` (who then answers run_id)."""
+    lease = session.declare_publisher(P.key(bid, P.LEASE))
+    assert wait_until(lambda: lease.matching_status.matching)
+    lease.put(P.encode(P.LeaseMsg(building_id=bid, run_id=run_id, seq=seq,
+                                  controller_id=node.id, epoch=1, expires_s=1.0)))
+    assert wait_until(lambda: node.buildings[bid].lease.holds)
+
+
 def test_controller_refuses_every_bad_state_and_keeps_serving(sessions):
     server, client = sessions(), sessions()
     node = ControllerNode(server, PolicySource("etd"), ["t1"])
@@ -68,6 +77,7 @@ def test_controller_refuses_every_bad_state_and_keeps_serving(sessions):
     pub = client.declare_publisher("liftshield/t1/state")
     try:
         assert wait_until(lambda: pub.matching_status.matching)
+        grant(client, node, "t1")
         good = json.loads(state_bytes(5))
         cars = good["state"]["cars"]
         bad = [
@@ -88,22 +98,25 @@ def test_controller_refuses_every_bad_state_and_keeps_serving(sessions):
         pub.put(state_bytes(5))  # a good one is still answered
         reply = P.CommandMsg.model_validate_json(commands.get(timeout=5))
         assert reply.seq == 5 and reply.run_id == "r1" and len(reply.targets) == 3
+        assert reply.controller_id == node.id and reply.epoch == 1
         for payload, reason in [(state_bytes(5), "duplicate"), (state_bytes(3), "stale")]:
             pub.put(payload)
             assert wait_until(lambda: node.rejected[reason] == 1), reason
         pub.put(state_bytes(6))
         assert P.CommandMsg.model_validate_json(commands.get(timeout=5)).seq == 6
-        # A bad state of another run must not reset what the controller remembers of this one.
-        pub.put(state_bytes(1, run_id="spoof", cars=cars[:1]))
-        assert wait_until(lambda: node.rejected["car_count"] == 2)
+        # A state of a run the building has not named must not reset what the controller
+        # remembers of this one.
+        pub.put(state_bytes(1, run_id="spoof"))
+        assert wait_until(lambda: node.rejected["unknown_run"] == 1)
         assert node.buildings["t1"].run_id == "r1" and node.buildings["t1"].last_seq == 6
         assert commands.empty()  # nothing was answered but the two good states
         replies = list(client.get("liftshield/t1/controller/status", timeout=5.0))
         status = json.loads(replies[0].ok.payload.to_bytes())
         assert status["commands"] == 2 and status["last_seq"] == 6
-        assert status["rejected"] == {"malformed": 2, "schema": 1, "building_id": 1, "car_count": 2,
+        assert status["rejected"] == {"malformed": 2, "schema": 1, "building_id": 1, "car_count": 1,
                                       "invalid": 2, "out_of_range": 1, "oversized": 1,
-                                      "duplicate": 1, "stale": 1}
+                                      "duplicate": 1, "stale": 1, "unknown_run": 1}
+        assert status["role"] == "holder" and status["shield_resets"] == 1
         assert status["internal_errors"] == 0
     finally:
         node.stop()
@@ -120,6 +133,7 @@ def test_controller_refuses_a_building_its_model_does_not_fit(sessions):
     pub = client.declare_publisher("liftshield/t1/state")
     try:
         assert wait_until(lambda: pub.matching_status.matching)
+        grant(client, node, "t1", run_id="r", seq=1)
         big = BuildingConfig(n_floors=20, n_elevators=5)
         b = Building(big, "quiet")
         b.reset(0)
@@ -135,12 +149,18 @@ def test_controller_refuses_a_building_its_model_does_not_fit(sessions):
 
 
 class FakeController:
-    """Answers each state by a per-step script of raw commands, from its own thread."""
+    """Answers each state by a per-step script of raw commands, from its own thread, under the
+    lease it claims (the script's commands carry its controller id and epoch)."""
 
     def __init__(self, session, building_id: str, script):
         self.script, self.id = script, building_id
         self.states: queue.Queue = queue.Queue()
+        self.epoch = 0
         self.token = session.liveliness().declare_token(P.key(building_id, P.TOKEN))
+        self.lease_sub = session.declare_subscriber(
+            P.key(building_id, P.LEASE), lambda s: setattr(self, "epoch", json.loads(
+                s.payload.to_bytes())["epoch"]))
+        self.claims = session.declare_publisher(P.key(building_id, P.LEASE_CLAIM))
         # BLOCK, not zenoh's default DROP: the script puts a 64 KiB payload and a good command
         # back to back, and on a loaded machine DROP can lose the good one in the send queue.
         self.pub = session.declare_publisher(P.key(building_id, P.COMMAND),
@@ -157,6 +177,10 @@ class FakeController:
                 msg = json.loads(self.states.get(timeout=0.1))
             except queue.Empty:
                 continue
+            while not self.epoch and not self.stop.is_set():  # the lease first
+                self.claims.put(P.encode(P.LeaseClaimMsg(building_id=self.id, controller_id="fake")))
+                time.sleep(0.02)
+            msg["_epoch"] = self.epoch
             for payload in self.script(msg):
                 self.pub.put(payload)
 
@@ -164,7 +188,7 @@ class FakeController:
 def cmd(msg, **over) -> bytes:
     body = {"schema_version": 1, "kind": "command", "building_id": msg["building_id"],
             "run_id": msg["run_id"], "seq": msg["seq"], "targets": [1, 5, 9], "mode": "policy",
-            "model_id": "fake"}
+            "model_id": "fake", "controller_id": "fake", "epoch": msg["_epoch"]}
     body.update(over)
     return json.dumps(body).encode()
 
@@ -185,6 +209,8 @@ def script(msg):
         9: [b"{]"],  # only a bad one: local control, reason invalid
         10: [],  # nothing: local control at the deadline
         11: [cmd(msg, seq=msg["seq"] - 1), good],  # the answer to step 10, too late
+        12: [cmd(msg, controller_id="intruder"), good],  # not the lease holder
+        13: [cmd(msg, epoch=msg["_epoch"] + 1), good],  # not the lease's epoch
     }
     return plan.get(k, [good])
 
@@ -202,7 +228,8 @@ def test_building_refuses_every_bad_command_and_serves_itself(sessions):
         fake.thread.join(5)
     assert dict(node.rejected) == {"malformed": 2, "schema": 1, "duplicate": 1, "building_id": 1,
                                    "car_count": 1, "out_of_range": 1, "invalid": 1, "future": 1,
-                                   "unknown_run": 1, "oversized": 1, "late": 1}
+                                   "unknown_run": 1, "oversized": 1, "late": 1,
+                                   "not_holder": 1, "old_epoch": 1}
     assert dict(node.fallback) == {"invalid": 1, "timeout": 1}
     assert node.applied == 12 and records[0]["conserved"]
     assert records[0]["local_fallback_steps"] == 2 and records[0]["commands_applied"] == 12
