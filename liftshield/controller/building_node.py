@@ -235,14 +235,18 @@ class BuildingNode:
             # token at all. Serve locally now rather than wait out the deadline every step.
             nobody = self.authority.holder is None and not self.controller_alive and seq > 1
             if not self.subscribed or (self.controller_seen and not self.controller_alive) or nobody:
-                return None, "no_controller"
-            remaining = until - time.perf_counter()
-            if remaining <= 0:
-                return None, bad or "timeout"
-            try:
-                raw = self._inbox.get(timeout=remaining)
-            except queue.Empty:
-                continue
+                try:  # what did come is still judged and counted, never left unread
+                    raw = self._inbox.get_nowait()
+                except queue.Empty:
+                    return None, "no_controller"
+            else:
+                remaining = until - time.perf_counter()
+                if remaining <= 0:
+                    return None, bad or "timeout"
+                try:
+                    raw = self._inbox.get(timeout=remaining)
+                except queue.Empty:
+                    continue
             if raw is None:  # liveliness changed
                 continue
             try:
