@@ -47,6 +47,7 @@ class Site:
 
     def __init__(self, code: str | None = None):
         self.code = code
+        self.legacy = bool(code) and not (Path(code) / "liftshield/controller/lease.py").is_file()
         self.tmp = Path(tempfile.mkdtemp(prefix="liftshield-attack-"))
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         conf = zenoh.Config()
@@ -63,6 +64,9 @@ class Site:
         self.procs: list[subprocess.Popen] = []
 
     def spawn(self, *args: str, name: str) -> subprocess.Popen:
+        if self.legacy:  # a build without the lease knows neither flag
+            args = tuple(a for i, a in enumerate(args) if a != "--standby"
+                         and a != "--controller-id" and (i == 0 or args[i - 1] != "--controller-id"))
         env = dict(os.environ)
         if self.code:
             env["PYTHONPATH"] = self.code
@@ -239,24 +243,29 @@ def attack_takeover(site: Site, steps: int) -> dict:
     seqs: list[int] = []
     st = site.session.declare_subscriber(P.key(BID, P.STATE), lambda s: seqs.append(
         json.loads(s.payload.to_bytes())["seq"]))
-    a = site.spawn("controller", "--policy", "etd", "--controller-id", "ctl-a", name="a")
-    time.sleep(1.0)
-    site.spawn("controller", "--policy", "etd", "--controller-id", "ctl-b", "--standby", name="b")
+    procs = {"ctl-a": site.spawn("controller", "--policy", "etd", "--controller-id", "ctl-a", name="a"),
+             "ctl-b": site.spawn("controller", "--policy", "etd", "--controller-id", "ctl-b",
+                                 "--standby", name="b")}
     building = site.building(steps=steps, speed="25", deadline_ms=250, wait=10.0)
     if not _wait_for(lambda: len(seqs) >= 40, 60):
         raise RuntimeError("the building did not reach step 40")
+    granted = [e["detail"].get("controller_id") for _, e in events if e["event"] == "lease_granted"
+               and e["source"] == "building"]
+    active = granted[-1] if granted else "ctl-a"  # on a build without the lease: either
     killed = time.time()
-    os.killpg(a.pid, signal.SIGKILL)
+    os.killpg(procs[active].pid, signal.SIGKILL)
     out = _episode(site.result(building))
     sub.undeclare()
     st.undeclare()
+    other = "ctl-b" if active == "ctl-a" else "ctl-a"
     grants = [t for t, e in events if e["event"] == "lease_granted" and e["source"] == "building"
-              and e["detail"].get("controller_id") == "ctl-b" and t >= killed]
-    return {**out, "takeover_s": round(grants[0] - killed, 3) if grants else None,
+              and e["detail"].get("controller_id") == other and t >= killed]
+    return {**out, "killed": active, "takeover_s": round(grants[0] - killed, 3) if grants else None,
             "answered_or_local": out["commands_applied"] + out["local_steps"]}
 
 
 def attack_seq_jump(site: Site, steps: int) -> dict:
+    """At --speed 25 (80 ms a step): a controller that rejects real states shows as local steps."""
     site.spawn("controller", "--policy", "etd", "--controller-id", "ctl-a", name="a")
     forger = Forger(site.session, jump_at=20)
     try:
@@ -303,9 +312,12 @@ def main(argv: list[str]) -> int:
             raise UsageError(f"--attack: unknown attack {n!r} (known: {', '.join(ATTACKS)})")
     if args.steps < 60:
         raise UsageError(f"--steps must be at least 60, got {args.steps}")
+    from ..controller.commands import sigterm_as_interrupt
+
     for n in names:
         t0 = time.monotonic()
-        figures = run_attack(n, args.code, args.steps)
+        with sigterm_as_interrupt():  # the services are stopped on SIGTERM too
+            figures = run_attack(n, args.code, args.steps)
         print(json.dumps({"attack": n, "seconds": round(time.monotonic() - t0, 1), **figures}),
               flush=True)
     return 0

@@ -31,6 +31,7 @@ from .telemetry import log
 LEASE_S = 1.0  # the lease lasts this long without a command or heartbeat from the holder
 HEARTBEAT_S = 0.25  # the holder renews this often (commands renew it too)
 CLAIM_EVERY_S = 0.25  # a controller without the lease claims at most this often
+STANDBY_DELAY_S = 0.5  # a standby's first claim waits this long: the active one, if up, wins
 REFUSAL_REPLY_S = 0.1  # the building answers refused claims at most this often (a claim flood)
 SEQ_WINDOW = 64  # a state may run this far ahead of what the building last said (lease messages)
 CLAIM_QUEUE = 256  # claims and token changes waiting for the building's thread
@@ -223,6 +224,7 @@ class LeaseView:
         self.heard = -math.inf  # monotonic time of the latest lease message
         self.last_claim = -math.inf
         self.refusals = 0
+        self.since = time.monotonic()
 
     @property
     def holds(self) -> bool:
@@ -232,6 +234,8 @@ class LeaseView:
         if self.holds:
             return now - self.last_claim >= HEARTBEAT_S
         if now - self.last_claim < CLAIM_EVERY_S:
+            return False
+        if self.standby and self.last_claim == -math.inf and now - self.since < STANDBY_DELAY_S:
             return False
         # Claim when the lease is free, when the holder has not been heard of for a lease, at
         # the start, or when a state names a run the building has not confirmed to us.
