@@ -27,3 +27,5 @@ def test_demo_runs_over_zenoh_without_torch_and_prints_the_comparison(tmp_path):
     applied = re.search(r"over zenoh: (\d+)/(\d+) commands applied", out)
     assert applied and applied.group(1) == applied.group(2) == str(300 * len(PATTERNS))
     assert "accounted for (spawned = waiting + riding + delivered): True" in out
+    # The same composition in-process (controller shield, then the gateway's) gives the same run.
+    assert "zenoh run == in-process run (controller shield, then the gateway's): True" in out

@@ -104,11 +104,10 @@ def run(args) -> int:
     for r in records:  # the model id is a hash: name the row by the file, as the in-process one
         r["policy"] = f"zenoh:{Path(policy).stem}"
     t0 = time.monotonic()
-    # The same policy and shield in-process (the wire must change nothing), then the baselines.
-    baselines = run_eval(config, [policy], traffic, seeds, [True])
-    for r in baselines:
-        r["policy"] = f"proc:{Path(policy).stem}"
-    baselines += run_eval(config, BASELINES, traffic, seeds, [False])
+    # The same composition in-process (the controller's shield, then the building gateway's: the
+    # wire must change nothing), then the baselines.
+    same = deployed_in_process(config, policy, traffic, seeds)
+    baselines = same + run_eval(config, BASELINES, traffic, seeds, [False])
     in_process = time.monotonic() - t0
     print()
     for pattern in traffic:
@@ -120,5 +119,31 @@ def run(args) -> int:
           f"{local} steps under local control, {sum(summary['rejected'].values())} rejected; "
           f"round trip p50 {rt['p50']:.2f} ms, p99 {rt['p99']:.2f} ms; {over_wire:.1f} s "
           f"(baselines in-process {in_process:.1f} s)")
+    gw = summary.get("gateway", {})
+    equal = all(_same(z, p) for z, p in zip(records, same))
+    print(f"gateway shield at the building: {gw.get('gateway_repaired_commands', 0)} of "
+          f"{gw.get('gateway_commands', 0)} commands repaired, {gw.get('gateway_local_steps', 0)} "
+          f"steps served by its fallback")
+    print(f"zenoh run == in-process run (controller shield, then the gateway's): {equal}")
     print(f"every passenger accounted for (spawned = waiting + riding + delivered): {conserved}")
-    return 0 if conserved else 1
+    return 0 if conserved and equal else 1
+
+
+def deployed_in_process(config: BuildingConfig, policy: str, traffic: list[str],
+                        seeds: list[int]) -> list[dict]:
+    """What the building applies over zenoh, in one process: the policy under the controller's
+    shield, then the gateway's shield (gateway.Deployed)."""
+    from ..policies import make_policy
+    from ..shield import ShieldedDispatcher
+    from ..sim.evaluate import evaluate
+    from .gateway import Deployed
+
+    factory = make_policy(policy, config)
+    make = lambda: Deployed(ShieldedDispatcher(factory(), config), config)  # noqa: E731
+    return [{"policy": f"proc:{Path(policy).stem}", "traffic": pattern, "shield": "on",
+             "seed": seeds[0], **evaluate(config, pattern, seeds, make)} for pattern in traffic]
+
+
+def _same(zenoh_record: dict, in_process: dict) -> bool:
+    """Every figure the in-process record holds, equal over the wire (names aside)."""
+    return all(zenoh_record.get(k) == v for k, v in in_process.items() if k != "policy")
