@@ -334,7 +334,7 @@ class ControllerNode:
         b.last_decision_us = elapsed * 1e6
         if fell_back:
             self.metrics.shield_fallback.labels(b.building_id).inc()
-        if decision.interventions:
+        if decision.interventions and b.lease.holds:  # a standby's decisions are not applied
             for i in decision.interventions:
                 self.metrics.interventions.labels(b.building_id, i.rule).inc()
             self._event(b, "interventions", msg.seq,
