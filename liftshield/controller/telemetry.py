@@ -93,7 +93,7 @@ class BuildingMetrics:
         self.commands = Counter("liftshield_building_commands_applied_total",
                                 "controller commands applied", registry=r)
         self.fallback = Counter("liftshield_building_fallback_steps_total",
-                                "steps served by local collective control", ["reason"], registry=r)
+                                "steps the building served itself (gateway shield fallback)", ["reason"], registry=r)
         self.mode = Gauge("liftshield_building_local_control",
                           "1 while the building serves itself (no usable controller)", registry=r)
         self.rejected = Counter("liftshield_building_rejected_total", "commands refused",
