@@ -105,9 +105,9 @@ def run(args) -> int:
         r["policy"] = f"zenoh:{Path(policy).stem}"
     t0 = time.monotonic()
     # The same composition in-process (the controller's shield, then the building gateway's: the
-    # wire must change nothing), then the baselines.
+    # wire must change nothing), censored as the building's run is, then the baselines.
     same = deployed_in_process(config, policy, traffic, seeds)
-    baselines = same + run_eval(config, BASELINES, traffic, seeds, [False])
+    baselines = same + run_eval(config, BASELINES, traffic, seeds, [False], drain=False)
     in_process = time.monotonic() - t0
     print()
     for pattern in traffic:
@@ -141,7 +141,8 @@ def deployed_in_process(config: BuildingConfig, policy: str, traffic: list[str],
     factory = make_policy(policy, config)
     make = lambda: Deployed(ShieldedDispatcher(factory(), config), config)  # noqa: E731
     return [{"policy": f"proc:{Path(policy).stem}", "traffic": pattern, "shield": "on",
-             "seed": seeds[0], **evaluate(config, pattern, seeds, make)} for pattern in traffic]
+             "seed": seeds[0], **evaluate(config, pattern, seeds, make, drain=False)}
+            for pattern in traffic]
 
 
 def _same(zenoh_record: dict, in_process: dict) -> bool:
