@@ -8,8 +8,10 @@ from liftshield.bench.authority import run_attack
 
 
 def _every_step_counted(r: dict, steps: int) -> None:
+    """Every step (the drain's too, where the run is uncensored) answered or served locally."""
     assert r["conserved"], "a passenger went missing"
-    assert r["states"] == steps and r["commands_applied"] + r["local_steps"] == steps, r
+    assert r["states"] == steps or (r["uncensored"] and r["states"] >= steps), r
+    assert r["commands_applied"] + r["local_steps"] == r["states"], r
 
 
 def test_two_controllers_one_commands_the_other_is_refused_and_says_so():
@@ -45,6 +47,7 @@ def test_a_forger_that_claims_the_lease_is_still_held_to_the_promise():
     the ACL keep an impostor out (docs/security.md). The gateway shield still keeps the promise."""
     r = run_attack("forged_lease", steps=300)
     _every_step_counted(r, 300)
+    assert r["uncensored"]  # judged after a drain: every wait complete
     assert r["gateway"]["gateway_repaired_commands"] > 100, r["gateway"]
     assert r["violations"] == 0 and r["max_wait_s"] <= 120, r
 
@@ -52,6 +55,7 @@ def test_a_forger_that_claims_the_lease_is_still_held_to_the_promise():
 def test_adversarial_controller_with_the_shield_off_leaves_no_violation_at_the_building():
     r = run_attack("adversarial", steps=300)
     _every_step_counted(r, 300)
+    assert r["uncensored"]
     assert r["gateway"]["gateway_repaired_commands"] > 100, r["gateway"]
     assert r["violations"] == 0 and r["max_wait_s"] <= 120, r
 

@@ -64,8 +64,8 @@ class Site:
         self.procs: list[subprocess.Popen] = []
 
     def spawn(self, *args: str, name: str) -> subprocess.Popen:
-        if self.legacy:  # a build without the lease knows neither flag
-            args = tuple(a for i, a in enumerate(args) if a != "--standby"
+        if self.legacy:  # a build without the lease knows none of these flags
+            args = tuple(a for i, a in enumerate(args) if a not in ("--standby", "--drain")
                          and a != "--controller-id" and (i == 0 or args[i - 1] != "--controller-id"))
         env = dict(os.environ)
         if self.code:
@@ -189,6 +189,7 @@ def _episode(result: dict) -> dict:
     return {"states": s["states"], "commands_applied": s["commands_applied"],
             "local_steps": sum(s["local_fallback"].values()), "rejected": s["rejected"],
             "violations": r["violations_total"], "max_wait_s": r["max_wait_s"],
+            "uncensored": r.get("uncensored", False),
             "conserved": r["conserved"], "gateway": s.get("gateway"), "lease": s.get("lease")}
 
 
@@ -211,7 +212,8 @@ def _status(session: zenoh.Session) -> dict | None:
 def attack_forged(site: Site, steps: int, lease: bool = False) -> dict:
     forger = Forger(site.session, answer=True, lease=lease)
     try:
-        out = _episode(site.result(site.building(steps=steps, deadline_ms=100, wait=1.0)))
+        drain = ("--drain",) if lease else ()  # judged uncensored where commands are applied
+        out = _episode(site.result(site.building(*drain, steps=steps, deadline_ms=100, wait=1.0)))
     finally:
         forger.close()
     return {**out, "forged_sent": forger.sent}
@@ -290,7 +292,7 @@ def attack_run_ids(site: Site, steps: int) -> dict:
 
 def attack_adversarial(site: Site, steps: int) -> dict:
     site.spawn("controller", "--policy", "adversarial", "--shield", "off", name="a")
-    return _episode(site.result(site.building(steps=steps)))
+    return _episode(site.result(site.building("--drain", steps=steps)))
 
 
 def run_attack(name: str, code: str | None = None, steps: int = 300) -> dict:

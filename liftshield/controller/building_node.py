@@ -24,6 +24,7 @@ import zenoh
 
 from ..sim.building import Building
 from ..sim.config import BuildingConfig
+from ..sim.evaluate import drain_building
 from ..sim.metrics import STARVATION_S, VIOLATION_S, aggregate, episode_metrics, passenger_waits
 from . import protocol as P
 from .gateway import Gateway
@@ -46,6 +47,7 @@ class BuildingOptions:
     wait_controller_s: float = 10.0  # the first state of a run waits this long for a controller
     progress_every: int = 50
     log: dict | None = None  # a replayed arrival log
+    drain: bool = False  # follow each episode past its end until its passengers are delivered
 
     def deadline(self, step_s: float) -> float:
         if self.deadline_s is not None:
@@ -158,7 +160,8 @@ class BuildingNode:
                             "seed": self.opt.seeds[0], **agg,
                             "local_fallback_steps": extra["local_fallback_steps"],
                             "commands_applied": extra["commands_applied"],
-                            "conserved": extra["conserved"] == len(self.opt.seeds)})
+                            "conserved": extra["conserved"] == len(self.opt.seeds),
+                            "uncensored": self.opt.drain})
         return records
 
     def run_episode(self, pattern: str, seed: int):
@@ -169,9 +172,10 @@ class BuildingNode:
         steps = opt.steps or c.episode_steps
         deadline = opt.deadline(c.step_s)
         period = None if opt.speed is None else c.step_s / opt.speed
-        interventions = shield_fallback = applied = local = 0
-        next_at = time.monotonic()
-        for _ in range(steps):
+        tally: Counter[str] = Counter()
+
+        def serve(state) -> list[int]:
+            """One step's targets: the holder's command through the gateway, or its fallback."""
             self.seq += 1
             first = self.seq == 1
             wait = max(deadline, opt.wait_controller_s) if first else deadline
@@ -181,18 +185,20 @@ class BuildingNode:
             if cmd is not None:
                 self.round_trips.append(time.perf_counter() - sent)
                 self.metrics.round_trip.observe(self.round_trips[-1])
+                tally.update(interventions=cmd.interventions, shield_fallback=cmd.shield_fallback,
+                             applied=1)
                 targets = self._through_gateway(state, cmd)
-                interventions += cmd.interventions
-                shield_fallback += cmd.shield_fallback
-                applied += 1
                 self._on_applied(cmd)
-            else:
-                decision = self.gateway.local(state)
-                targets = decision.targets
-                self._gateway_mode(decision, state.step)
-                local += 1
-                self._on_fallback(why, state.step)
-            building.step(targets)
+                return targets
+            decision = self.gateway.local(state)
+            self._gateway_mode(decision, state.step)
+            tally["local"] += 1
+            self._on_fallback(why, state.step)
+            return decision.targets
+
+        next_at = time.monotonic()
+        for _ in range(steps):
+            building.step(serve(state))
             state = building.state()
             if building.t % opt.progress_every == 0 or building.t == steps:
                 self._report(building, pattern, seed, steps, final=False)
@@ -205,7 +211,12 @@ class BuildingNode:
                     next_at = now
                 else:  # meanwhile, answer lease claims (a takeover must not wait for a step)
                     self.authority.wait(next_at, self.run_id, self.seq)
-        m = episode_metrics(building, interventions, shield_fallback)
+        # The drain (--drain): no new arrivals, the same service (in lockstep) until the episode's
+        # passengers are delivered, so the waits that judge the promise are uncensored.
+        drained = drain_building(building, serve) if opt.drain else 0
+        interventions, shield_fallback = tally["interventions"], tally["shield_fallback"]
+        applied, local = tally["applied"], tally["local"]
+        m = episode_metrics(building, interventions, shield_fallback, drain_steps=drained)
         counts = building.counts()
         conserved = counts["spawned"] == counts["waiting"] + counts["riding"] + counts["delivered"]
         self._report(building, pattern, seed, steps, final=True, metrics=m,

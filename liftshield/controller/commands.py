@@ -38,6 +38,9 @@ def register(sub) -> None:
     b.add_argument("--quiet", action="store_true", help="no progress lines on stdout")
     b.add_argument("--no-table", action="store_true", help="no metrics table at the end")
     b.add_argument("--json", help="write the per-pattern records (as `eval --json`) to FILE")
+    b.add_argument("--drain", action="store_true",
+                   help="after each episode, keep serving (no new arrivals, lockstep) until its "
+                        "passengers are delivered: uncensored waits, as `liftshield eval`")
     _common(b)
     b.set_defaults(run=run_building)
 
@@ -152,7 +155,7 @@ def run_building(args) -> int:
                            speed=parse_speed(args.speed),
                            deadline_s=None if args.deadline_ms is None else args.deadline_ms / 1e3,
                            wait_controller_s=args.wait_controller,
-                           progress_every=args.progress_every, log=arrivals)
+                           progress_every=args.progress_every, log=arrivals, drain=args.drain)
     logger = make_logger("building", args.log_format, args.log_level)
     metrics = BuildingMetrics()
     conf = zs.from_args(args)
