@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import threading
 import time
 import uuid
 from collections import Counter, deque
@@ -27,13 +28,15 @@ from ..sim.config import BuildingConfig
 from ..sim.evaluate import drain_building
 from ..sim.metrics import STARVATION_S, VIOLATION_S, aggregate, episode_metrics, passenger_waits
 from . import protocol as P
+from . import qos
 from .gateway import Gateway
 from .lease import BuildingAuthority
-from .telemetry import BuildingMetrics, log
+from .telemetry import BuildingMetrics, Throttle, log
 
 ROLLING_PASSENGERS = 200  # rolling wait figures cover the most recent passengers
 GAUGE_EVERY = 10  # steps between updates of the rolling wait gauges
 RECENT_SEQS = 256  # remembered applied / fallen-back seqs, to name a stray command's fault
+INBOX_BYTES = 4 * 1024 * 1024  # commands waiting to be read, in bytes (each at most MAX_PAYLOAD_BYTES)
 
 
 @dataclass
@@ -71,6 +74,8 @@ class BuildingNode:
         self.episode = 0
         self._config_dump = config.model_dump(mode="json")
         self._inbox: queue.Queue = queue.Queue(maxsize=4096)
+        self._inbox_bytes = 0  # bytes of the commands queued (bounded by INBOX_BYTES)
+        self._bytes_lock = threading.Lock()
         self.controller_alive = False
         self.controller_seen = False
         self._token_was = False  # the token state last logged
@@ -87,12 +92,13 @@ class BuildingNode:
         self.last_model_id = ""
         self.last_shielded = True
         self.started_at = self.ended_at = 0.0  # wall clock of the first state and the last step
-        self._state_pub = session.declare_publisher(P.key(self.id, P.STATE))
+        self._throttle = Throttle()  # rejection log lines and events (every one is counted)
+        self._state_pub = qos.control_publisher(session, P.key(self.id, P.STATE))
         self.subscribed = False  # some controller subscribes to our state key
         self._matching = self._state_pub.declare_matching_listener(self._on_matching)
         self.subscribed = self._state_pub.matching_status.matching
-        self._events_pub = session.declare_publisher(P.key(self.id, P.EVENTS))
-        self._metrics_pub = session.declare_publisher(P.key(self.id, P.METRICS))
+        self._events_pub = qos.telemetry_publisher(session, P.key(self.id, P.EVENTS))
+        self._metrics_pub = qos.telemetry_publisher(session, P.key(self.id, P.METRICS))
         self._cmd_sub = session.declare_subscriber(P.key(self.id, P.COMMAND), self._on_command)
         self._token_sub = session.liveliness().declare_subscriber(
             P.key(self.id, P.TOKEN), self._on_token, history=True)
@@ -102,10 +108,25 @@ class BuildingNode:
 
     # -- zenoh callbacks: no zenoh calls, no blocking ------------------------------------------
     def _on_command(self, sample: zenoh.Sample) -> None:
+        size = len(sample.payload)
+        if size > P.MAX_PAYLOAD_BYTES:  # refused before it is copied: the thread counts it
+            item = size
+        else:
+            with self._bytes_lock:
+                if self._inbox_bytes + size > INBOX_BYTES:
+                    self.dropped += 1
+                    self.metrics.dropped.inc()
+                    return
+                self._inbox_bytes += size
+            item = sample.payload.to_bytes()
         try:
-            self._inbox.put_nowait(sample.payload.to_bytes())
+            self._inbox.put_nowait(item)
         except queue.Full:
             self.dropped += 1
+            self.metrics.dropped.inc()
+            if isinstance(item, bytes):
+                with self._bytes_lock:
+                    self._inbox_bytes -= size
 
     def _on_matching(self, status: zenoh.MatchingStatus) -> None:
         self.subscribed = status.matching
@@ -260,6 +281,12 @@ class BuildingNode:
                     continue
             if raw is None:  # liveliness changed
                 continue
+            if isinstance(raw, int):  # an oversized command, refused unread by the callback
+                self._reject("oversized", f"{raw} bytes, limit {P.MAX_PAYLOAD_BYTES}", seq)
+                bad = "invalid"
+                continue
+            with self._bytes_lock:
+                self._inbox_bytes -= len(raw)
             try:
                 cmd = P.decode_command(raw, self.id, self.config)
             except P.Rejected as r:
@@ -297,9 +324,13 @@ class BuildingNode:
     def _reject(self, reason: str, detail: str, seq: int) -> None:
         self.rejected[reason] += 1
         self.metrics.rejected.labels(reason).inc()
+        quiet = self._throttle.allow(reason)
+        if quiet is None:
+            self.metrics.suppressed.inc()
+            return
         log(self.logger, logging.WARNING, "command rejected", building=self.id, reason=reason,
-            detail=detail, seq=seq)
-        self._event("rejected", seq, {"reason": reason, "detail": detail[:200]})
+            detail=detail[:200], seq=seq, suppressed=quiet)
+        self._event("rejected", seq, {"reason": reason, "detail": detail[:200], "suppressed": quiet})
 
     def _through_gateway(self, state, cmd: P.CommandMsg) -> list[int]:
         """The command's targets after the gateway shield: repaired where it would change them."""
