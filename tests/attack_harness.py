@@ -182,6 +182,19 @@ def crowded(n_floors: int, waiting: int) -> dict:
                 wait_down=[100.0] * n_floors)
 
 
+def grant(s, building_id: str, run_id: str, seq: int, epoch: int) -> None:
+    """Play a building's side of the lease (where the build has one): name `run_id` and grant the
+    lease to the controller serving `building_id` (read from its status)."""
+    from liftshield.controller import protocol as P
+
+    if not hasattr(P, "LeaseMsg"):
+        return
+    holder = status(s, building_id).get(building_id, {}).get("controller_id", "")
+    s.put(P.key(building_id, P.LEASE), P.encode(P.LeaseMsg(
+        building_id=building_id, run_id=run_id, seq=seq, controller_id=holder, epoch=epoch,
+        expires_s=1.0)))
+
+
 def state_payload(building_id: str, seq: int = 1, run_id: str = "forged", config=None,
                   steps: int = 20, **state_changes) -> bytes:
     """A valid state message (a real building's snapshot), with any field overridden."""

@@ -14,7 +14,7 @@ import pytest
 from liftshield.controller.session import free_port
 from liftshield.sim.config import BuildingConfig
 
-from tests.attack_harness import (MODEL, BuildingThread, attacker, controller, crowded, metric,
+from tests.attack_harness import (grant, MODEL, BuildingThread, attacker, controller, crowded, metric,
                                   missed, report, rss_mb, run_building, session, state_payload,
                                   status)
 
@@ -185,7 +185,8 @@ def test_distinct_configs_cost_no_memory_that_stays(endpoint):
             s.put("liftshield/c0/state", state_payload("c0", config=configs[0]))
             time.sleep(1.0)
             base = rss_mb(proc.pid)
-            for i, c in enumerate(configs):
+            for i, c in enumerate(configs):  # each a new run, named by the building's lease
+                grant(s, "c0", f"r{i}", i + 2, i + 1)
                 s.put("liftshield/c0/state", state_payload("c0", seq=i + 2, run_id=f"r{i}", config=c))
                 time.sleep(0.01)
             time.sleep(1.0)
