@@ -241,6 +241,8 @@ def _flood(endpoint: str, key: str, seconds: float, kind: str) -> None:
         base = json.loads(state_payload(bid))
         while time.monotonic() < until:
             if kind == "heavy":  # valid, in sequence, every count at its bound: slow decisions
+                if sent % 100 == 0:  # as its building would: name the run, grant the lease
+                    grant(s, bid, base["run_id"], sent + 1, 1)
                 step = 20 + sent
                 nf = len(base["state"]["waiting"])
                 base["seq"], base["state"]["step"], base["state"]["time_s"] = sent + 1, step, step * 2.0
