@@ -182,6 +182,19 @@ def crowded(n_floors: int, waiting: int) -> dict:
                 wait_down=[100.0] * n_floors)
 
 
+def grant(s, building_id: str, run_id: str, seq: int, epoch: int) -> None:
+    """Play a building's side of the lease (where the build has one): name `run_id` and grant the
+    lease to the controller serving `building_id` (read from its status)."""
+    from liftshield.controller import protocol as P
+
+    if not hasattr(P, "LeaseMsg"):
+        return
+    holder = status(s, building_id).get(building_id, {}).get("controller_id", "")
+    s.put(P.key(building_id, P.LEASE), P.encode(P.LeaseMsg(
+        building_id=building_id, run_id=run_id, seq=seq, controller_id=holder, epoch=epoch,
+        expires_s=1.0)))
+
+
 def state_payload(building_id: str, seq: int = 1, run_id: str = "forged", config=None,
                   steps: int = 20, **state_changes) -> bytes:
     """A valid state message (a real building's snapshot), with any field overridden."""
@@ -228,6 +241,8 @@ def _flood(endpoint: str, key: str, seconds: float, kind: str) -> None:
         base = json.loads(state_payload(bid))
         while time.monotonic() < until:
             if kind == "heavy":  # valid, in sequence, every count at its bound: slow decisions
+                if sent % 100 == 0:  # as its building would: name the run, grant the lease
+                    grant(s, bid, base["run_id"], sent + 1, 1)
                 step = 20 + sent
                 nf = len(base["state"]["waiting"])
                 base["seq"], base["state"]["step"], base["state"]["time_s"] = sent + 1, step, step * 2.0

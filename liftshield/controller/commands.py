@@ -13,7 +13,7 @@ from ..errors import UsageError
 from ..sim.config import PATTERNS, BuildingConfig, load_config
 from ..sim.evaluate import eval_seeds
 from ..sim.traffic import load_arrival_log
-from .protocol import check_building_id
+from .protocol import check_building_id, check_controller_id
 
 # zenoh, prometheus-client and onnxruntime load only when a command of this module runs.
 
@@ -38,6 +38,9 @@ def register(sub) -> None:
     b.add_argument("--quiet", action="store_true", help="no progress lines on stdout")
     b.add_argument("--no-table", action="store_true", help="no metrics table at the end")
     b.add_argument("--json", help="write the per-pattern records (as `eval --json`) to FILE")
+    b.add_argument("--drain", action="store_true",
+                   help="after each episode, keep serving (no new arrivals, lockstep) until its "
+                        "passengers are delivered: uncensored waits, as `liftshield eval`")
     _common(b)
     b.set_defaults(run=run_building)
 
@@ -53,6 +56,11 @@ def register(sub) -> None:
     c.add_argument("--building-idle-s", type=float, default=30.0, metavar="S",
                    help="forget a building (free its slot, memory and token) after S s without "
                         "a valid state")
+    c.add_argument("--controller-id", help="this controller's name in the building's lease "
+                                           "(default HOST-PID)")
+    c.add_argument("--standby", action="store_true",
+                   help="expect another controller to hold the buildings: stand by without "
+                        "warnings, take over when its lease ends (any second controller does)")
     c.add_argument("--run-for", type=float, metavar="S", help="exit after S seconds (tests)")
     _common(c)
     c.set_defaults(run=run_controller)
@@ -152,7 +160,7 @@ def run_building(args) -> int:
                            speed=parse_speed(args.speed),
                            deadline_s=None if args.deadline_ms is None else args.deadline_ms / 1e3,
                            wait_controller_s=args.wait_controller,
-                           progress_every=args.progress_every, log=arrivals)
+                           progress_every=args.progress_every, log=arrivals, drain=args.drain)
     logger = make_logger("building", args.log_format, args.log_level)
     metrics = BuildingMetrics()
     conf = zs.from_args(args)
@@ -227,16 +235,23 @@ def run_controller(args) -> int:
         raise UsageError(f"--max-buildings must be at least 1, got {args.max_buildings}")
     if not 0 < args.building_idle_s <= 86_400:
         raise UsageError(f"--building-idle-s must lie in (0, 86400], got {args.building_idle_s}")
+    if args.controller_id is not None:
+        try:
+            check_controller_id(args.controller_id)
+        except ValueError as err:
+            raise UsageError(f"--controller-id: {err}") from None
     logger = make_logger("controller", args.log_format, args.log_level)
     metrics = ControllerMetrics()
     conf = zs.from_args(args)
     serve(metrics.registry, args.metrics_port, args.metrics_addr)
     with sigterm_as_interrupt(), zs.open_session(conf, logger) as session:
         node = ControllerNode(session, source, ids, metrics, logger, args.max_buildings,
-                              idle_s=args.building_idle_s)
+                              idle_s=args.building_idle_s, controller_id=args.controller_id,
+                              standby=args.standby)
         log(logger, logging.INFO if source.verified else logging.WARNING, "controller ready",
             model_id=source.model_id, policy=source.spec, verified=source.verified,
-            shield=source.shield, buildings=args.buildings)
+            shield=source.shield, buildings=args.buildings, controller_id=node.id,
+            standby=args.standby)
         try:
             node.serve(None if args.run_for is None else time.monotonic() + args.run_for)
         except KeyboardInterrupt:

@@ -2,6 +2,12 @@
 publish the command that answers it. One controller serves many buildings (a key-expression
 wildcard); each building has its own policy memory, shield memory and traffic-context estimate.
 
+A controller commands a building only while it holds the building's lease (lease.py); without
+it, it stands by: it follows the states (hot: its memory stays current) and publishes nothing,
+and claims the lease when it falls free. It follows only the run the building names in its own
+lease messages, so a forged run id or sequence jump can neither reset its shield nor lock the
+building out (nor, refused in the callback, push a real state out of the inbox).
+
 Zenoh callbacks check a state (size first, then JSON, schema, bounds, run and sequence: cheap,
 no zenoh calls, no blocking) and leave the newest valid one per building in the inbox
 (controller/inbox.py). A few worker threads take buildings in turn, never two the same one, so a
@@ -13,12 +19,16 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import re
+import socket
 import threading
 import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import zenoh
+from prometheus_client import Counter as PromCounter, Gauge
 
 from ..errors import USER_ERRORS
 from ..sim.config import BuildingConfig, make_config
@@ -26,6 +36,7 @@ from ..sim.context import ContextEstimator
 from . import protocol as P
 from . import qos
 from .inbox import Inbox, Pending
+from .lease import SEQ_WINDOW, LeaseView
 from .policy_source import PolicySource
 from .telemetry import ControllerMetrics, Throttle, log
 
@@ -67,13 +78,24 @@ class Served:
     rules: set = field(default_factory=set)  # intervention rules seen (metric labels to remove)
     rejected: Counter = field(default_factory=Counter)
     last_decision_us: float = 0.0
+    lease: LeaseView | None = None
+    claim_pub: object = None
+    lease_sub: object = None
+    holder_token: object = None
+    pending: Pending | None = None  # the newest state of a run the building has not named yet
+    claim_wanted: bool = False  # a callback saw cause to ask the building (a worker claims)
+    hot: P.CommandMsg | None = None  # the standby's answer to the latest state, unpublished
+    shield_resets: int = 0
 
 
 class ControllerNode:
     def __init__(self, session: zenoh.Session, source: PolicySource, buildings: list[str] | None = None,
                  metrics: ControllerMetrics | None = None, logger: logging.Logger | None = None,
-                 max_buildings: int = MAX_BUILDINGS, idle_s: float = IDLE_S, workers: int = WORKERS):
+                 max_buildings: int = MAX_BUILDINGS, idle_s: float = IDLE_S, workers: int = WORKERS,
+                 controller_id: str | None = None, standby: bool = False):
         self.session, self.source = session, source
+        self.id = P.check_controller_id(controller_id or default_controller_id())
+        self.standby = standby
         self.metrics = metrics or ControllerMetrics()
         self.logger = logger or logging.getLogger("liftshield.controller")
         self.max_buildings, self.idle_s, self.workers = max_buildings, idle_s, max(1, workers)
@@ -95,6 +117,7 @@ class ControllerNode:
         self._subs = [session.declare_subscriber(P.key(b, P.STATE), self._on_state) for b in chunks]
         self._queryables = [session.declare_queryable(P.key(b, P.STATUS), self._on_query)
                             for b in chunks]
+        self.lease_metrics = LeaseMetrics(self.metrics.registry)
         for b in ids or []:  # named buildings: announce ourselves before their first state
             self._served(b)
         self.metrics.model.labels(source.model_id).set(1)
@@ -118,11 +141,23 @@ class ControllerNode:
                 if len(self.buildings) >= self.max_buildings:
                     raise P.Rejected("too_many_buildings", f"already serving {self.max_buildings}")
             else:
+                lease = b.lease
+                if lease.run_id and msg.run_id != lease.run_id:
+                    # Not the run the building names: never in the inbox (it would push the
+                    # real state out). A restarted building's first state waits for its answer.
+                    b.pending, b.claim_wanted = Pending(msg, None, size, received), True
+                    raise P.Rejected("unknown_run", f"run {msg.run_id[:16]!r}, the building's is "
+                                                    f"{lease.run_id!r}")
                 last = b.last_seq if msg.run_id == b.run_id else 0
                 newest = max(last, self.inbox.pending_seq(bid, msg.run_id))
                 if msg.seq <= newest:
+                    b.claim_wanted = True  # a forged jump may have moved `last`: re-sync
                     raise P.Rejected("duplicate" if msg.seq == newest else "stale",
                                      f"state seq {msg.seq}, newest was {newest}")
+                if msg.seq > max(newest, lease.seq) + SEQ_WINDOW:
+                    b.claim_wanted = True  # the building's answer says where it really is
+                    raise P.Rejected("seq_jump", f"state seq {msg.seq}, newest was {newest}, "
+                                                 f"the building said {lease.seq}")
                 sent, config = b.known  # one read: a worker may be replacing both
                 if config is not None and msg.config == sent:
                     state = P.check_state(msg, config)  # shape too, before it may supersede
@@ -140,6 +175,13 @@ class ControllerNode:
                 self.dropped += 1
                 self.metrics.dropped.labels("state").inc()
         self.metrics.pending_bytes.set(self.inbox.bytes)
+
+    def _on_lease(self, sample: zenoh.Sample) -> None:
+        bid = P.building_of(str(sample.key_expr))
+        if bid is None or len(sample.payload) > P.LEASE_MAX_BYTES:
+            self.metrics.dropped.labels("lease").inc()
+            return
+        self.inbox.offer_lease(bid, sample.payload.to_bytes())
 
     def _on_query(self, query: zenoh.Query) -> None:
         if not self.inbox.offer_query(query):
@@ -168,12 +210,18 @@ class ControllerNode:
         while not self._stop.is_set() and (until is None or time.monotonic() < until):
             self._publish_notes()
             self._sweep()
-            item = self.inbox.take(timeout=0.1)
+            self._lease_tick()
+            item = self.inbox.take(timeout=0.05)
             if item is None:
                 continue
             try:
                 if item[0] == "query":
                     self._answer(item[1])
+                elif item[0] == "lease":
+                    try:
+                        self.handle_lease(item[1], item[2])
+                    finally:
+                        self.inbox.done(item[1])
                 else:
                     try:
                         self.handle(item[1], item[2])
@@ -205,12 +253,26 @@ class ControllerNode:
                 if len(self.buildings) >= self.max_buildings:
                     raise P.Rejected("too_many_buildings", f"already serving {self.max_buildings}")
                 b = self._served(bid)
+            if msg.run_id != b.lease.run_id:
+                # A run the building has not named in its own lease messages: ask it (a claim
+                # is answered with its run and seq) and keep the state until it answers.
+                b.pending = p
+                self._claim(b, urgent=True)
+                if not b.lease.run_id:
+                    return  # nothing heard from the building yet: not a fault
+                raise P.Rejected("unknown_run", f"run {msg.run_id[:16]!r}, the building's is "
+                                                f"{b.lease.run_id!r}")
             rebuilt = self._configuration(b, msg)
             config = rebuilt[0] if rebuilt else b.config
-            last = b.last_seq if msg.run_id == b.run_id else 0  # a new run starts at seq 1
+            last = b.last_seq
             if msg.seq <= last:
+                self._claim(b, urgent=True)
                 raise P.Rejected("duplicate" if msg.seq == last else "stale",
                                  f"state seq {msg.seq}, last was {last}")
+            if msg.seq > max(last, b.lease.seq) + SEQ_WINDOW:
+                self._claim(b, urgent=True)
+                raise P.Rejected("seq_jump", f"state seq {msg.seq}, last was {last}, the "
+                                             f"building said {b.lease.seq}")
             state = p.state if p.state is not None and not rebuilt else P.check_state(msg, config)
             if (not rebuilt and msg.run_id == b.run_id and msg.episode == b.episode
                     and b.last_state is not None):
@@ -224,9 +286,7 @@ class ControllerNode:
             b.known = (msg.config, b.config)
             b.context, b.episode = ContextEstimator(config), -1
             self._set_model(b, getattr(b.policy, "model_id", self.source.model_id))
-        if msg.run_id != b.run_id:
-            b.run_id, b.episode = msg.run_id, -1
-        elif last and msg.seq > last + 1:  # seqs never received (not merely skipped here)
+        if last and msg.seq > last + 1:  # seqs never received (not merely skipped here)
             gap = max(0, msg.seq - last - 1 - b.skipped)
             if gap:
                 b.lost += gap
@@ -236,14 +296,83 @@ class ControllerNode:
         if msg.episode != b.episode:  # a new episode: fresh memory, seeded like in-process eval
             b.episode = msg.episode
             b.shield.reset(msg.seed)
+            b.shield_resets += 1
             b.context.reset()
         self._decide(b, msg, state, p.received)
 
+    # -- the lease ---------------------------------------------------------------------------------
+    def handle_lease(self, bid: str, raw: bytes) -> None:
+        """The building's word on who holds it, its run and its seq."""
+        with self._lock:
+            b = self.buildings.get(bid)
+        if b is None:
+            return  # a building we do not serve
+        try:
+            msg = P.decode_lease(raw, bid)
+        except P.Rejected as r:
+            self._reject(bid, b, r)
+            return
+        was_holder = b.lease.holder
+        changes = b.lease.update(msg, time.monotonic())
+        if "run" in changes:  # a new run (the building restarted): its own word, so follow it
+            b.run_id, b.last_seq, b.episode, b.last_state = msg.run_id, 0, -1, None
+        elif b.last_seq > msg.seq:
+            b.last_seq = msg.seq  # a forged state moved us ahead of the building: re-sync
+        m = self.lease_metrics
+        m.holder.labels(bid).set(int(b.lease.holds))
+        if "granted" in changes:
+            m.grants.labels(bid).inc()
+            log(self.logger, logging.INFO, "lease granted", building=bid, controller_id=self.id,
+                epoch=msg.epoch, seq=msg.seq)
+            self._event(b, "lease_granted", msg.seq, {"controller_id": self.id, "epoch": msg.epoch})
+            if b.hot is not None and b.hot.run_id == b.run_id and b.hot.seq == b.last_seq:
+                self._publish(b, b.hot)  # take over the step in progress at once
+        if "lost" in changes:
+            log(self.logger, logging.WARNING, "lease lost", building=bid, controller_id=self.id,
+                holder=msg.controller_id, epoch=msg.epoch)
+            self._event(b, "lease_lost", msg.seq, {"holder": msg.controller_id, "epoch": msg.epoch})
+        if not b.lease.holds and msg.controller_id and msg.controller_id != was_holder:
+            m.refused.labels(bid).inc()
+            log(self.logger, logging.INFO if self.standby else logging.WARNING,
+                "standing by: another controller holds the building" if self.standby else
+                "lease refused: another controller holds the building", building=bid,
+                controller_id=self.id, holder=msg.controller_id, epoch=msg.epoch)
+            self._event(b, "lease_refused", msg.seq, {"controller_id": self.id,
+                                                      "holder": msg.controller_id,
+                                                      "epoch": msg.epoch, "standby": self.standby})
+        pending, b.pending = b.pending, None  # the state that waited for the building's word
+        if pending is not None and pending.msg.run_id == b.lease.run_id:
+            self.handle(bid, pending)
+
+    def _claim(self, b: Served, urgent: bool = False) -> None:
+        now = time.monotonic()
+        if b.lease.claim_due(now, urgent):
+            b.claim_pub.put(b.lease.claim(now, b.building_id))
+
+    def _lease_tick(self) -> None:
+        """Heartbeats from the holder, claims from a standby when the lease is free, and the
+        claims the callbacks asked for."""
+        with self._lock:
+            served = list(self.buildings.values())
+        for b in served:
+            urgent, b.claim_wanted = b.claim_wanted, False
+            try:
+                self._claim(b, urgent)
+            except Exception:  # forgotten meanwhile: its publisher is gone
+                pass
+
+    def _publish(self, b: Served, cmd: P.CommandMsg) -> None:
+        b.command_pub.put(P.encode(cmd.model_copy(update={"controller_id": self.id,
+                                                           "epoch": b.lease.epoch})))
+
     def _served(self, bid: str) -> Served:
-        b = Served(bid, last_seen=time.monotonic())
+        b = Served(bid, last_seen=time.monotonic(), lease=LeaseView(self.id, self.standby))
         b.command_pub = qos.control_publisher(self.session, P.key(bid, P.COMMAND))
         b.events_pub = qos.telemetry_publisher(self.session, P.key(bid, P.EVENTS))
         b.token = self.session.liveliness().declare_token(P.key(bid, P.TOKEN))
+        b.holder_token = self.session.liveliness().declare_token(P.holder_token(bid, self.id))
+        b.claim_pub = qos.control_publisher(self.session, P.key(bid, P.LEASE_CLAIM))
+        b.lease_sub = self.session.declare_subscriber(P.key(bid, P.LEASE), self._on_lease)
         with self._lock:
             self.buildings[bid] = b
             self.metrics.buildings.set(len(self.buildings))
@@ -270,13 +399,16 @@ class ControllerNode:
                 del self.buildings[b.building_id]
             self.metrics.buildings.set(len(self.buildings))
         for b in idle:
-            for handle in (b.token, b.command_pub, b.events_pub):
+            for handle in (b.token, b.command_pub, b.events_pub, b.holder_token, b.claim_pub,
+                           b.lease_sub):
                 try:
                     handle.undeclare()
                 except Exception:  # the session may be closing
                     pass
             m = self.metrics
-            for metric in (m.commands, m.shield_fallback, m.mode, m.policy_errors):
+            for metric in (m.commands, m.shield_fallback, m.mode, m.policy_errors,
+                           self.lease_metrics.holder, self.lease_metrics.grants,
+                           self.lease_metrics.refused):
                 _forget(metric, b.building_id)
             if b.model_id:
                 _forget(m.building_model, b.building_id, b.model_id)
@@ -332,16 +464,20 @@ class ControllerNode:
                            model_id=b.model_id or self.source.model_id, shielded=self.source.shield,
                            interventions=n_int,
                            shield_fallback=fell_back, decision_us=elapsed * 1e6)
-        b.command_pub.put(P.encode(cmd))
+        if b.lease.holds:
+            self._publish(b, cmd)
+            b.hot = None
+        else:  # standing by: ready to answer this step if the lease comes our way
+            b.hot = cmd
         self.metrics.decision.observe(time.perf_counter() - received)
-        self.metrics.commands.labels(b.building_id).inc()
-        b.commands += 1
+        self.metrics.commands.labels(b.building_id).inc(b.lease.holds)
+        b.commands += b.lease.holds
         b.interventions += n_int
         b.shield_fallback_steps += fell_back
         b.last_decision_us = elapsed * 1e6
         if fell_back:
             self.metrics.shield_fallback.labels(b.building_id).inc()
-        if decision.interventions:
+        if decision.interventions and b.lease.holds:  # a standby's decisions are not applied
             for i in decision.interventions:
                 self.metrics.interventions.labels(b.building_id, i.rule).inc()
                 b.rules.add(i.rule)
@@ -400,6 +536,9 @@ class ControllerNode:
     def status(self, b: Served) -> dict:
         return {"schema_version": P.SCHEMA_VERSION, "building_id": b.building_id,
                 "model_id": b.model_id or self.source.model_id, "policy": self.source.spec,
+                "controller_id": self.id, "role": "holder" if b.lease.holds else "standby",
+                "lease_holder": b.lease.holder, "epoch": b.lease.epoch,
+                "lease_refusals": b.lease.refusals, "shield_resets": b.shield_resets,
                 "verified": self.source.verified, "lost": b.lost,
                 "shield": self.source.shield, "mode": b.mode, "run_id": b.run_id,
                 "last_seq": b.last_seq, "commands": b.commands, "interventions": b.interventions,
@@ -428,3 +567,21 @@ def _forget(metric, *labels) -> None:
         metric.remove(*labels)
     except KeyError:
         pass
+
+
+def default_controller_id() -> str:
+    """host-pid: unique per process on a site, readable in logs (the lease's holder name)."""
+    host = re.sub(r"[^A-Za-z0-9_-]", "-", socket.gethostname())[:40] or "controller"
+    return f"{host}-{os.getpid()}"
+
+
+class LeaseMetrics:
+    def __init__(self, registry):
+        self.holder = Gauge("liftshield_controller_lease_holder",
+                            "1 while this controller holds the building's lease", ["building"],
+                            registry=registry)
+        self.grants = PromCounter("liftshield_controller_lease_grants_total",
+                                  "leases granted to this controller", ["building"], registry=registry)
+        self.refused = PromCounter("liftshield_controller_lease_refused_total",
+                                   "times told another controller holds the building", ["building"],
+                                   registry=registry)

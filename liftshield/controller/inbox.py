@@ -33,6 +33,7 @@ class Inbox:
         self._pending: OrderedDict[str, Pending] = OrderedDict()  # ready order: round robin
         self._busy: set[str] = set()  # buildings a worker is deciding right now
         self._queries: deque = deque()
+        self._leases: OrderedDict[str, bytes] = OrderedDict()  # newest lease message per building
         self.max_queries = max_queries
         self.bytes = 0  # bytes of the pending states (the bound: max_pending x MAX_PAYLOAD_BYTES)
 
@@ -54,6 +55,15 @@ class Inbox:
         p = self._pending.get(bid)
         return p.msg.seq if p is not None and p.msg.run_id == run_id else 0
 
+    def offer_lease(self, bid: str, raw: bytes) -> None:
+        """The building's newest lease message (the newest says who holds it now: older ones
+        carry nothing more). At most one per pending-building slot, a few hundred bytes each."""
+        with self._cv:
+            if bid not in self._leases and len(self._leases) >= self.max_pending:
+                return
+            self._leases[bid] = raw
+            self._cv.notify()
+
     def offer_query(self, query) -> bool:
         with self._cv:
             if len(self._queries) >= self.max_queries:
@@ -63,13 +73,18 @@ class Inbox:
             return True
 
     def take(self, timeout: float):
-        """('query', q) or ('state', bid, Pending), or None after `timeout`; the caller must
-        `done(bid)` after a state."""
+        """('query', q), ('lease', bid, raw) or ('state', bid, Pending), or None after `timeout`;
+        the caller must `done(bid)` after a lease or a state."""
         until = time.monotonic() + timeout
         with self._cv:
             while True:
                 if self._queries:
                     return ("query", self._queries.popleft())
+                for bid in self._leases:  # before the building's state: a grant may answer it
+                    if bid not in self._busy:
+                        raw = self._leases.pop(bid)
+                        self._busy.add(bid)
+                        return ("lease", bid, raw)
                 for bid in self._pending:
                     if bid not in self._busy:
                         item = self._pending.pop(bid)
@@ -84,7 +99,7 @@ class Inbox:
     def done(self, bid: str) -> None:
         with self._cv:
             self._busy.discard(bid)
-            if bid in self._pending:
+            if bid in self._pending or bid in self._leases:
                 self._cv.notify()
 
     def busy(self, bid: str) -> bool:
