@@ -121,17 +121,19 @@ MACHINE_SETTINGS = dict(stateful_step_count=8, deadline=None,
 # found by free exploration belongs in REGRESSIONS or KNOWN_FAILURES, not in a flaky CI run); the
 # thorough profile explores freely.
 CI_FIXED = settings().max_examples <= 100
+# ... and only those: no example database, whose saved failures differ from one checkout to another.
+FIXED = dict(derandomize=True, database=None) if CI_FIXED else {}
 
 
 @pytest.mark.parametrize("machine", [pytest.param(ShieldMachine, id="10x3"),
                                      pytest.param(ShieldMachine20x5, id="20x5",
                                                   marks=shape_marks((20, 5)) if CANDIDATE else [])])
 def test_suite_holds_against_adversaries(machine):
-    run_state_machine_as_test(machine, settings=settings(derandomize=CI_FIXED, **MACHINE_SETTINGS))
+    run_state_machine_as_test(machine, settings=settings(**FIXED, **MACHINE_SETTINGS))
 
 
 def test_service_interval_holds():
-    run_state_machine_as_test(ServiceMachine, settings=settings(derandomize=CI_FIXED, **MACHINE_SETTINGS))
+    run_state_machine_as_test(ServiceMachine, settings=settings(**FIXED, **MACHINE_SETTINGS))
 
 
 class NoMaxWait(ShieldMachine):
@@ -151,7 +153,7 @@ def test_suite_has_teeth(machine):
         run_state_machine_as_test(machine, settings=teeth)
 
 
-@settings(derandomize=CI_FIXED, report_multiple_bugs=False,
+@settings(**FIXED, report_multiple_bugs=False,
           phases=[Phase.explicit, Phase.reuse, Phase.generate])  # unshrunk: whole episodes are slow to shrink
 @given(adversary=st.sampled_from(["candidate"] if CANDIDATE else list(ADVERSARIES)),
        pattern=st.sampled_from(list(ENVELOPE)), seed=st.integers(0, 100_000))
