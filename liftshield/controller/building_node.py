@@ -105,6 +105,9 @@ class BuildingNode:
         self.authority = BuildingAuthority(session, self.id, self.logger, self.metrics.registry,
                                            self._event, self._wake)
         self.gateway = Gateway(config, self.metrics.registry)
+        promise = self.gateway.shield.promise  # what the gateway shield keeps for this shape
+        log(self.logger, logging.INFO if promise.in_scope else logging.WARNING,
+            "gateway shield promise", building=self.id, promise=promise.summary())
 
     # -- zenoh callbacks: no zenoh calls, no blocking ------------------------------------------
     def _on_command(self, sample: zenoh.Sample) -> None:

@@ -31,6 +31,7 @@ import zenoh
 from prometheus_client import Counter as PromCounter, Gauge
 
 from ..errors import USER_ERRORS
+from ..shield import derive_promise
 from ..sim.config import BuildingConfig, make_config
 from ..sim.context import ContextEstimator
 from . import protocol as P
@@ -67,6 +68,7 @@ class Served:
     policy: object = None
     shield: object = None
     model_id: str = ""  # the model this building's policy actually runs
+    promise: object = None  # the shield's Promise for this building's shape (shield.promise)
     refused_configs: dict = field(default_factory=dict)  # config json -> why the model cannot serve it
     context: ContextEstimator | None = None
     mode: str = "policy"
@@ -286,6 +288,11 @@ class ControllerNode:
             b.known = (msg.config, b.config)
             b.context, b.episode = ContextEstimator(config), -1
             self._set_model(b, getattr(b.policy, "model_id", self.source.model_id))
+            # What the shield can promise this building's shape, said once per config: an operator
+            # must see at once when a building lies outside the scope the shield was measured in.
+            b.promise = derive_promise(b.config)
+            log(self.logger, logging.INFO if b.promise.in_scope else logging.WARNING,
+                "building promise", building=bid, promise=b.promise.summary())
         if last and msg.seq > last + 1:  # seqs never received (not merely skipped here)
             gap = max(0, msg.seq - last - 1 - b.skipped)
             if gap:
@@ -540,7 +547,11 @@ class ControllerNode:
                 "lease_holder": b.lease.holder, "epoch": b.lease.epoch,
                 "lease_refusals": b.lease.refusals, "shield_resets": b.shield_resets,
                 "verified": self.source.verified, "lost": b.lost,
-                "shield": self.source.shield, "mode": b.mode, "run_id": b.run_id,
+                "shield": self.source.shield,
+                "promise": None if b.promise is None else {
+                    "max_wait_s": b.promise.max_wait_s, "service_interval_s": b.promise.service_interval_s,
+                    "in_scope": b.promise.in_scope, "summary": b.promise.summary()},
+                "mode": b.mode, "run_id": b.run_id,
                 "last_seq": b.last_seq, "commands": b.commands, "interventions": b.interventions,
                 "shield_fallback_steps": b.shield_fallback_steps, "policy_errors": b.policy_errors,
                 "refused": list(b.refused_configs.values()), "rejected": dict(b.rejected),
