@@ -15,6 +15,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from liftshield import cli
+from liftshield.policies import make_policy
 from liftshield.shield import Intervention, Shield, ShieldConfig, ShieldedDispatcher, safe_actions
 from liftshield.shield.adversaries import ADVERSARIES, DEFAULT_ADVERSARY
 from liftshield.sim.building import Building
@@ -364,3 +365,41 @@ def test_building_from_snapshot_places_cars_and_queues():
     s = b.state()
     assert s.step == 7 and [c.position for c in s.cars] == [2.0, 0.0, 9.0] and s.cars[0].load == 2
     assert s.hall_up[3] and s.hall_down[7] and s.waiting[3] == 2 and s.wait_up[3] == (7 - 2) * CONFIG.step_s
+
+
+# -- tall buildings: the shield's own commitments are not the policy's red flag ------------------
+def _repair_flags(shape: tuple[int, int], pattern: str, seed: int, steps: int, make=None):
+    """A policy (default ETD) shielded for `steps` steps: per policy-mode step, (only rule 4 repaired it, the step
+    counted as repaired by the intervention-rate monitor); and every mode switch's reason."""
+    from liftshield.sim.dispatch import ETDDispatcher
+    config = CONFIG.with_shape(*shape)
+    b, shield = Building(config, pattern), Shield(config)
+    policy = (make or ETDDispatcher)(config)
+    state = b.reset(seed)
+    policy.reset(seed)
+    flags, switches = [], []
+    for _ in range(steps):
+        was = shield.mode
+        d = shield.filter(state, policy.decide(state))
+        switches += [r.reason for r in d.interventions if r.rule == "mode"]
+        if was == d.mode == "policy":
+            repaired = [r.rule for r in d.interventions if r.rule != "mode"]
+            flags.append((bool(repaired) and set(repaired) == {"max_wait"}, shield._repairs[-1]))
+        b.step(d.targets)
+        state = b.state()
+    return flags, switches
+
+
+def test_commit_at_call_repairs_do_not_trip_the_intervention_rate_flag():
+    """20x5 evening, seed 8000 (tuning): every call is committed on arrival there, so rule 4
+    repairs ETD on most steps. Counted as the policy's repairs they tripped the intervention-rate
+    red flag 7 times in this episode (83% of evening steps in fallback over seeds 8000..8009)."""
+    flags, switches = _repair_flags((20, 5), "evening_rush", 8000, 300)
+    assert any(only4 for only4, _counted in flags)  # rule 4 did repair ETD here
+    assert not any(counted for only4, counted in flags if only4)
+    assert not [r for r in switches if "interventions on" in r]
+    # Where the static guard holds (10x3) a rule 4 repair is still the policy's.
+    flags, _ = _repair_flags((10, 3), "evening_rush", 8000, 300, 
+                             lambda c: make_policy("adversarial:always_lobby", c)())
+    only4 = [counted for only4, counted in flags if only4]
+    assert only4 and all(only4)

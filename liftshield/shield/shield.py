@@ -321,7 +321,12 @@ class Shield(DecisionModule):
             self.fallback_steps += 1
         else:
             targets = cand
-            self._repairs.append(any(targets[i] != raw[i] for i in why))
+            # Where every call is committed on arrival (commit_at_call), rule 4 repairs are the
+            # shield's own plan, not a sign of a policy needing repair: they would trip the
+            # intervention-rate flag on any good policy (ETD at 20x5 sat 83% of evening steps in
+            # fallback). The backup window still judges those states.
+            self._repairs.append(any(targets[i] != raw[i] for i in why
+                                     if not (self.promise.commit_at_call and why[i][0] == MAX_WAIT)))
 
         records = [Intervention(rule, i, _proposed(proposed, i), targets[i], reason, state.time_s)
                    for i, (rule, reason) in sorted(why.items()) if targets[i] != raw[i]]
