@@ -47,8 +47,8 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, adversaries reach 136 s > 124 s on"
-             " fresh seeds 7000..7019 (docs/shield.md)",
+    (20, 5): "measured at the default rates: not held, adversaries reach 148 s > 124 s on"
+             " fresh seeds 9000..9019, 5 of 640 episodes (docs/shield.md)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
