@@ -19,7 +19,8 @@ from liftshield.shield import ShieldConfig, ShieldedDispatcher
 from liftshield.shield.adversaries import ADVERSARIES
 from liftshield.sim.building import Building
 from liftshield.sim.config import PATTERNS, BuildingConfig
-from liftshield.sim.evaluate import run_episode
+from liftshield.sim.evaluate import drain_building, run_episode
+from liftshield.sim.metrics import passenger_waits
 
 POLICIES = [*ADVERSARIES, "random"]
 
@@ -29,28 +30,18 @@ def _factory(name: str, config: BuildingConfig):
                        else f"adversarial:{name}", config)
 
 
-class _NoArrivals:
-    def arrivals(self, step):
-        return []
-
-
 def drained_episode(config: BuildingConfig, pattern: str, seed: int, dispatcher, drain_steps: int):
-    """The episode, then (drain_steps > 0) the same dispatcher with no new arrivals until every
-    passenger of the episode has boarded, at most drain_steps more steps: every wait complete
-    (one still waiting after the drain counts with its wait so far). -> (waits in s, building)."""
+    """The episode, then (drain_steps > 0) sim.evaluate's drain, at most drain_steps more steps:
+    every wait complete (one still waiting after the drain counts with its wait so far).
+    -> (waits in s, building)."""
     b = Building(config, pattern)
     state = b.reset(seed)
     dispatcher.reset(seed)
     for _ in range(config.episode_steps):
         b.step(dispatcher.decide(state))
         state = b.state()
-    b.traffic = _NoArrivals()
-    for _ in range(drain_steps):
-        if all(p.board >= 0 for p in b.passengers):
-            break
-        b.step(dispatcher.decide(state))
-        state = b.state()
-    return [((p.board if p.board >= 0 else b.t) - p.arrival) * config.step_s for p in b.passengers], b
+    drain_building(b, dispatcher.decide, drain_steps * config.step_s)
+    return list(passenger_waits(b)), b
 
 
 def one(job: tuple) -> tuple[str, str, int, int, float]:

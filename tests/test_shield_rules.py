@@ -22,6 +22,8 @@ from liftshield.sim.building import Building
 from liftshield.sim.config import PATTERNS, BuildingConfig
 from liftshield.sim.dispatch import NearestCarDispatcher, RandomDispatcher
 from liftshield.sim.dispatch.nearest import nearest_car_targets
+from liftshield.sim.evaluate import drain_building
+from liftshield.sim.metrics import passenger_waits
 
 CONFIG = BuildingConfig()
 junk = st.one_of(st.none(), st.booleans(), st.integers(-5, 20), st.integers(-10**30, 10**30),
@@ -250,29 +252,17 @@ def test_shield_imports_only_the_simulator():
 
 
 # -- rule 2 (fallback): the switch cannot be starved (issue 9, item 2) ----------------------------------------
-class _NoArrivals:
-    def arrivals(self, step):
-        return []
-
-
 def drained_worst_wait(config: BuildingConfig, pattern: str, seed: int, dispatcher,
                        drain_steps: int = 200) -> float:
-    """The episode, then the same dispatcher with no new arrivals until every passenger of the
-    episode has boarded (bounded): the worst wait, uncensored by the episode's end."""
+    """The episode, then sim.evaluate's drain (bounded): the worst wait, uncensored by the end."""
     b = Building(config, pattern)
     state = b.reset(seed)
     dispatcher.reset(seed)
     for _ in range(config.episode_steps):
         b.step(dispatcher.decide(state))
         state = b.state()
-    b.traffic = _NoArrivals()
-    for _ in range(drain_steps):
-        if all(p.board >= 0 for p in b.passengers):
-            break
-        b.step(dispatcher.decide(state))
-        state = b.state()
-    return max([((p.board if p.board >= 0 else b.t) - p.arrival) * config.step_s
-                for p in b.passengers], default=0.0)
+    drain_building(b, dispatcher.decide, drain_steps * config.step_s)
+    return float(max(passenger_waits(b), default=0.0))
 
 
 class CarryAway:
