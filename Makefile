@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 RUNTIME := $(VENV)/.installed-runtime
 FULL := $(VENV)/.installed-full
 
-.PHONY: demo test test-thorough bench falsify install model results clean
+.PHONY: demo dashboard test test-thorough bench falsify install model results clean browser
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -26,7 +26,17 @@ install: $(FULL)
 demo: $(RUNTIME)
 	$(BIN)/liftshield demo
 
-test: $(FULL)
+# The dashboard's browser tests drive Debian's chromium through Playwright (Playwright's own
+# browser download cannot work here). Installed when missing; needs root, as CI runs.
+CHROMIUM := /usr/bin/chromium
+
+$(CHROMIUM):
+	apt-get update -q
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends chromium
+
+browser: $(CHROMIUM)
+
+test: $(FULL) $(CHROMIUM)
 	$(BIN)/python -m pytest
 
 test-thorough: $(FULL)

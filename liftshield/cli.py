@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     from . import shield_commands as shield
     from .bench import commands as bench
     from .controller import commands as controller
+    from .dashboard import commands as dashboard
     from .deploy import commands as deploy
     from .falsify import commands as falsify
     from .training import commands as training
@@ -29,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.register(sub)
     training.register(sub)
     controller.register(sub)
+    dashboard.register(sub)
     deploy.register(sub)
     shield.register(sub)
     falsify.register(sub)

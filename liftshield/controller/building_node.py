@@ -35,6 +35,7 @@ from .telemetry import BuildingMetrics, Throttle, log
 
 ROLLING_PASSENGERS = 200  # rolling wait figures cover the most recent passengers
 GAUGE_EVERY = 10  # steps between updates of the rolling wait gauges
+WAIT_BIN_S, WAIT_HIST_TOP = 10, 130  # the rolling wait histogram: 0-10 s, ..., 120-130 s, 130 s+
 RECENT_SEQS = 256  # remembered applied / fallen-back seqs, to name a stray command's fault
 INBOX_BYTES = 4 * 1024 * 1024  # commands waiting to be read, in bytes (each at most MAX_PAYLOAD_BYTES)
 
@@ -226,8 +227,8 @@ class BuildingNode:
             state = building.state()
             if building.t % opt.progress_every == 0 or building.t == steps:
                 self._report(building, pattern, seed, steps, final=False)
-            elif building.t % GAUGE_EVERY == 0:
-                self._figures(building)
+            elif building.t % GAUGE_EVERY == 0:  # observers (the dashboard) see it every 10 steps
+                self._report(building, pattern, seed, steps, final=False, progress=False)
             if period is not None:
                 next_at += period
                 now = time.monotonic()
@@ -392,14 +393,14 @@ class BuildingNode:
 
     # -- figures ----------------------------------------------------------------------------------
     def _report(self, building: Building, pattern: str, seed: int, steps: int, final: bool,
-                metrics=None, extra: dict | None = None) -> None:
+                metrics=None, extra: dict | None = None, progress: bool = True) -> None:
         figures = self._figures(building)
         if final:
             figures = {"episode": asdict(metrics), **(extra or {})}
         msg = P.MetricsMsg(building_id=self.id, traffic=pattern, episode=self.episode, seed=seed,
                            step=building.t, final=final, figures=figures)
         self._metrics_pub.put(P.encode(msg))
-        if self.progress:
+        if self.progress and progress:
             self.progress(msg, steps)
 
     def _figures(self, building: Building) -> dict:
@@ -415,6 +416,9 @@ class BuildingNode:
             "served": sum(1 for p in building.passengers if p.alight >= 0),
             "spawned": len(building.passengers),
             "waiting": int(sum(building.state().waiting)),
+            "utilisation": building.utilisation(),
+            # The recent passengers' waits in 10 s bins (the last bin: WAIT_HIST_TOP s and over).
+            "wait_hist": wait_histogram(recent),
             "commands_applied": self.applied, "local_fallback_steps": sum(self.fallback.values()),
             **self.gateway.figures(), "lease_holder": self.authority.holder or "",
             "lease_epoch": self.authority.epoch,
@@ -435,3 +439,10 @@ class BuildingNode:
                 "started_at": self.started_at, "ended_at": self.ended_at,
                 "round_trip_ms": {"p50": float(np.percentile(rt, 50)) if rt.size else None,
                                   "p99": float(np.percentile(rt, 99)) if rt.size else None}}
+
+
+def wait_histogram(waits: np.ndarray) -> list[int]:
+    """Counts of `waits` in WAIT_BIN_S bins from 0 to WAIT_HIST_TOP, the last bin open-ended."""
+    n = WAIT_HIST_TOP // WAIT_BIN_S
+    bins = np.minimum((np.asarray(waits) // WAIT_BIN_S).astype(int), n)
+    return [int(c) for c in np.bincount(bins, minlength=n + 1)]

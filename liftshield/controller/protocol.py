@@ -218,6 +218,51 @@ def decode_state(raw: bytes, building_id: str) -> StateMsg:
     return msg
 
 
+def decode_event(raw: bytes, building_id: str) -> EventMsg:
+    """An event as observers read it (the dashboard): checked like every other message."""
+    return _load(raw, EventMsg, building_id)
+
+
+def decode_metrics(raw: bytes, building_id: str) -> MetricsMsg:
+    return _load(raw, MetricsMsg, building_id)
+
+
+class StatusView(BaseModel):
+    """What an observer (the dashboard) reads of a `controller/status` reply: the fields it shows,
+    each bounded. Tolerant where the other messages are strict: the status is a report for
+    people that grows fields, so unknown ones are ignored (never shown), not refused."""
+
+    model_config = ConfigDict(extra="ignore", strict=True, allow_inf_nan=False, frozen=True)
+    schema_version: int
+    building_id: Text
+    mode: str = Field("", max_length=32)
+    model_id: str = Field("", max_length=128)
+    policy: str = Field("", max_length=256)
+    controller_id: str = Field("", max_length=64)
+    role: str = Field("", max_length=16)
+    lease_holder: str | None = Field(None, max_length=64)
+    epoch: int = Field(0, ge=0, le=L.MAX_COUNT)
+    shield: bool = True
+    verified: bool = False
+    commands: int = Field(0, ge=0, le=L.MAX_COUNT)
+    interventions: int = Field(0, ge=0, le=L.MAX_COUNT)
+    shield_fallback_steps: int = Field(0, ge=0, le=L.MAX_COUNT)
+    policy_errors: int = Field(0, ge=0, le=L.MAX_COUNT)
+    lost: int = Field(0, ge=0, le=L.MAX_COUNT)
+    last_decision_us: float = Field(0.0, ge=0, le=L.MAX_DECISION_US)
+    uptime_s: float = Field(0.0, ge=0, le=L.MAX_TIME_S)
+
+
+STATUS_MAX_BYTES = 64 * 1024  # a status reply is ~2 KB
+
+
+def decode_status(raw: bytes, building_id: str) -> StatusView:
+    """A status reply for `building_id` (from its key), as observers read it."""
+    if len(raw) > STATUS_MAX_BYTES:
+        raise Rejected("oversized", f"{len(raw)} bytes, limit {STATUS_MAX_BYTES}")
+    return _load(raw, StatusView, building_id)
+
+
 def check_state(msg: StateMsg, config: BuildingConfig) -> BuildingState:
     """The snapshot, once its shape and ranges agree with the building's config."""
     p = msg.state
