@@ -26,6 +26,11 @@ install: $(FULL)
 demo: $(RUNTIME)
 	$(BIN)/liftshield demo
 
+# The demo at 10x real time with the dashboard on a fixed port: open http://127.0.0.1:8765/
+# while it runs (about 4 minutes: one episode of each pattern), and for 2 minutes after.
+dashboard: $(RUNTIME)
+	$(BIN)/liftshield demo --speed 10 --episodes 1 --dashboard-port 8765 --linger 120
+
 # The dashboard's browser tests drive Debian's chromium through Playwright (Playwright's own
 # browser download cannot work here). Installed when missing; needs root, as CI runs.
 CHROMIUM := /usr/bin/chromium

@@ -79,6 +79,11 @@ def register(sub) -> None:
     d.add_argument("--episodes", type=int, default=5, help="episodes per pattern")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--speed", default="max")
+    d.add_argument("--no-dashboard", dest="dashboard", action="store_false",
+                   help="do not start the dashboard beside the two services")
+    d.add_argument("--dashboard-port", type=int, help="the dashboard's port (default: a free one)")
+    d.add_argument("--linger", type=float, default=0.0, metavar="S",
+                   help="keep the dashboard up S seconds after the run (the page stays readable)")
     d.set_defaults(run=run_demo)
 
 

@@ -46,6 +46,10 @@ def _stop(proc: subprocess.Popen | None, timeout: float = 5.0) -> None:
 def run(args) -> int:
     if args.episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
+    if not 0 <= args.linger <= 86_400:
+        raise UsageError(f"--linger must lie in 0..86400 seconds, got {args.linger}")
+    if args.dashboard_port is not None and not 0 < args.dashboard_port < 65536:
+        raise UsageError(f"--dashboard-port must lie in 1..65535, got {args.dashboard_port}")
     traffic = parse_traffic(args.traffic, args.scenario)
     parse_speed(args.speed)
     try:
@@ -66,11 +70,20 @@ def run(args) -> int:
     print(f"controller: {policy} under the shield, building '{BUILDING_ID}', zenoh peer {endpoint}")
     print(f"traffic: {', '.join(traffic)}; {len(seeds)} episodes each (seeds {seeds[0]}..{seeds[-1]}), "
           f"speed {args.speed}\n", flush=True)
-    controller = building = None
+    controller = building = dashboard = None
     started = time.monotonic()
     try:
         # SIGTERM raises KeyboardInterrupt so that `finally` stops the children.
-        with sigterm_as_interrupt(), open(tmp / "controller.log", "w") as clog:
+        with sigterm_as_interrupt(), open(tmp / "controller.log", "w") as clog, \
+                open(tmp / "dashboard.log", "w") as dlog:
+            if args.dashboard:  # read-only: it subscribes and asks for status, never publishes
+                dport = args.dashboard_port or free_port()
+                dashboard = subprocess.Popen(
+                    _cli("dashboard", "--connect", endpoint, "--port", str(dport),
+                         "--log-level", "warning"),
+                    stdout=dlog, stderr=dlog, start_new_session=True)
+                print(f"dashboard: http://127.0.0.1:{dport}/ (the live page, while the demo "
+                      f"runs; 'Try it' races policies in-process)\n", flush=True)
             # The building listens and the controller connects: a restarted controller simply
             # connects again (docs/operations.md).
             building = subprocess.Popen(
@@ -88,6 +101,9 @@ def run(args) -> int:
             for line in building.stdout:  # live progress from the building process
                 print("  " + line, end="", flush=True)
             rc = building.wait()
+            if dashboard is not None and args.linger > 0:
+                print(f"\nthe dashboard stays up {args.linger:g} s more (Ctrl-C to stop)", flush=True)
+                time.sleep(args.linger)
         over_wire = time.monotonic() - started
         if controller.poll() is not None:
             print(f"the controller exited early (code {controller.returncode}):\n"
@@ -96,6 +112,7 @@ def run(args) -> int:
     finally:
         _stop(building)
         _stop(controller)
+        _stop(dashboard)
     if rc != 0 or not out.is_file():
         print(f"the building exited with code {rc}; logs in {tmp}", file=sys.stderr)
         return 1

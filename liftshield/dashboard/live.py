@@ -454,7 +454,7 @@ class Live:
                 return {"kind": "building", "building_id": bid, "missing": True}
             return {"kind": "building", **self.summary(b, now), "state": b.state,
                     "status": b.status, "history": list(b.history),
-                    "interventions": list(b.interventions), "events": list(b.events),
+                    "intervention_log": list(b.interventions), "events": list(b.events),
                     "rejected_by_reason": dict(b.rejected)}
 
     def building_version(self, bid: str) -> int:
