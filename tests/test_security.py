@@ -211,6 +211,72 @@ def test_only_the_controller_declares_the_token_and_the_status_queryable(site, l
             t.undeclare()
 
 
+def _state_payload(building_id: str, seq: int) -> bytes:
+    """A valid state message, as a building sends it (the protocol's own parser checks it)."""
+    from liftshield.sim.building import Building
+    from liftshield.sim.config import BuildingConfig
+
+    config = BuildingConfig()
+    raw = json.dumps({"schema_version": P.SCHEMA_VERSION, "kind": "state", "building_id": building_id,
+                      "run_id": "run1", "seq": seq, "episode": 0, "seed": 0, "deadline_ms": 500.0,
+                      "config": config.model_dump(mode="json"),
+                      "state": P.state_to_payload(Building(config).reset(0))}).encode()
+    P.decode_state(raw, building_id)
+    return raw
+
+
+def test_the_dashboard_identity_reads_the_site_and_sends_nothing(site, legit):
+    """`liftshield dashboard --zenoh-config dashboard.dash.json5`: it reads states, events,
+    metrics, the controller's token and status; it cannot command a car, speak for a building,
+    claim a lease, declare the controller's token or answer status."""
+    from liftshield.dashboard.live import Live
+
+    ctl, a, ops = legit["controller.ctl"], legit["building.A"], legit["observer.ops"]
+    dash = site.open("dashboard.dash")
+    assert dash is not None
+    for leaf in (P.STATE, P.EVENTS, P.METRICS, P.LEASE):
+        assert delivered(a, P.key("A", leaf), dash, P.key("*", leaf)) == BURST, leaf
+    # What it must not send: every one of these is denied at the router.
+    assert delivered(dash, P.key("A", P.COMMAND), a, P.key("A", P.COMMAND)) == 0
+    assert delivered(dash, P.key("A", P.STATE), ctl, P.key("*", P.STATE)) == 0
+    assert delivered(dash, P.key("A", P.EVENTS), ops, P.key("*", P.EVENTS)) == 0
+    assert delivered(dash, P.key("A", P.LEASE_CLAIM), a, P.key("A", P.LEASE_CLAIM)) == 0
+    seen = []
+    sub = a.liveliness().declare_subscriber(P.key("A", P.TOKEN), lambda s: seen.append(str(s.kind)))
+    rogue_token = dash.liveliness().declare_token(P.key("A", P.TOKEN))
+    rogue_status = dash.declare_queryable(P.key("*", P.STATUS),
+                                          lambda q: q.reply(P.key("A", P.STATUS), b"rogue"))
+    real = ctl.declare_queryable(P.key("*", P.STATUS), lambda q: q.reply(P.key("A", P.STATUS), b"real"))
+    try:
+        time.sleep(0.4)
+        assert seen == []  # the dashboard's token never reaches the building
+        assert status_replies(ops) == [b"real"]  # its queryable answers nobody
+        assert status_replies(dash) == [b"real"]  # but it may ask
+    finally:
+        for h in (sub, rogue_token, rogue_status, real):
+            h.undeclare()
+    # The dashboard's own reader, on that identity: a building's state and the controller's token.
+    live = Live(dash, status_every_s=0.5)
+    token = ctl.liveliness().declare_token(P.key("A", P.TOKEN))
+    try:
+        time.sleep(0.4)
+        for seq in range(1, 4):
+            a.put(P.key("A", P.STATE), _state_payload("A", seq))
+            time.sleep(0.1)
+        until = time.monotonic() + 5
+        while time.monotonic() < until:
+            b = live.buildings.get("A")
+            if b is not None and b.state is not None and b.controller_alive:
+                break
+            time.sleep(0.05)
+        b = live.buildings.get("A")
+        assert b is not None and b.seq == 3 and b.state["n_floors"] == 10, live.rejected
+        assert b.controller_alive is True
+    finally:
+        token.undeclare()
+        live.close()
+
+
 def test_a_building_reads_nothing_of_another(site, legit):
     spy = site.open("building.B")
     assert delivered(legit["building.A"], P.key("A", P.STATE), spy, P.key("A", P.STATE)) == 0
@@ -352,7 +418,7 @@ def test_the_shipped_secure_configs_are_what_site_config_renders(tmp_path):
     shipped = Path(__file__).resolve().parents[1] / "liftshield" / "deploy" / "zenoh" / "secure"
     assert cli.main(["site-config", "--example", "--out", str(tmp_path)]) == 0
     rendered = sorted(p.name for p in tmp_path.iterdir())
-    assert rendered == sorted(p.name for p in shipped.glob("*.json5")) and len(rendered) == 6
+    assert rendered == sorted(p.name for p in shipped.glob("*.json5")) and len(rendered) == 7
     for name in rendered:
         assert (shipped / name).read_text() == (tmp_path / name).read_text(), \
             f"{name}: run `liftshield site-config --example --out {shipped}`"
@@ -368,14 +434,14 @@ def test_the_shipped_secure_configs_are_what_site_config_renders(tmp_path):
     assert all(r["permission"] == "allow" for r in acl["rules"])
     puts = {s: [k for r in acl["rules"] if r["id"].startswith(s + ":") and "put" in r["messages"]
                 and r["flows"] == ["ingress"] for k in r["key_exprs"]]
-            for s in ("controller.ctl", "building.lobby-a", "observer.ops")}
+            for s in ("controller.ctl", "building.lobby-a", "observer.ops", "dashboard.dash")}
     lease = hasattr(P, "LEASE_CLAIM")  # the authority work's keys, where the protocol has them
     assert puts == {"controller.ctl": ["liftshield/*/command", "liftshield/*/events"]
                     + (["liftshield/*/lease/claim"] if lease else []),
                     "building.lobby-a": ["liftshield/lobby-a/state", "liftshield/lobby-a/events",
                                          "liftshield/lobby-a/metrics"]
                     + (["liftshield/lobby-a/lease"] if lease else []),
-                    "observer.ops": []}
+                    "observer.ops": [], "dashboard.dash": []}
 
 
 def test_certs_make_keeps_keys_private_and_refuses_to_reissue(tmp_path, capsys):

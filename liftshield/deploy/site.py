@@ -11,6 +11,9 @@ router whose default is deny, in both directions:
   `X/controller` token. It receives nothing of another building.
 - observer.O: query `*/controller/status`; subscribe to `*/state`, `*/events`, `*/metrics`.
   It cannot publish anything.
+- dashboard.D (`liftshield dashboard`): read-only like an observer, and it also watches the
+  `*/controller` tokens (controller health) and reads `*/lease`. It cannot publish anything,
+  declare a token or answer status.
 - router.R (another site router): everything under `liftshield/**`.
 - the lease, where the protocol has one: controllers claim (`*/lease/claim`) and hold their own
   token (`*/controller/ID`); building X answers on `X/lease` and watches `X/controller/*`.
@@ -115,6 +118,20 @@ def _core_rules(ident: Identity) -> list[dict]:
             _rule(rid + "subscribe", "ingress", ["declare_subscriber"], read),
             _rule(rid + "answers", "egress", ["reply"], [_k("*", P.STATUS)]),
             _rule(rid + "read", "egress", ["put"], read),
+            _rule(rid + "matching", "egress", ["declare_queryable"], [_k("*", P.STATUS)]),
+        ]
+    if r == "dashboard":
+        read = [_k("*", P.STATE), _k("*", P.EVENTS), _k("*", P.METRICS)]
+        if _LEASE:
+            read.append(_k("*", _LEASE))
+        return [
+            _rule(rid + "ask", "ingress", ["query"], [_k("*", P.STATUS)]),
+            _rule(rid + "subscribe", "ingress", ["declare_subscriber"], read),
+            _rule(rid + "watch", "ingress", ["declare_liveliness_subscriber", "liveliness_query"],
+                  [_k("*", P.TOKEN)]),
+            _rule(rid + "answers", "egress", ["reply"], [_k("*", P.STATUS)]),
+            _rule(rid + "read", "egress", ["put"], read),
+            _rule(rid + "tokens", "egress", ["liveliness_token", "reply"], [_k("*", P.TOKEN)]),
             _rule(rid + "matching", "egress", ["declare_queryable"], [_k("*", P.STATUS)]),
         ]
     if r == "router":
@@ -229,4 +246,4 @@ EXAMPLE_CERTS = Path("/etc/liftshield/certs")
 def example_identities() -> list[Identity]:
     return [Identity("router", "r1"), Identity("router", "r2"), Identity("controller", "ctl"),
             Identity("building", "lobby-a"), Identity("building", "lobby-b"),
-            Identity("observer", "ops")]
+            Identity("observer", "ops"), Identity("dashboard", "dash")]
