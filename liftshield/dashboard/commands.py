@@ -29,6 +29,8 @@ def register(sub) -> None:
     d.add_argument("--zenoh-config", metavar="FILE",
                    help="zenoh JSON5 config: on a secured site, the dashboard identity's "
                         "(dashboard.NAME.json5 from `liftshield site-config`)")
+    d.add_argument("--wait-site", type=float, default=30.0, metavar="S",
+                   help="keep trying to reach the zenoh endpoints for S seconds at startup")
     d.add_argument("--no-live", action="store_true",
                    help="no zenoh at all: the 'try it' page only")
     d.add_argument("--max-clients", type=int, default=32, help="event streams open at once")
@@ -66,6 +68,21 @@ def _check_bind(host: str, port: int) -> None:
             raise UsageError(f"the dashboard cannot bind {host}:{port} ({err.strerror})") from None
 
 
+def _open(zs, conf, logger, wait_s: float):
+    """A zenoh client opens only once it reaches a peer or router: try again for `wait_s` (the
+    dashboard may start before the building it watches)."""
+    import time
+
+    until = time.monotonic() + wait_s
+    while True:
+        try:
+            return zs.open_session(conf, logger)
+        except UsageError:
+            if time.monotonic() >= until:
+                raise
+            time.sleep(0.5)
+
+
 def run_dashboard(args) -> int:
     import uvicorn
 
@@ -81,6 +98,8 @@ def run_dashboard(args) -> int:
                              ("--max-buildings", args.max_buildings, 1024)):
         if not 1 <= value <= top:
             raise UsageError(f"{name} must lie in 1..{top}, got {value}")
+    if not 0 <= args.wait_site <= 3600:
+        raise UsageError(f"--wait-site must lie in 0..3600 seconds, got {args.wait_site}")
     if args.no_live and (args.connect or args.listen or args.zenoh_config):
         raise UsageError("--no-live takes no zenoh endpoints or config")
     if not args.no_live and not (args.connect or args.listen or args.zenoh_config):
@@ -104,7 +123,7 @@ def run_dashboard(args) -> int:
             # controller's events and token to it, as for `liftshield status`.
             mode = "client" if args.connect and not (args.listen or args.zenoh_config) else None
             conf = zs.zenoh_config(args.listen, args.connect, args.zenoh_config, mode=mode)
-            session = zs.open_session(conf, logger)
+            session = _open(zs, conf, logger, args.wait_site)
             live = Live(session, metrics, max_buildings=args.max_buildings)
         url = f"http://{'[' + args.host + ']' if ':' in args.host else args.host}:{args.port}/"
 
