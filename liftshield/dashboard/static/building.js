@@ -18,7 +18,7 @@ const NOW = [
 const CTRL = [
   ["health", "health"], ["model_id", "model"], ["policy", "policy"], ["shield", "shield"],
   ["controller_id", "controller"], ["role", "role"], ["lease", "lease"],
-  ["interventions", "interventions"], ["shield_fallback_steps", "fallback steps", 0],
+  ["interventions", "interventions", 0], ["shield_fallback_steps", "fallback steps", 0],
   ["last_decision_us", "last decision", 0, " µs"], ["uptime_s", "uptime", 0, " s"],
 ];
 

@@ -1,7 +1,7 @@
 // Rolling plots in plain SVG: a line plot of waits over time and a histogram of recent waits.
 import { el } from "./shaft.js";
 
-const W = 420, H = 160, L = 34, B = 20, T = 8, R = 8;
+const W = 420, H = 170, L = 34, B = 20, T = 20, R = 8;
 
 function frame(svg, yMax, label) {
   while (svg.firstChild) svg.removeChild(svg.firstChild);
@@ -12,7 +12,7 @@ function frame(svg, yMax, label) {
   el("line", { class: "axis", x1: L, x2: W - R, y1: H - B, y2: H - B }, svg);
   for (const v of [0, yMax / 2, yMax])
     el("text", { x: L - 4, y: y(v, yMax) + 3, "text-anchor": "end" }, svg, String(Math.round(v)));
-  el("text", { x: L + 4, y: T + 8 }, svg, label);
+  el("text", { x: L, y: 11 }, svg, label);
 }
 
 function y(v, yMax) { return H - B - (v / yMax) * (H - B - T); }
