@@ -165,8 +165,9 @@ def test_the_site_view_shows_every_building_with_its_mode(site, page):
            what="A commanded, its controller healthy")
     _until(lambda: float(row("A").locator("td.interventions").get_attribute("data-value")) > 0,
            what="A's interventions counted")
-    assert row("B").locator("td.health").get_attribute("data-value") in ("no controller", "unknown")
+    assert row("B").locator("td.health").get_attribute("data-value") == "no controller"
     IMG.mkdir(parents=True, exist_ok=True)
+    page.set_viewport_size({"width": 1400, "height": 300})
     page.screenshot(path=str(IMG / "dashboard-site.png"), full_page=True)
 
 

@@ -135,7 +135,7 @@ class BuildingLive:
         return "policy"
 
     def health(self, now: float) -> str:
-        if self.controller_alive is False:
+        if self.controller_alive is False or (self.controller_alive is None and self.local):
             return "no controller"
         if self.status is None or now - self.status_at > 3 * STATUS_EVERY_S + 1:
             return "no status" if self.controller_alive else "unknown"

@@ -1,7 +1,7 @@
 // The building drawn in plain SVG: floors, hall buttons and waiting passengers on the left, one
 // shaft per car. Built once per shape, then updated in place so the cars glide between frames.
 const NS = "http://www.w3.org/2000/svg";
-const LEFT = 150, CAR_W = 58, COL_W = 92, TOP = 10;
+const LEFT = 170, CAR_W = 58, COL_W = 92, TOP = 10;
 
 export function el(name, attrs = {}, parent = null, text = null) {
   const e = document.createElementNS(NS, name);
@@ -77,15 +77,18 @@ export function drawShaft(svg, state, badges = []) {
     const fl = p.floors[f];
     fl.up.classList.toggle("lit", !!state.hall_up[f]);
     fl.down.classList.toggle("lit", !!state.hall_down[f]);
-    const oldest = Math.max(state.wait_up[f] || 0, state.wait_down[f] || 0);
-    fl.waitText.textContent = oldest > 0 ? `${Math.round(oldest)}s` : "";
+    // Per direction: the oldest wait behind each lit button (the snapshot has no per-direction count).
+    const waits = [];
+    if (state.hall_up[f]) waits.push(`▲${Math.round(state.wait_up[f])}s`);
+    if (state.hall_down[f]) waits.push(`▼${Math.round(state.wait_down[f])}s`);
+    fl.waitText.textContent = waits.join(" ");
     const n = state.waiting[f];
     fl.g.setAttribute("data-waiting", n);
     while (fl.dots.firstChild) fl.dots.removeChild(fl.dots.firstChild);
     const shown = Math.min(n, 8);
     for (let k = 0; k < shown; k++)
-      el("circle", { class: "waiting-dot", cx: 80 + k * 7, cy: fl.y + fh / 2, r: 2.6 }, fl.dots);
-    if (n > shown) el("text", { x: 80 + shown * 7, y: fl.y + fh / 2 + 4 }, fl.dots, `+${n - shown}`);
+      el("circle", { class: "waiting-dot", cx: 96 + k * 6, cy: fl.y + fh / 2, r: 2.4 }, fl.dots);
+    if (n > shown) el("text", { x: 94 + shown * 6, y: fl.y + fh / 2 + 4 }, fl.dots, `+${n - shown}`);
     for (let i = 0; i < nCars; i++)
       fl.calls[i].setAttribute("r", state.cars[i].car_calls[f] ? 3 : 0);
   }
