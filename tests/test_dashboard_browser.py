@@ -7,14 +7,12 @@ A test zenoh session follows A's metrics to check the page shows what the buildi
 The screenshots in docs/img/ are the ones these tests take.
 """
 
-import json
 import os
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 import urllib.request
 from pathlib import Path

@@ -21,6 +21,8 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
 
+import zenoh
+
 from ..controller import protocol as P
 from ..errors import USER_ERRORS
 from ..sim.config import make_config
@@ -248,8 +250,6 @@ class Live:
     def _on_token(self, sample) -> None:
         bid = P.building_of(str(sample.key_expr))
         if bid is not None and P.BUILDING_ID.match(bid):
-            import zenoh
-
             self.intake.offer("token", bid, sample.kind == zenoh.SampleKind.PUT)
 
     # -- the decoder thread ---------------------------------------------------------------------

@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ..controller import protocol as P
 from ..controller.policy_source import PolicySource, default_model
-from ..errors import USER_ERRORS, UsageError
+from ..errors import USER_ERRORS
 from ..sim.building import Building
 from ..sim.config import PATTERNS, BuildingConfig
 from ..sim.evaluate import TRAIN_SEED_BASE, drain_building
@@ -222,5 +222,3 @@ class Trials:
         for t in list(self.trials.values()):
             t.stop()
 
-
-__all__ = ["Trials", "TrialRequest", "TrialRefused", "POLICIES", "UsageError"]
