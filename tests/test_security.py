@@ -451,7 +451,7 @@ def test_certs_make_keeps_keys_private_and_refuses_to_reissue(tmp_path, capsys):
     out = tmp_path / "c"
     assert cli.main(["certs", "make", "--out", str(out), "--site", "s", "--buildings", "x"]) == 0
     keys = sorted(out.glob("*.key"))
-    assert len(keys) == 5 and all(k.stat().st_mode & 0o077 == 0 for k in keys)
+    assert len(keys) == 6 and all(k.stat().st_mode & 0o077 == 0 for k in keys)  # ca, r1, ctl, x, ops, dash
     cert = x509.load_pem_x509_certificate((out / "building.x.pem").read_bytes())
     assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "building.x"
     eku = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
