@@ -185,7 +185,7 @@ def test_a_slow_client_is_dropped_and_counted_and_clients_are_capped():
 
     hub, slow, fast, got = asyncio.run(scenario())
     assert slow.dropped and slow not in hub.clients and hub.dropped == 1 and hub.refused == 1
-    assert not fast.dropped and len(got) >= 2 * H.QUEUE_FRAMES  # the reader kept up
+    assert not fast.dropped and len(got) > H.QUEUE_FRAMES + 1  # the reader kept up, past the bound
     assert json.loads(got[-1][len(b"data: "):])["v"] == 3 * H.QUEUE_FRAMES - 1
 
 

@@ -282,7 +282,7 @@ class Live:
         if b is None:
             if len(self.buildings) >= self.max_buildings:
                 raise P.Rejected("too_many_buildings", f"already showing {self.max_buildings}")
-            b = self.buildings[bid] = BuildingLive(bid)
+            b = self.buildings[bid] = BuildingLive(bid, seen_at=time.monotonic())
         return b
 
     def handle(self, kind: str, bid: str, raw) -> None:
@@ -293,7 +293,7 @@ class Live:
             with self.lock:
                 b = self.buildings.get(bid)
                 if b is None and raw and len(self.buildings) < self.max_buildings:
-                    b = self.buildings[bid] = BuildingLive(bid)
+                    b = self.buildings[bid] = BuildingLive(bid, seen_at=time.monotonic())
                 if b is not None:
                     b.controller_alive = bool(raw)
                     self._changed(b)
@@ -387,8 +387,7 @@ class Live:
     def _sweep(self) -> None:
         now = time.monotonic()
         with self.lock:
-            for bid in [k for k, b in self.buildings.items() if now - b.seen_at > self.idle_s
-                        and b.seen_at]:
+            for bid in [k for k, b in self.buildings.items() if now - b.seen_at > self.idle_s]:
                 del self.buildings[bid]
                 self.version += 1
 
