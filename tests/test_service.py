@@ -317,3 +317,29 @@ def test_repeated_policy_errors_switch_to_fallback_and_say_why(sessions):
     changes = [e for e in got if e["event"] == "mode_change" and e["source"] == "controller"]
     assert changes and changes[0]["detail"]["mode"] == "fallback" and changes[0]["detail"]["reason"]
     assert records[0]["fallback_steps_total"] > 0  # the shield's fallback steps reach the building
+
+
+def test_an_observer_subscribing_to_states_is_no_controller(sessions):
+    """A dashboard (any observer) subscribes to `*/state`. Before, the building took that for a
+    controller: its first state then waited `wait_controller_s` for a command nobody would send
+    (a timeout step; in the demo, the zenoh run no longer equal to the in-process one). Now it
+    waits for a controller's status queryable or token, and serves itself at once without one."""
+    building_session, observer = sessions(), sessions()
+    heard = []
+    sub = observer.declare_subscriber(P.key("*", P.STATE), lambda s: heard.append(1))
+    opts = BuildingOptions(building_id="t5", steps=5, speed=None, wait_controller_s=3.0)
+    node = BuildingNode(building_session, CONFIG, opts)
+    assert wait_until(lambda: node.subscribed)  # the observer's subscription is seen
+    started = time.monotonic()
+    records = node.run()
+    elapsed = time.monotonic() - started
+    sub.undeclare()
+    assert dict(node.fallback) == {"no_controller": 5}, node.fallback  # no step waited it out
+    assert elapsed < 3.0 + 1.5, elapsed  # the 3 s wait for a controller, no more
+    assert heard and records[0]["conserved"]
+    # A controller declares its status queryable at its start, by wildcard or by name: present.
+    q = observer.declare_queryable(P.key("*", P.STATUS), lambda query: query.drop())
+    sub = observer.declare_subscriber(P.key("*", P.STATE), lambda s: None)
+    assert wait_until(node.controller_present)
+    q.undeclare()
+    sub.undeclare()

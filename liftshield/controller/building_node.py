@@ -95,9 +95,15 @@ class BuildingNode:
         self.started_at = self.ended_at = 0.0  # wall clock of the first state and the last step
         self._throttle = Throttle()  # rejection log lines and events (every one is counted)
         self._state_pub = qos.control_publisher(session, P.key(self.id, P.STATE))
-        self.subscribed = False  # some controller subscribes to our state key
+        self.subscribed = False  # someone subscribes to our state key (a controller, or an observer)
         self._matching = self._state_pub.declare_matching_listener(self._on_matching)
         self.subscribed = self._state_pub.matching_status.matching
+        # A subscriber alone is no controller: observers (the dashboard) subscribe to states too.
+        # Only a controller declares the status queryable of our key (at its start, whether it
+        # serves us by name or by wildcard) or its liveliness token: see `controller_present`.
+        self._status_querier = session.declare_querier(P.key(self.id, P.STATUS))
+        self._status_matching = self._status_querier.declare_matching_listener(self._on_status)
+        self.status_served = self._status_querier.matching_status.matching
         self._events_pub = qos.telemetry_publisher(session, P.key(self.id, P.EVENTS))
         self._metrics_pub = qos.telemetry_publisher(session, P.key(self.id, P.METRICS))
         self._cmd_sub = session.declare_subscriber(P.key(self.id, P.COMMAND), self._on_command)
@@ -139,6 +145,17 @@ class BuildingNode:
         except queue.Full:
             pass
 
+    def _on_status(self, status: zenoh.MatchingStatus) -> None:
+        self.status_served = status.matching
+        self._wake()
+
+    def controller_present(self) -> bool:
+        """A controller can hear our states: a subscriber matches, and a controller's status
+        queryable, its token or a lease holder is there (a dashboard subscribing alone must not
+        make the first state wait for a command nobody will send)."""
+        return self.subscribed and (self.status_served or self.controller_alive
+                                    or self.authority.holder is not None)
+
     def _on_token(self, sample: zenoh.Sample) -> None:
         alive = sample.kind == zenoh.SampleKind.PUT
         self.controller_alive = alive
@@ -153,9 +170,9 @@ class BuildingNode:
 
     # -- the run --------------------------------------------------------------------------------
     def wait_for_controller(self) -> bool:
-        """Block until a subscriber matches our state key (up to wait_controller_s)."""
+        """Block until a controller can hear our states (up to wait_controller_s)."""
         until = time.monotonic() + self.opt.wait_controller_s
-        while not self.subscribed:
+        while not self.controller_present():
             if time.monotonic() >= until:
                 return False
             time.sleep(0.01)
@@ -270,7 +287,8 @@ class BuildingNode:
             # past the lease), or (after the first state) no lease holder and no controller's
             # token at all. Serve locally now rather than wait out the deadline every step.
             nobody = self.authority.holder is None and not self.controller_alive and seq > 1
-            if not self.subscribed or (self.controller_seen and not self.controller_alive) or nobody:
+            if (not self.controller_present() or (self.controller_seen and not self.controller_alive)
+                    or nobody):
                 try:  # what did come is still judged and counted, never left unread
                     raw = self._inbox.get_nowait()
                 except queue.Empty:

@@ -110,6 +110,11 @@ def _core_rules(ident: Identity) -> list[dict]:
             # A client publisher sends only where a subscriber is declared: the building must
             # see the controller's `*/state` subscription (it learns only that one exists).
             _rule(rid + "matching", "egress", ["declare_subscriber"], [_k("*", P.STATE)]),
+            # And that a controller is there at all (its status queryable: observers subscribe
+            # to states too, only a controller declares it): the building's wait for it. `*`,
+            # as above: a wildcard controller declares `*/controller/status`, and an ACL key
+            # admits no superset of itself.
+            _rule(rid + "controller", "egress", ["declare_queryable"], [_k("*", P.STATUS)]),
         ]
     if r == "observer":
         read = [_k("*", P.STATE), _k("*", P.EVENTS), _k("*", P.METRICS)]
