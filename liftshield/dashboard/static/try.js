@@ -12,7 +12,7 @@ const FINAL = [
   ["avg_wait_s", "avg wait", 2, " s"], ["p95_wait_s", "p95 wait", 1, " s"], ["max_wait_s", "max wait", 1, " s"],
   ["time_to_destination_s", "time to destination", 1, " s"], ["served", "served", 0],
   ["spawned", "spawned", 0], ["violations", "waits > 120 s", 0], ["interventions", "interventions", 0],
-  ["drain_steps", "drain steps", 0],
+  ["drain_steps", "drain steps", 0], ["censored", "still waiting at the drain's end", 0],
 ];
 
 const $ = (id) => document.getElementById(id);
@@ -37,7 +37,7 @@ function lanesFor(n) {
     const svg = document.createElementNS("http://www.w3.org/2000/svg", "svg");
     svg.setAttribute("class", "shaft");
     const live = document.createElement("dl"); live.className = "figures live";
-    const finalH = document.createElement("h3"); finalH.textContent = "final (uncensored)"; finalH.hidden = true;
+    const finalH = document.createElement("h3"); finalH.textContent = "final, as liftshield eval"; finalH.hidden = true;
     const fin = document.createElement("dl"); fin.className = "figures final"; fin.hidden = true;
     const ul = document.createElement("ul"); ul.className = "log interventions";
     lane.append(h, svg, live, finalH, fin, ul);
