@@ -148,6 +148,20 @@ def test_metrics_figures_are_kept_bounded_and_cleaned(live):
     assert list(b.history)[-1]["p95"] == 9.0
 
 
+def test_local_control_follows_the_counters_when_events_are_lost(live):
+    def metrics(step, applied, local):
+        return P.encode(P.MetricsMsg(building_id="A", traffic="quiet", episode=0, seed=0, step=step,
+                                     final=False, figures={"commands_applied": applied,
+                                                           "local_fallback_steps": local}))
+    live.handle("state", "A", _state())
+    b = live.buildings["A"]
+    live.handle("metrics", "A", metrics(10, 10, 0))
+    live.handle("metrics", "A", metrics(20, 10, 10))  # the `fallback` events never came
+    assert b.mode(time.monotonic()) == "local control"
+    live.handle("metrics", "A", metrics(30, 20, 10))  # nor `control_returned`
+    assert b.mode(time.monotonic()) == "policy"
+
+
 def test_the_intake_is_bounded_in_bytes_and_the_newest_state_wins():
     intake = Intake(max_bytes=1000, max_buildings=1)
     for i in range(5):

@@ -232,3 +232,22 @@ def test_a_try_it_race_runs_to_the_end_and_ends_as_eval_does(site, page):
                               .make(config)[1], steps=150)
         assert shown == {k: getattr(want, k) for k in shown}, (policy, shown)
     page.screenshot(path=str(IMG / "dashboard-try.png"), full_page=True)
+
+
+def test_optional_car_fields_are_shown_as_they_come(site, page):
+    """A per-car mode (car faults add one to the state) shows on its car, whatever its name;
+    'normal' and an absent field show nothing."""
+    from liftshield.sim.building import Building
+
+    state = P.state_to_payload(Building(BuildingConfig()).reset(0))
+    state["cars"][1]["mode"] = "out_of_service"
+    state["cars"][2]["mode"] = "normal"
+    page.goto(site["url"] + "/try")
+    shown = page.evaluate("""async (state) => {
+        const m = await import("/static/shaft.js");
+        const svg = document.createElementNS("http://www.w3.org/2000/svg", "svg");
+        document.body.appendChild(svg);
+        m.drawShaft(svg, state, []);
+        return [...svg.querySelectorAll("g.car .car-mode")].map(e => e.textContent);
+    }""", state)
+    assert shown == ["", "out_of_service", ""]

@@ -374,7 +374,14 @@ class Live:
             episode = msg.figures.get("episode")
             b.last_episode = clean_figures(episode, EPISODE) if isinstance(episode, dict) else None
             return
-        b.figures = clean_figures(msg.figures)
+        before, b.figures = b.figures, clean_figures(msg.figures)
+        # Events may drop (telemetry is DROP): the counters say who served the last 10 steps.
+        moved = [b.figures.get(k, 0) - before.get(k, 0)
+                 for k in ("commands_applied", "local_fallback_steps")]
+        if before and moved[0] > 0 and moved[1] == 0:
+            b.local = False
+        elif before and moved[1] > 0 and moved[0] == 0:
+            b.local = True
         b.metrics_step, b.metrics_episode = msg.step, msg.episode
         b.history.append({"episode": msg.episode, "step": msg.step,
                           "p95": b.figures.get("p95_wait_s"), "max": b.figures.get("max_wait_s"),
