@@ -33,16 +33,24 @@ IMG = Path(__file__).resolve().parents[1] / "docs" / "img"
 FLOORS, CARS = 12, 4
 
 
-def _cli(*args):
-    return subprocess.Popen([sys.executable, "-m", "liftshield.cli", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
+def _cli(log: Path, *args):
+    """A liftshield process whose output goes to `log` (a file: a pipe nobody reads could fill
+    and stall a chatty process)."""
+    with open(log, "w") as out:
+        p = subprocess.Popen([sys.executable, "-m", "liftshield.cli", *args], stdout=out,
+                             stderr=subprocess.STDOUT, start_new_session=True)
+    p.log = log
+    return p
+
+
+def _tail(proc) -> str:
+    return proc.log.read_text()[-2000:]
 
 
 def _wait_port(port: int, proc, timeout: float = 30.0) -> None:
     until = time.monotonic() + timeout
     while True:
-        assert proc.poll() is None, proc.stdout.read()[-2000:]
+        assert proc.poll() is None, _tail(proc)
         try:
             socket.create_connection(("127.0.0.1", port), 0.2).close()
             return
@@ -54,7 +62,7 @@ def _wait_port(port: int, proc, timeout: float = 30.0) -> None:
 def _wait_http(url: str, proc, timeout: float = 30.0) -> None:
     until = time.monotonic() + timeout
     while True:
-        assert proc.poll() is None, proc.stdout.read()[-2000:]
+        assert proc.poll() is None, _tail(proc)
         try:
             urllib.request.urlopen(url, timeout=1).read()
             return
@@ -73,34 +81,36 @@ def site(tmp_path_factory):
     ea = f"tcp/127.0.0.1:{pa}"
     # A listens; its controller, building B and the dashboard connect to it (A's peer routes for
     # its client, the dashboard, as for `liftshield status`).
-    procs = [
-        _cli("building", "--building-id", "A", "--listen", ea, "--config", str(tmp / "a.toml"),
-             "--speed", "10", "--steps", "3000", "--quiet", "--wait-controller", "20"),
-        _cli("controller", "--policy", "adversarial:always_top", "--buildings", "A",
-             "--config", str(tmp / "a.toml"), "--connect", ea, "--log-level", "warning"),
-        _cli("building", "--building-id", "B", "--connect", ea, "--speed", "10", "--steps", "3000",
-             "--quiet", "--wait-controller", "0", "--traffic", "lunch_time"),
-        _cli("dashboard", "--connect", ea, "--port", str(web)),
-    ]
-    _wait_port(pa, procs[0])
-    # The building's own word on its metrics, heard beside the dashboard.
-    published: dict = {}
-    spy = zenoh.open(zenoh_config(connect=[ea], mode="client"))
+    procs, spy, sub = [], None, None
+    published: dict = {}  # the building's own word on its metrics, heard beside the dashboard
 
     def on_metrics(sample):
         msg = P.decode_metrics(sample.payload.to_bytes(), "A")
         if not msg.final:
             published[(msg.episode, msg.step)] = msg.figures
 
-    sub = spy.declare_subscriber(P.key("A", P.METRICS), on_metrics)
-    url = f"http://127.0.0.1:{web}"
     try:
+        procs.append(_cli(tmp / "a.log", "building", "--building-id", "A", "--listen", ea, "--config",
+                          str(tmp / "a.toml"), "--speed", "10", "--steps", "3000", "--quiet",
+                          "--wait-controller", "20"))
+        procs.append(_cli(tmp / "ctl.log", "controller", "--policy", "adversarial:always_top", "--buildings", "A",
+                          "--config", str(tmp / "a.toml"), "--connect", ea, "--log-level", "warning"))
+        procs.append(_cli(tmp / "b.log", "building", "--building-id", "B", "--connect", ea, "--speed", "10",
+                          "--steps", "3000", "--quiet", "--wait-controller", "0",
+                          "--traffic", "lunch_time"))
+        procs.append(_cli(tmp / "dash.log", "dashboard", "--connect", ea, "--port", str(web)))
+        _wait_port(pa, procs[0])
+        spy = zenoh.open(zenoh_config(connect=[ea], mode="client"))
+        sub = spy.declare_subscriber(P.key("A", P.METRICS), on_metrics)
+        url = f"http://127.0.0.1:{web}"
         _wait_http(url + "/healthz", procs[3])
         yield {"url": url, "published": published, "procs": procs}
-    finally:
-        sub.undeclare()
-        spy.close()
-        for p in procs:  # every process group we started, also on failure
+    finally:  # every process group we started, also on failure
+        if sub is not None:
+            sub.undeclare()
+        if spy is not None:
+            spy.close()
+        for p in procs:
             if p.poll() is None:
                 os.killpg(p.pid, signal.SIGTERM)
         for p in procs:
