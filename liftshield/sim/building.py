@@ -1,10 +1,15 @@
 """The building and its step. The phases run in the order of docs/model.md (contract):
 
-1. arrivals      -> `_arrive`
-2. targets       -> `advance` (checked by `_check_targets` before phase 1 changes anything)
-3. movement      -> `_move` (en-route stops decided in `_should_stop`)
-4. exchange      -> `_exchange` (alight first, then board in arrival order, car's way only)
+1. arrivals      -> `_arrive` (refused at once during a fire recall)
+2. targets       -> `advance` (checked by `_check_targets` before phase 1 changes anything);
+                    a car not in normal service gets the building's own target (`_own_target`)
+3. movement      -> `_move` (en-route stops decided in `_should_stop`); `_move_special` for a
+                    car not in normal service
+4. exchange      -> `_exchange` (alight first, then board in arrival order, car's way only;
+                    per-passenger time: `_budget`)
 5. accounting    -> StepResult (reward parts) and the passenger ledger for metrics
+6. faults        -> `_apply_faults`: the mode changes scheduled for the next step (sim/faults.py),
+                    so the next snapshot shows them
 
 Positions are kept in integer ticks (ticks_per_floor per floor) so a car lands on floors exactly.
 """
@@ -16,6 +21,8 @@ from dataclasses import dataclass
 from operator import add
 
 from .config import BuildingConfig
+from .faults import (DOOR_HOLD, FIRE_RECALL, INDEPENDENT, INSPECTION, NORMAL, OUT_OF_SERVICE,
+                     RECALL_EXEMPT, STUCK, FaultPlan, FaultSchedule, random_schedule)
 from .state import (DOWN, IDLE, UP, BuildingState, CarState, ScratchBuildingState,
                     ScratchCarState)
 from .targets import check_target
@@ -37,16 +44,21 @@ class StepResult:
 
 
 class Passenger:
-    __slots__ = ("pid", "origin", "dest", "arrival", "board", "alight")
+    __slots__ = ("pid", "origin", "dest", "arrival", "board", "alight", "left")
 
     def __init__(self, pid: int, origin: int, dest: int, arrival: int):
         self.pid, self.origin, self.dest, self.arrival = pid, origin, dest, arrival
         self.board = -1  # step of boarding, -1 while waiting
-        self.alight = -1  # step of alighting, -1 until delivered
+        self.alight = -1  # step of alighting at the destination, -1 until delivered
+        # Step this passenger left without being delivered, -1 if not: `refused` (never boarded:
+        # a fire recall cancelled or refused their hall call) or `evacuated` (put out of a car at
+        # a floor not theirs: fire recall, inspection). Nobody is ever dropped from the ledger.
+        self.left = -1
 
 
 class Car:
-    __slots__ = ("tick", "target", "direction", "dwell", "doors", "riders", "moved_steps", "load_moving")
+    __slots__ = ("tick", "target", "direction", "dwell", "doors", "riders", "moved_steps", "load_moving",
+                 "mode", "base", "fault", "credit")
 
     def __init__(self, tick: int):
         self.tick = tick
@@ -57,16 +69,22 @@ class Car:
         self.riders: list[Passenger] = []
         self.moved_steps = 0  # steps in which the car moved (for utilisation)
         self.load_moving = 0  # sum of load over those steps
+        self.mode = NORMAL  # sim/faults.py CAR_MODES: what the car does this step
+        self.base = NORMAL  # its mode without a fire recall (its own fault's kind, or normal)
+        self.fault = None  # the FaultEvent that set `base`, if any
+        self.credit = 0.0  # passengers it may still move at this stop (per-passenger boarding time)
 
 
 class Building:
     """One simulated building. `reset(seed)` then `step(targets)` once per 2 s step."""
 
     def __init__(self, config: BuildingConfig | None = None, traffic: str = "morning_rush",
-                 log: dict | None = None):
+                 log: dict | None = None, faults: FaultSchedule | None = None):
         self.config = config or BuildingConfig()
         self.traffic_name = traffic
         self._log = log
+        c = self.config
+        self.faults = (faults or FaultSchedule()).check(c.n_floors, c.n_elevators, c.step_s)
         self.reset(0)
 
     # -- lifecycle ----------------------------------------------------------------------------
@@ -85,6 +103,16 @@ class Building:
         self.registered = {UP: [0] * c.n_floors, DOWN: [0] * c.n_floors}
         self.passengers: list[Passenger] = []
         self.energy_floors = 0.0
+        # Faults: the scenario's, plus the config's random ones drawn from this seed alone.
+        drawn = random_schedule(c.faults, c.n_elevators, c.step_s, c.episode_steps, seed)
+        self._plan = FaultPlan(FaultSchedule(events=self.faults.events + drawn.events), c.step_s)
+        self._recall = None
+        self.recall_floor = -1  # the designated floor while a fire recall is on, else -1
+        self.recall_steps = 0  # steps spent in fire recall
+        self.down_car_steps = 0  # car-steps not in normal service
+        self.mode_changes: list[tuple[int, str, str]] = []  # (car, was, now) at the last step
+        self.overridden: list[int] = []  # cars whose command the last step overrode
+        self._apply_faults()
         return self.state()
 
     @property
@@ -102,29 +130,170 @@ class Building:
         floors = self._check_targets(targets)
         self._arrive()
         tpf = self.tpf
-        for car, f in zip(self.cars, floors):
-            car.target = f * tpf
+        overridden = self.overridden = []
+        for i, (car, f) in enumerate(zip(self.cars, floors)):
+            if car.mode is NORMAL:
+                car.target = f * tpf
+            else:  # not in normal service: the building's own target, whatever the command said
+                car.target = self._own_target(car) * tpf
+                overridden.append(i)
         delivered = boarded = 0
         moved_ticks = 0
         for car in self.cars:
-            moved, stop = self._move(car)
+            if car.mode is NORMAL:
+                moved, stop = self._move(car)
+            else:
+                moved, stop = self._move_special(car)
             moved_ticks += moved
             if stop:
-                d, b = self._exchange(car)
+                d, b = self._exchange(car) if car.mode is NORMAL else self._exchange_special(car)
                 delivered += d
                 boarded += b
         floors_moved = moved_ticks / self.tpf
         self.energy_floors += floors_moved
+        if overridden:
+            self.down_car_steps += len(overridden)
+        if self.recall_floor >= 0:
+            self.recall_steps += 1
         self.t += 1
+        if not self._plan.empty:
+            self._apply_faults()
+        elif self.mode_changes:
+            self.mode_changes = []
         return delivered, boarded, floors_moved
 
     def _arrive(self) -> None:
+        recall = self.recall_floor >= 0
         for origin, dest in self.traffic.arrivals(self.t):
             p = Passenger(len(self.passengers), origin, dest, self.t)
             self.passengers.append(p)
+            if recall:  # hall calls are refused during a fire recall: counted, never queued
+                p.left = self.t
+                continue
             d = UP if dest > origin else DOWN
             self.queues[origin][d].append(p)
             self.registered[d][origin] += 1
+
+    # -- phase 6: faults and service modes (sim/faults.py) ---------------------------------------
+    def _apply_faults(self) -> None:
+        """The mode changes scheduled for step self.t (repairs first, then new faults)."""
+        t = self.t
+        ends, starts = self._plan.at(t)
+        changes = self.mode_changes = []
+        if not ends and not starts:
+            return
+        for e in ends:
+            if e.kind == FIRE_RECALL:
+                if self._recall is e:
+                    self._recall, self.recall_floor = None, -1
+            elif self.cars[e.car].fault is e:
+                car = self.cars[e.car]
+                car.fault, car.base = None, NORMAL
+        for e in starts:
+            if e.kind == FIRE_RECALL:
+                self._recall, self.recall_floor = e, e.floor
+                for floor in self.queues:  # Phase I cancels every hall call: counted as refused
+                    for q in floor.values():
+                        for p in q:
+                            p.left = t
+                        q.clear()
+            else:
+                car = self.cars[e.car]
+                car.fault, car.base = e, _MODE_NAMES[e.kind]
+        recall = self.recall_floor >= 0
+        for i, car in enumerate(self.cars):
+            mode = FIRE_RECALL if recall and car.base not in RECALL_EXEMPT else car.base
+            if mode != car.mode:
+                changes.append((i, car.mode, mode))
+                car.mode = mode
+                car.credit = 0.0
+                if mode is not NORMAL:
+                    car.dwell = 0  # a door cycle in progress ends: the new mode decides the doors
+                    car.doors = False
+
+    def _own_target(self, car: Car) -> int:
+        """Where a car not in normal service goes (the command for it is overridden)."""
+        mode, tpf = car.mode, self.tpf
+        here = car.tick // tpf
+        if mode is FIRE_RECALL:
+            return self.recall_floor
+        if mode is STUCK:
+            return here  # unused: a stuck car does not move
+        hold = here if car.tick % tpf == 0 else here + (1 if car.direction == UP else 0)
+        if mode in (OUT_OF_SERVICE, INDEPENDENT) and car.riders:
+            p = car.tick / tpf  # the nearest rider floor ahead, else the nearest
+            dests = {r.dest for r in car.riders}
+            ahead = [f for f in dests if (f - p) * car.direction > 0] if car.direction != IDLE else []
+            return min(ahead or dests, key=lambda f: (abs(f - p), f))
+        return hold
+
+    def _move_special(self, car: Car) -> tuple[int, bool]:
+        """Movement of a car not in normal service: no hall-call stops, no dwell of its own."""
+        mode = car.mode
+        if mode is STUCK:
+            car.doors = False
+            return 0, False
+        tick, target = car.tick, car.target
+        if tick == target:
+            if mode in (FIRE_RECALL, DOOR_HOLD, INDEPENDENT):  # parked with doors held open
+                car.doors = True
+            else:  # out of service, inspection: open only to let riders out
+                f = tick // self.tpf
+                car.doors = any(p.dest == f for p in car.riders) or (mode is INSPECTION and bool(car.riders))
+            if not car.riders:
+                car.direction = IDLE
+            return 0, car.doors
+        car.direction = d = UP if target > tick else DOWN
+        car.tick = tick + d
+        car.moved_steps += 1
+        car.load_moving += len(car.riders)
+        car.doors = False
+        if car.tick == target:
+            return 1, self._move_special(car)[1] if mode is not STUCK else False
+        return 1, False
+
+    def _exchange_special(self, car: Car) -> tuple[int, int]:
+        """A car not in normal service boards nobody. Riders for this floor alight; at a fire
+        recall's floor and at an inspection stop every other rider is put out too (evacuated)."""
+        f = car.tick // self.tpf
+        t = self.t
+        budget = self._budget(car)
+        out_all = car.mode in (FIRE_RECALL, INSPECTION)
+        stay, delivered, used = [], 0, 0
+        for p in car.riders:
+            if (p.dest == f or out_all) and (budget is None or used < budget):
+                used += 1
+                if p.dest == f:
+                    p.alight = t
+                    delivered += 1
+                else:
+                    p.left = t
+            else:
+                stay.append(p)
+        car.riders = stay
+        self._spend(car, used, any(p.dest == f or out_all for p in stay))
+        if not stay:
+            car.direction = IDLE
+        return delivered, 0
+
+    def _budget(self, car: Car) -> int | None:
+        """Passengers this stop may move this step (None: no limit, boarding takes no time)."""
+        b = self.config.boarding_s_per_passenger
+        if b <= 0:
+            return None
+        car.credit += self.config.step_s / b
+        return int(car.credit + 1e-9)
+
+    def _spend(self, car: Car, used: int, more: bool) -> None:
+        """After an exchange with per-passenger time: keep the doors open while anyone is left
+        to move (the door cycle is extended), else forget the unused time."""
+        if self.config.boarding_s_per_passenger <= 0:
+            return
+        if more:
+            car.credit -= used
+            car.dwell = max(car.dwell, 1)
+        else:
+            car.credit = 0.0
 
     def _check_targets(self, targets) -> list[int]:
         """One floor per car by the one target rule (sim/targets.py), or ValueError."""
@@ -187,25 +356,40 @@ class Building:
     def _exchange(self, car: Car) -> tuple[int, int]:
         f = car.tick // self.tpf
         t = self.t
+        budget = self._budget(car)
         stay = []
-        for p in car.riders:
-            if p.dest == f:
-                p.alight = t
-            else:
-                stay.append(p)
+        if budget is None:
+            for p in car.riders:
+                if p.dest == f:
+                    p.alight = t
+                else:
+                    stay.append(p)
+        else:  # per-passenger time: at most `budget` passengers move this step, alighting first
+            used = 0
+            for p in car.riders:
+                if p.dest == f and used < budget:
+                    p.alight = t
+                    used += 1
+                else:
+                    stay.append(p)
+            budget -= used
         delivered = len(car.riders) - len(stay)
         car.riders = stay
         d = self._service_direction(car, f)
         boarded = 0
+        q = None
+        room = self.config.capacity - len(stay)
         if d != IDLE:
             q = self.queues[f][d]
-            room = self.config.capacity - len(stay)
-            while q and room > 0:
+            while q and room > 0 and (budget is None or boarded < budget):
                 p = q.popleft()
                 p.board = t
                 stay.append(p)
                 room -= 1
                 boarded += 1
+        if budget is not None:
+            left = any(p.dest == f for p in stay) or bool(q and room > 0)
+            self._spend(car, delivered + boarded, left)
         car.direction = d if (stay or car.target != car.tick) else IDLE
         car.doors = True
         return delivered, boarded
@@ -249,7 +433,7 @@ class Building:
             else:
                 calls = no_calls
             cars.append(car_cls(car.tick / tpf, car.direction, car.doors or car.dwell > 0,
-                                 len(riders), calls))
+                                 len(riders), calls, car.mode))
         ups, downs = self._ups, self._downs
         return state_cls(
             t, t * step_s, step_s, nf, c.capacity, tuple(cars),
@@ -257,7 +441,7 @@ class Building:
             tuple([(t - q[0].arrival) * step_s if q else 0.0 for q in ups]),
             tuple([(t - q[0].arrival) * step_s if q else 0.0 for q in downs]),
             tuple(map(add, map(len, ups), map(len, downs))),
-            tuple(self.registered[UP]), tuple(self.registered[DOWN]))
+            tuple(self.registered[UP]), tuple(self.registered[DOWN]), self.recall_floor)
 
     # -- copies: the shield's forward model and the rollout teacher build their worlds here --
     def clone(self, arrivals=None) -> "Building":
@@ -270,6 +454,8 @@ class Building:
         b.config, b.traffic_name, b._log, b.seed = self.config, self.traffic_name, None, self.seed
         b.traffic = arrivals if arrivals is not None else _NO_ARRIVALS
         b.t, b.tpf = self.t, self.tpf
+        b.faults, b._plan, b._recall, b.recall_floor = self.faults, self._plan, self._recall, self.recall_floor
+        b.recall_steps, b.down_car_steps, b.mode_changes, b.overridden = 0, 0, [], []
         copies: dict[int, Passenger] = {}
 
         def copy(p: Passenger) -> Passenger:
@@ -283,6 +469,7 @@ class Building:
             n.target, n.direction, n.dwell, n.doors = c.target, c.direction, c.dwell, c.doors
             n.riders = [copy(p) for p in c.riders]
             n.moved_steps, n.load_moving = c.moved_steps, c.load_moving
+            n.mode, n.base, n.fault, n.credit = c.mode, c.base, c.fault, c.credit
             b.cars.append(n)
         b.queues = [{UP: deque(map(copy, fq[UP])), DOWN: deque(map(copy, fq[DOWN]))} for fq in self.queues]
         b._index_queues()
@@ -302,22 +489,29 @@ class Building:
         b.restore(t, cars, waiting, registered, arrivals)
         return b
 
-    def restore(self, t: int, cars, waiting, registered=None, arrivals=None) -> None:
+    def restore(self, t: int, cars, waiting, registered=None, arrivals=None, modes=None,
+                recall_floor: int = -1) -> None:
         """Put this building in a given state at step t, in place (the shield's forward model
         reuses one building for every check). `cars`: per car (tick, direction, dwell, doors,
         rider destinations); `waiting`: (arrival, floor, direction, destination) per waiting
         passenger, oldest first (the ledger's pid order); `registered`: the kiosk counts
-        (up, down) per floor; `arrivals` as for `clone` (default none)."""
+        (up, down) per floor; `arrivals` as for `clone` (default none); `modes`: per car its
+        mode (default all normal), held as they are (a restored building has no fault schedule);
+        `recall_floor`: a fire recall's designated floor, -1 for none."""
         self.t = t
+        self._plan, self._recall, self.recall_floor = _NO_FAULTS, None, recall_floor
+        self.mode_changes, self.overridden = [], []
         self.traffic = arrivals if arrivals is not None else _NO_ARRIVALS
         self.energy_floors = 0.0
         nf = self.config.n_floors
         up, down = registered if registered is not None else ([0] * nf, [0] * nf)
         self.registered = {UP: list(up), DOWN: list(down)}
         self.cars = []
-        for tick, direction, dwell, doors, dests in cars:
+        for i, (tick, direction, dwell, doors, dests) in enumerate(cars):
             car = Car(tick)
             car.direction, car.dwell, car.doors = direction, dwell, doors
+            if modes is not None and modes[i] != NORMAL:
+                car.mode = car.base = _MODE_NAMES[modes[i]]
             if dests:
                 car.riders = [Passenger(-1, f, f, t) for f in dests]
                 for p in car.riders:
@@ -343,11 +537,15 @@ class Building:
 
     # -- ledger views (for metrics and tests; never shown to dispatchers) ---------------------
     def counts(self) -> dict[str, int]:
+        """The ledger by where each passenger is; spawned = waiting + riding + delivered +
+        evacuated + refused (conservation: nobody is lost)."""
         waiting = sum(len(q) for floor in self.queues for q in floor.values())
         riding = sum(len(car.riders) for car in self.cars)
         delivered = sum(1 for p in self.passengers if p.alight >= 0)
+        evacuated = sum(1 for p in self.passengers if p.left >= 0 and p.board >= 0)
+        refused = sum(1 for p in self.passengers if p.left >= 0 and p.board < 0)
         return {"spawned": len(self.passengers), "waiting": waiting, "riding": riding,
-                "delivered": delivered}
+                "delivered": delivered, "evacuated": evacuated, "refused": refused}
 
     def utilisation(self) -> float:
         moved = sum(car.moved_steps for car in self.cars)
@@ -361,4 +559,8 @@ class _NoArrivals:
 
 
 _NO_ARRIVALS = _NoArrivals()
+_NO_FAULTS = FaultPlan(FaultSchedule(), 1.0)
+# Mode names as the building's own interned constants (the step compares modes by identity).
+_MODE_NAMES = {m: m for m in (NORMAL, OUT_OF_SERVICE, INDEPENDENT, INSPECTION, STUCK, DOOR_HOLD,
+                              FIRE_RECALL)}
 

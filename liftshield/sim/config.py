@@ -11,6 +11,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from . import limits as L
+from .faults import FaultRates
 
 PATTERNS = ("morning_rush", "evening_rush", "lunch_time", "quiet")
 
@@ -64,7 +65,12 @@ class BuildingConfig(BaseModel):
     episode_steps: int = Field(300, gt=0, le=L.MAX_EPISODE_STEPS)
     dwell_steps: int = Field(1, ge=0, le=L.MAX_DWELL_STEPS)
     start_floor: int = Field(0, ge=0)
+    # Seconds each passenger takes to alight or board; 0 (today's model) moves a whole queue in
+    # one step. Above 0 a stop exchanges step_s / this many passengers a step and holds its doors
+    # open while anyone is left to move.
+    boarding_s_per_passenger: float = Field(0.0, ge=0, le=L.MAX_STEP_S, allow_inf_nan=False)
     traffic: TrafficConfig = TrafficConfig()
+    faults: FaultRates = FaultRates()  # random failures and repairs (none by default)
 
     @model_validator(mode="after")
     def _check(self) -> "BuildingConfig":
@@ -88,10 +94,18 @@ class BuildingConfig(BaseModel):
         return make_config(data)
 
 
+_LATER_FIELDS = ("boarding_s_per_passenger", "faults")
+
+
 def config_digest(config: BuildingConfig) -> str:
     """A short digest of every field (canonical JSON): two records with the same digest ran the
-    same building and arrival rates."""
-    text = json.dumps(config.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+    same building and arrival rates. Fields added after the first records (boarding time, random
+    faults) enter it only when set, so a default building keeps the digest it always had."""
+    data = config.model_dump(mode="json")
+    for name in _LATER_FIELDS:
+        if getattr(config, name) == BuildingConfig.model_fields[name].default:
+            del data[name]
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 

@@ -35,12 +35,18 @@ class EpisodeMetrics:
     drain_steps: int = 0  # steps run past the episode's end until everyone had boarded
     censored: int = 0  # passengers still waiting when the run stopped (wait counts as it stands)
     undelivered: int = 0  # passengers not delivered when the run stopped (trip counts so far)
+    # Faults and fire recall (sim/faults.py): marked, never hidden. A refused passenger's wait
+    # counts until the refusal, an evacuated one's trip until they were put out.
+    refused: int = 0  # hall calls a fire recall cancelled or refused
+    evacuated: int = 0  # riders put out at a floor not theirs (fire recall, inspection)
+    recall_s: float = 0.0  # seconds of fire recall: the wait promise is suspended then
+    car_down_s: float = 0.0  # car-seconds not in normal service
 
 
 def passenger_waits(building: Building) -> np.ndarray:
     """Wait of every passenger in seconds; those still waiting count with their wait so far."""
     now, step_s = building.t, building.config.step_s
-    return np.array([((p.board if p.board >= 0 else now) - p.arrival) * step_s
+    return np.array([((p.board if p.board >= 0 else p.left if p.left >= 0 else now) - p.arrival) * step_s
                      for p in building.passengers], dtype=float)
 
 
@@ -52,7 +58,9 @@ def episode_metrics(building: Building, interventions: int = 0, fallback_steps: 
     step_s = building.config.step_s
     end = building.t - drain_steps
     now = building.t
-    trips = [((p.alight if p.alight >= 0 else now) - p.arrival) * step_s for p in building.passengers]
+    trips = [((p.alight if p.alight >= 0 else p.left if p.left >= 0 else now) - p.arrival) * step_s
+             for p in building.passengers]
+    counts = building.counts()
     has = waits.size > 0
     return EpisodeMetrics(
         avg_wait_s=float(waits.mean()) if has else 0.0,
@@ -69,8 +77,12 @@ def episode_metrics(building: Building, interventions: int = 0, fallback_steps: 
         interventions=interventions,
         fallback_steps=fallback_steps,
         drain_steps=drain_steps,
-        censored=sum(1 for p in building.passengers if p.board < 0),
+        censored=sum(1 for p in building.passengers if p.board < 0 and p.left < 0),
         undelivered=sum(1 for p in building.passengers if p.alight < 0),
+        refused=counts["refused"],
+        evacuated=counts["evacuated"],
+        recall_s=building.recall_steps * step_s,
+        car_down_s=building.down_car_steps * step_s,
     )
 
 
@@ -142,6 +154,6 @@ def aggregate(episodes: list[EpisodeMetrics]) -> dict:
     out["episode_avg_wait_s"] = [float(r["avg_wait_s"]) for r in rows]
     # Totals over all episodes: a violation anywhere must show, not average away.
     for key in ("served", "spawned", "starvation", "violations", "interventions", "fallback_steps",
-                "drain_steps", "censored", "undelivered"):
+                "drain_steps", "censored", "undelivered", "refused", "evacuated"):
         out[key + "_total"] = int(sum(r[key] for r in rows))
     return out

@@ -15,6 +15,14 @@ class CarState:
     doors_open: bool  # stopped at a floor this step (exchanging or dwelling)
     load: int  # riders aboard
     car_calls: tuple[bool, ...]  # per floor: a rider aboard wants off there
+    # sim/faults.py CAR_MODES. Only a "normal" car follows the controller's target; the building
+    # overrides the command for any other (docs/model.md, "Service modes and faults").
+    mode: str = "normal"
+
+    @property
+    def in_service(self) -> bool:
+        """In normal service: the group (dispatcher, shield) may count on it."""
+        return self.mode == "normal"
 
     @property
     def floor(self) -> int:
@@ -43,6 +51,16 @@ class BuildingState:
     # Lets a controller estimate the traffic pattern from the snapshot stream alone.
     registered_up: tuple[int, ...]
     registered_down: tuple[int, ...]
+    # A fire recall's designated floor while Phase I is on (hall calls refused, every car it can
+    # move sent there), else -1.
+    recall_floor: int = -1
+
+    @property
+    def fire_recall(self) -> bool:
+        return self.recall_floor >= 0
+
+    def cars_in_service(self) -> int:
+        return sum(1 for c in self.cars if c.mode == "normal")
 
     @property
     def n_elevators(self) -> int:
