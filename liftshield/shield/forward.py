@@ -130,8 +130,12 @@ class ForwardModel:
 
     def _load(self, state: BuildingState) -> None:
         cars, pending = self._layout(state)
+        # Cars not in normal service keep their mode through the window (the snapshot holds no
+        # repair times): the window never counts on a car the building drives.
+        modes = [cs.mode for cs in state.cars]
         self.sim.restore(state.step, cars, pending, (state.registered_up, state.registered_down),
-                         self.arrivals)
+                         self.arrivals, modes if any(m != "normal" for m in modes) else None,
+                         state.recall_floor)
 
     def check(self, state: BuildingState, first: list[int], limit_s: float,
               rates: tuple[list[float], list[float]] | None = None, hold_steps: int = 2,

@@ -134,7 +134,8 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
     lines.append(f"ride bound = ride_guard {s.ride_guard_s:.0f} + 2 * drive bound = {ride:.0f} s")
     rates = {p: c.traffic.rate(p) for p in PATTERNS}
     same_car = all(getattr(c, k) == getattr(_MEASURED_WITH, k)
-                   for k in ("capacity", "step_s", "speed_floors_per_step", "dwell_steps", "episode_steps"))
+                   for k in ("capacity", "step_s", "speed_floors_per_step", "dwell_steps", "episode_steps",
+                             "boarding_s_per_passenger"))
     same_bounds = s.max_wait_s == 120.0 and s.service_interval_s == 90.0
     envelope = MEASURED_ENVELOPES.get((c.n_floors, c.n_elevators)) if same_car and same_bounds else None
     reasons = []
@@ -159,3 +160,63 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
         envelope=None if envelope is None else dict(envelope), rates=rates,
         standard=standard_rates(c), in_scope=in_scope, why_not="; ".join(reasons),
         derivation=tuple(lines))
+
+
+@dataclass(frozen=True)
+class Standing:
+    """What the promise is right now, with k of n cars in normal service and with or without a
+    fire recall (`standing(promise, k, recall)`); the shield states it in its status and records
+    a `promise` event whenever it changes."""
+
+    cars_in_service: int
+    n_elevators: int
+    fire_recall: bool
+    max_wait_s: float | None  # None: suspended (fire recall, or no car in service)
+    in_scope: bool
+    reason: str
+
+    @property
+    def suspended(self) -> bool:
+        return self.max_wait_s is None
+
+    def summary(self) -> str:
+        k, n = self.cars_in_service, self.n_elevators
+        if self.suspended:
+            return f"wait promise suspended: {self.reason}"
+        scope = "in scope" if self.in_scope else "OUT OF SCOPE"
+        return f"{k} of {n} cars in service: max wait {self.max_wait_s:.0f} s ({self.reason}); {scope}"
+
+    def to_dict(self) -> dict:
+        return {**self.__dict__, "suspended": self.suspended, "summary": self.summary()}
+
+
+def standing(promise: Promise, in_service: int, fire_recall: bool = False) -> Standing:
+    """The promise degraded by the cars in service (docs/shield.md, "Cars out of service").
+
+    The wait bound rests on the drive bound of one car sent to a floor, which does not depend on
+    how many cars there are; what the number of cars sets is the load the group can carry. So
+    with k of n cars in service: a call made after the loss is committed at the same guard and
+    reached within the same bound, inside the envelope scaled by k/n (each car's share); a
+    passenger already waiting when their committed car left service has their commitment moved
+    at once to a car in service, which reaches them within one more drive bound, so the bound
+    for everyone waiting while fewer cars serve is max_wait + drive bound + margin. During a
+    fire recall (hall calls refused) and with no car in service nothing is promised."""
+    n = promise.n_elevators
+    k = max(0, min(n, in_service))
+    if fire_recall:
+        return Standing(k, n, True, None, False, "fire recall: hall calls refused, cars recalled")
+    if k == 0:
+        return Standing(0, n, False, None, False, "no car in normal service")
+    if k == n:
+        return Standing(k, n, False, promise.max_wait_s, promise.in_scope,
+                        "every car in service: the building's promise")
+    margin = promise.max_wait_s - promise.drive_bound_s - promise.guard_s
+    bound = float(math.ceil(promise.max_wait_s + promise.drive_bound_s + margin))
+    share = k / n
+    in_scope = promise.in_scope and promise.envelope is not None and all(
+        promise.rates[p] <= promise.envelope[p] * share + 1e-9 for p in PATTERNS)
+    scaled = ", ".join(f"{p} {promise.envelope[p] * share:.2f}" for p in PATTERNS) \
+        if promise.envelope is not None else "none measured"
+    return Standing(k, n, False, bound, in_scope,
+                    f"{promise.max_wait_s:.0f} s + drive bound {promise.drive_bound_s:.0f} s + margin"
+                    f" {margin:.0f} s for a passenger whose car left service; envelope x {k}/{n}: {scaled}")

@@ -10,6 +10,9 @@ from dataclasses import asdict, dataclass, field
 VALIDITY, FALLBACK, RIDE, MAX_WAIT, SERVICE, MODE = (
     "validity", "fallback", "ride_bound", "max_wait", "service_interval", "mode")
 RULE_NUMBER = {VALIDITY: 1, FALLBACK: 2, MODE: 2, RIDE: 3, MAX_WAIT: 4, SERVICE: 5}
+# Not a rule: the promise as it stands changed (cars left or returned to service, a fire recall
+# began or ended); building-wide like the mode records (car -1), shield/promise.py `standing`.
+PROMISE = "promise"
 POLICY_MODE, FALLBACK_MODE = "policy", "fallback"
 
 

@@ -29,8 +29,8 @@ from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, drive_targ
 from .config import ShieldConfig
 from .forward import ForwardModel
 from .mode import DecisionModule
-from .promise import derive_promise
-from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, POLICY_MODE, RIDE, SERVICE,
+from .promise import derive_promise, standing
+from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, POLICY_MODE, PROMISE, RIDE, SERVICE,
                       VALIDITY, Decision, Intervention)
 from .validity import check_proposal
 
@@ -85,6 +85,11 @@ class Shield(DecisionModule):
         # While the backup window keeps failing in policy mode: nearest-car-from-now's predicted
         # worst wait when it first failed (None while it passes).
         self._anchor: float | None = None
+        # The promise as it stands with the cars in service (promise.standing); a change is
+        # recorded (rule `promise`) in the next decision.
+        self.standing = standing(self.promise, c.n_elevators)
+        self._standing_key = (c.n_elevators, False)
+        self._promise_records: list[Intervention] = []
 
     def observe(self, state: BuildingState) -> None:
         """Update memory from a snapshot (once per snapshot; a step going back means a new episode)."""
@@ -110,6 +115,12 @@ class Shield(DecisionModule):
             self._loads[i] = car.load
         self._waits.append(max(max(state.wait_up), max(state.wait_down)))
         self._registered.append((state.step, state.registered_up, state.registered_down))
+        key = (state.cars_in_service(), state.fire_recall)
+        if key != self._standing_key:
+            self._standing_key = key
+            self.standing = standing(self.promise, *key)
+            self._promise_records.append(
+                Intervention(PROMISE, -1, None, -1, self.standing.summary(), now))
         self._release(state)
 
     def commitments(self) -> list[Commitment]:
@@ -160,7 +171,21 @@ class Shield(DecisionModule):
         self._planned = self._seen
         s, c = self.settings, self.config
         step_s, n = state.step_s, len(state.cars)
-        busy = {k.car for k in self.commitments()}
+        # A car not in normal service takes no commitment, and those it held move off it now.
+        out = {i for i, car in enumerate(state.cars) if car.mode != "normal"}
+        busy = {k.car for k in self.commitments()} | out
+        for key, k in list(self.calls.items()) + list(self.floors.items()):
+            if k.car not in out:
+                continue
+            free = [i for i in range(n) if i not in busy]
+            if not free:
+                (self.calls if k.direction != IDLE else self.floors).pop(key)
+                continue
+            e, j = min((eta_steps(state, c, i, k.floor, k.direction), i) for i in free)
+            k.reason = f"moved from car {k.car} ({state.cars[k.car].mode}) to car {j}; " \
+                       + k.reason.split("; ")[-1]
+            k.car = j
+            busy.add(j)
         if s.enable_max_wait:
             for (f, d), k in self.calls.items():  # a held car that would now be late may move
                 w = state.wait_up[f] if d == UP else state.wait_down[f]
@@ -239,6 +264,8 @@ class Shield(DecisionModule):
         now, s = state.time_s, self.settings
         if self.settings.enable_ride_guard:
             for i, since in enumerate(self._call_since):
+                if state.cars[i].mode != "normal":
+                    continue  # the building drives it: its riders wait for the repair
                 ages = [(t, f) for f, t in enumerate(since) if t is not None]
                 if ages:
                     t, f = min(ages)
@@ -261,7 +288,8 @@ class Shield(DecisionModule):
                     # target already serves the call in time, the promise moves to that car
                     # (the shield adds a promise, not a new plan).
                     held = {x.car for x in self.commitments()} | set(out)
-                    j = next((j for j in range(len(state.cars)) if j not in held and (
+                    j = next((j for j in range(len(state.cars)) if j not in held
+                              and state.cars[j].mode == "normal" and (
                         (ej := route_eta(state, self.config, j, base[j], k.floor, k.direction)) is not None
                         and ej * state.step_s + s.guard_margin_s <= budget)), None)
                     if j is not None:
@@ -289,7 +317,7 @@ class Shield(DecisionModule):
         # A car turned round between floors makes no progress (a policy flipping targets each step
         # parks it mid-shaft, riders and all, while the backup window sees a steady target).
         self._turns.append(any(f is not None and i not in forced and not car.at_floor
-                               and (f - car.position) * car.direction < 0
+                               and car.mode == "normal" and (f - car.position) * car.direction < 0
                                for i, (f, car) in enumerate(zip(raw, state.cars))))
 
         why: dict[int, tuple[str, str]] = {i: (VALIDITY, r) for i, _x, r in problems}
@@ -316,7 +344,8 @@ class Shield(DecisionModule):
         if self.mode == FALLBACK_MODE:
             targets = fallback
             for i in range(n):
-                if targets[i] != raw[i] and not (i in why and targets[i] == cand[i]):
+                if targets[i] != raw[i] and not (i in why and targets[i] == cand[i]) \
+                        and state.cars[i].mode == "normal":  # the building drives the others
                     why[i] = (FALLBACK, "nearest-car fallback mode")
             self.fallback_steps += 1
         else:
@@ -330,12 +359,15 @@ class Shield(DecisionModule):
 
         records = [Intervention(rule, i, _proposed(proposed, i), targets[i], reason, state.time_s)
                    for i, (rule, reason) in sorted(why.items()) if targets[i] != raw[i]]
+        if self._promise_records:
+            events = self._promise_records + events
+            self._promise_records = []
         return Decision(list(targets), events + records, self.mode)
 
 
 def _idle(car, target: int) -> bool:
-    """An empty car parked at a floor and told to stay there."""
-    return car.load == 0 and car.at_floor and target == int(car.position)
+    """An empty car in service parked at a floor and told to stay there."""
+    return car.load == 0 and car.at_floor and target == int(car.position) and car.mode == "normal"
 
 
 def _carries_away(car, floor: int) -> bool:

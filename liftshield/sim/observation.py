@@ -89,11 +89,15 @@ def encode(state: BuildingState, context: np.ndarray) -> np.ndarray:
     span, cap = float(max(nf - 1, 1)), state.capacity
     hall = [1.0 + min(w, WAIT_CLIP_S) / WAIT_SCALE_S if lit else 0.0
             for lit, w in zip(state.hall_up + state.hall_down, state.wait_up + state.wait_down)]
-    feats = [(c.position / span, float(c.direction), c.load / cap) for c in state.cars]
+    # A car not in normal service reads as full in the other cars' rows: nobody can count on it
+    # for a pickup (the layout keeps its shape, so shipped models still fit; docs/model.md).
+    feats = [(c.position / span, float(c.direction), c.load / cap if c.mode == "normal" else 1.0)
+             for c in state.cars]
     ctx = [float(v) for v in context]
     rows = []
     for i, car in enumerate(state.cars):
-        pos, direction, load = feats[i]
+        pos, direction, _ = feats[i]
+        load = car.load / cap
         row = [pos, float(direction == UP), float(direction == DOWN), load, *car.car_calls, *hall]
         for j in range(1, n):  # the other cars in cyclic order i+1, i+2, ...
             q = feats[(i + j) % n]

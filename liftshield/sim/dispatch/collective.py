@@ -15,6 +15,8 @@ def _demand(state: BuildingState, car: CarState) -> list[int]:
 
 
 def collective_target(state: BuildingState, car: CarState) -> int:
+    if car.mode != "normal":  # the building drives it (its command is overridden)
+        return hold_floor(car)
     p = car.position
     demand = _demand(state, car)
     if not demand:

@@ -21,7 +21,7 @@ import math
 from ..config import BuildingConfig
 from ..context import EVENING, LUNCH, MORNING, ContextEstimator
 from ..state import DOWN, IDLE, UP, BuildingState
-from .base import car_call_floors
+from .base import car_call_floors, hold_floor
 
 # A stop: (floor, direction, slot). Car calls carry direction IDLE. A hall call with more people
 # behind it than a car holds gets one slot per carload, each assignable to its own car.
@@ -148,7 +148,9 @@ class ETDDispatcher:
             count = max(1.0, state.waiting[f] / (state.hall_up[f] + state.hall_down[f]))
             for j in range(math.ceil(count / cap)):
                 crowd[(f, dd, j)] = min(cap, count - j * cap)
-        self.assigned = {c: i for c, i in self.assigned.items() if c in crowd}
+        # A car not in normal service takes no call: its assignments move the moment it leaves.
+        out = {i for i, car in enumerate(state.cars) if car.mode != "normal"}
+        self.assigned = {c: i for c, i in self.assigned.items() if c in crowd and i not in out}
         base = [self._route(state, i, self._stops(state, i), waits, crowd)[0] for i in range(n)]
         for call in sorted(crowd, key=lambda c: (-waits[c[:2]], c)):  # oldest first
             current = self.assigned.pop(call, None)
@@ -156,7 +158,7 @@ class ETDDispatcher:
                 base[current] = self._route(state, current, self._stops(state, current), waits, crowd)[0]
             # A car takes one carload of a call: slots of the same call go to different cars.
             holding = {k for c, k in self.assigned.items() if c[:2] == call[:2]}
-            costs = [math.inf if i in holding else
+            costs = [math.inf if i in holding or i in out else
                      self._route(state, i, self._stops(state, i) + [call], waits, crowd)[0] - base[i]
                      for i in range(n)]
             best = min(range(n), key=lambda i: (costs[i], i))
@@ -168,6 +170,9 @@ class ETDDispatcher:
             base[best] += costs[best]
         targets: list[int | None] = []
         for i in range(n):
+            if i in out:
+                targets.append(hold_floor(state.cars[i]))
+                continue
             route = self._route(state, i, self._stops(state, i), waits, crowd)[1]
             targets.append(turning_point(state.cars[i].position, route))
         return self._park(state, targets)

@@ -12,17 +12,24 @@ from .base import NeedsConfig, hold_floor, next_car_call
 
 def nearest_car_targets(state: BuildingState, reserved: Mapping[int, int] | None = None) -> list[int]:
     """`reserved` maps car -> floor for cars someone else (the shield's commitments) already drives:
-    those cars are not free and their floors count as covered by their room."""
+    those cars are not free and their floors count as covered by their room. A car not in normal
+    service (its mode) is neither: the building drives it, so it holds where it is and covers nothing."""
     reserved = reserved or {}
     targets: list[int | None] = []
+    out = None
     for i, car in enumerate(state.cars):
-        targets.append(reserved[i] if i in reserved else next_car_call(car))
+        if car.mode != "normal":
+            out = out or set()
+            out.add(i)
+            targets.append(hold_floor(car))
+        else:
+            targets.append(reserved[i] if i in reserved else next_car_call(car))
     free = {i for i, t in enumerate(targets) if t is None}
     # Room already heading to each floor: a floor takes another car only while the cars sent
     # there cannot hold everyone waiting (a lobby queue at morning rush needs more than one).
     room = [0] * state.n_floors
     for i, t in enumerate(targets):
-        if t is not None:
+        if t is not None and not (out and i in out):
             room[t] += state.capacity - state.cars[i].load
     for floor, _direction, _wait in state.hall_calls():
         while free and room[floor] < state.waiting[floor]:
@@ -32,7 +39,7 @@ def nearest_car_targets(state: BuildingState, reserved: Mapping[int, int] | None
             room[floor] += state.capacity - state.cars[best].load
         if not free:
             break
-    _sweep_through(state, targets, reserved)
+    _sweep_through(state, targets, {**reserved, **dict.fromkeys(out, -1)} if out else reserved)
     return [hold_floor(state.cars[i]) if t is None else t for i, t in enumerate(targets)]
 
 
