@@ -9,8 +9,10 @@ from pathlib import Path
 from .errors import UsageError
 from .policies import make_policy, shielded
 from .shield import derive_promise
+from .shield.promise import judge_waits
 from .sim.config import PATTERNS, BuildingConfig, config_digest, load_config
 from .sim.evaluate import MAX_DRAIN_S, eval_seeds, evaluate
+from .sim.faults import DEFAULT_RANDOM, FaultSchedule, fault_setup
 from .sim.traffic import arrival_log_source, load_arrival_log
 
 
@@ -35,6 +37,21 @@ COLUMNS = [
     ("viol tot", 8, lambda r: f"{r['violations_total']:>8d}"),
     ("fallback steps tot", 18, lambda r: f"{r['fallback_steps_total']:>18d}"),
 ]
+# With faults (--faults, or random fault rates in the config): the ledger's fates and the
+# promise as it stood (shield/promise.py judge_waits), shown, never folded into the other figures.
+FAULT_COLUMNS = [
+    ("down s/ep", 9, lambda r: f"{r['car_down_s']:>9.1f}"),
+    ("recall s/ep", 11, lambda r: f"{r['recall_s']:>11.1f}"),
+    ("refused tot", 11, lambda r: f"{r['refused_total']:>11d}"),
+    ("evac tot", 8, lambda r: f"{r['evacuated_total']:>8d}"),
+    ("over promise tot", 16, lambda r: f"{r['over_promise_total']:>16d}"),
+    ("suspended tot", 13, lambda r: f"{r['suspended_total']:>13d}"),
+]
+FAULT_LEGEND = ("faults: down (car-seconds not in normal service) and recall (seconds of fire recall) per\n"
+                "  episode; totals: refused (hall calls a recall cancelled), evac (riders put out at a floor\n"
+                "  not theirs), over promise (waits beyond the bound standing during them: 'liftshield\n"
+                "  promise', k of n cars in service), suspended (waits that overlapped a fire recall or no\n"
+                "  car in service: not judged)")
 LEGEND = ("per-episode means: avg wait (± 95% CI over episodes), p95, to dest (arrival to alighting,\n"
           "  every passenger), served (delivered by the episode's end)/spawned, energy (floors), util,\n"
           "  interv/ep; worst episode: max; totals over all episodes: starv (waits > 60 s), viol (> 120 s),\n"
@@ -58,6 +75,10 @@ def register(sub) -> None:
     p.add_argument("--json", help="write the records to FILE ('-' for stdout)")
     p.add_argument("--censored", action="store_true",
                    help="no drain: waits cut at the episode end (as the building node measures them)")
+    p.add_argument("--faults", help="car faults: a scenario JSON file (docs/model.md, 'Service modes "
+                   "and faults') or 'random' (the config's [faults] rates, else "
+                   f"{DEFAULT_RANDOM.per_car_hour:g} failures per car-hour, repaired in "
+                   f"{DEFAULT_RANDOM.mean_repair_s:g} s on average)")
     p.set_defaults(run=run)
 
 
@@ -113,12 +134,16 @@ def provenance(config: BuildingConfig, config_source: str = "built-in defaults")
 def run_eval(config: BuildingConfig, policies: list[str], traffic: list[str], seeds: list[int],
              shields: list[bool], log: dict | None = None, progress=None,
              drain: bool = True, config_source: str = "built-in defaults",
-             log_source: str | None = None) -> list[dict]:
+             log_source: str | None = None, faults: FaultSchedule | None = None,
+             faults_source: str = "") -> list[dict]:
     """One record per (pattern, policy, shield). `drain=False` cuts waits at the episode end, to
     compare with a loop that cannot drain (the building node over zenoh). A `day` episode runs
     one full day profile, whatever episode_steps says."""
     factories = {name: make_policy(name, config) for name in policies}  # fail fast on a bad name
     meta = provenance(config, config_source)
+    faulted = faults is not None or config.faults.per_car_hour > 0
+    promise = derive_promise(config)
+    judge = (lambda b: judge_waits(b, promise)) if faulted else None
     records = []
     for pattern in traffic:
         steps = day_steps(config) if pattern == "day" and log is None else config.episode_steps
@@ -126,10 +151,12 @@ def run_eval(config: BuildingConfig, policies: list[str], traffic: list[str], se
         for name, factory in factories.items():
             for on in shields:
                 make = shielded(factory, config) if on else factory
-                agg = evaluate(config, pattern, seeds, make, log, drain, steps)
+                agg = evaluate(config, pattern, seeds, make, log, drain, steps, faults, judge)
                 record = {"policy": name, "traffic": pattern, "shield": "on" if on else "off",
                           "seed": seeds[0], **meta, "traffic_source": source,
                           "episode_steps": steps, **agg}
+                if faulted:
+                    record["faults"] = faults_source or "random (config)"
                 records.append(record)
                 if progress:
                     progress(record)
@@ -148,12 +175,16 @@ def format_table(records: list[dict], pattern: str) -> str:
                   f"({r0['config_source']})")
     if "traffic_source" in r0:
         title += f"; traffic: {r0['traffic_source']}"
+    faulted = bool(r0.get("faults"))
+    if faulted:
+        title += f"; faults: {r0['faults']}"
     pw = max(14, *(len(r["policy"]) for r in rows))  # a long name (a path, an adversary) fits
-    columns = [("policy", pw, lambda r: f"{r['policy']:<{pw}}"), *COLUMNS[1:]]
+    columns = [("policy", pw, lambda r: f"{r['policy']:<{pw}}"), *COLUMNS[1:],
+               *(FAULT_COLUMNS if faulted else [])]
     head = [h.ljust(w) if i < 2 else h.rjust(w) for i, (h, w, _) in enumerate(columns)]
     lines = [title, "  ".join(head)]
     lines += ["  ".join(cell(r) for _, _, cell in columns) for r in rows]
-    lines += [LEGEND, drain_note(rows)]
+    lines += [LEGEND, *([FAULT_LEGEND] if faulted else []), drain_note(rows)]
     return "\n".join(lines)
 
 
@@ -201,11 +232,13 @@ def run(args) -> int:
         seeds = eval_seeds(args.seed, episodes)
     except ValueError as err:
         raise UsageError(f"--seed: {err}") from None
+    config, faults, faults_source = fault_setup(args.faults, config)
     config_source = args.config or "built-in defaults"
     if args.n_floors is not None or args.n_elevators is not None:
         config_source += " with --n-floors/--n-elevators"
     records = run_eval(config, policies, traffic, seeds, shields, log, drain=not args.censored,
-                       config_source=config_source, log_source=log_source)
+                       config_source=config_source, log_source=log_source, faults=faults,
+                       faults_source=faults_source)
     out = sys.stderr if args.json == "-" else sys.stdout
     if True in shields:  # the shield's promise for this building (liftshield promise --help)
         print(derive_promise(config).summary(), end="\n\n", file=out)

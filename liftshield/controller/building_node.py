@@ -26,6 +26,7 @@ import zenoh
 from ..sim.building import Building
 from ..sim.config import BuildingConfig
 from ..sim.evaluate import drain_building
+from ..sim.faults import FaultSchedule
 from ..sim.metrics import STARVATION_S, VIOLATION_S, aggregate, episode_metrics, passenger_waits
 from . import protocol as P
 from . import qos
@@ -63,8 +64,10 @@ class BuildingOptions:
 class BuildingNode:
     def __init__(self, session: zenoh.Session, config: BuildingConfig, options: BuildingOptions,
                  metrics: BuildingMetrics | None = None, logger: logging.Logger | None = None,
-                 progress=None):
+                 progress=None, faults: FaultSchedule | None = None):
         self.config, self.opt = config, options
+        self.faults = faults  # a fault scenario (sim/faults.py); the config's random rates apply too
+        self.overridden_car_steps = 0  # commands for cars not in normal service, overridden
         self.id = P.check_building_id(options.building_id)
         self.metrics = metrics or BuildingMetrics()
         self.logger = logger or logging.getLogger("liftshield.building")
@@ -190,8 +193,9 @@ class BuildingNode:
 
     def run_episode(self, pattern: str, seed: int):
         c, opt = self.config, self.opt
-        building = Building(c, pattern, opt.log)
+        building = Building(c, pattern, opt.log, self.faults)
         state = building.reset(seed)
+        self._mode_events(building)
         self.gateway.reset()
         steps = opt.steps or c.episode_steps
         deadline = opt.deadline(c.step_s)
@@ -223,6 +227,7 @@ class BuildingNode:
         next_at = time.monotonic()
         for _ in range(steps):
             building.step(serve(state))
+            self._mode_events(building)
             state = building.state()
             if building.t % opt.progress_every == 0 or building.t == steps:
                 self._report(building, pattern, seed, steps, final=False)
@@ -242,7 +247,8 @@ class BuildingNode:
         applied, local = tally["applied"], tally["local"]
         m = episode_metrics(building, interventions, shield_fallback, drain_steps=drained)
         counts = building.counts()
-        conserved = counts["spawned"] == counts["waiting"] + counts["riding"] + counts["delivered"]
+        conserved = counts["spawned"] == (counts["waiting"] + counts["riding"] + counts["delivered"]
+                                          + counts["evacuated"] + counts["refused"])
         self._report(building, pattern, seed, steps, final=True, metrics=m,
                      extra={"local_fallback_steps": local, "commands_applied": applied,
                             "conserved": conserved, **counts})
@@ -386,6 +392,22 @@ class BuildingNode:
                 reason=why, seq=self.seq, step=step)
         self._event("fallback", self.seq, {"reason": why, "step": step})
 
+    def _mode_events(self, building: Building) -> None:
+        """A car's mode change is an event (`car_mode`), and so is a fire recall's start and end;
+        the step's overridden commands (cars not in normal service) are counted."""
+        if building.overridden:
+            self.overridden_car_steps += len(building.overridden)
+        for car, was, mode in building.mode_changes:
+            log(self.logger, logging.WARNING if mode != "normal" else logging.INFO, "car mode change",
+                building=self.id, car=car, mode=mode, was=was, step=building.t)
+            self._event("car_mode", self.seq, {"car": car, "mode": mode, "was": was, "step": building.t,
+                                               "commands_overridden": mode != "normal"})
+        recall = building.recall_floor >= 0
+        if recall != getattr(self, "_recall", False):
+            self._recall = recall
+            self._event("fire_recall", self.seq, {"active": recall, "floor": building.recall_floor,
+                                                  "step": building.t})
+
     def _event(self, event: str, seq: int, detail: dict) -> None:
         self._events_pub.put(P.encode(P.EventMsg(building_id=self.id, source="building",
                                                  event=event, seq=seq, detail=detail)))
@@ -416,6 +438,8 @@ class BuildingNode:
             "spawned": len(building.passengers),
             "waiting": int(sum(building.state().waiting)),
             "commands_applied": self.applied, "local_fallback_steps": sum(self.fallback.values()),
+            "car_modes": [car.mode for car in building.cars], "recall_floor": building.recall_floor,
+            "overridden_car_steps": self.overridden_car_steps,
             **self.gateway.figures(), "lease_holder": self.authority.holder or "",
             "lease_epoch": self.authority.epoch,
         }

@@ -12,6 +12,7 @@ from pathlib import Path
 from ..errors import UsageError
 from ..sim.config import PATTERNS, BuildingConfig, load_config
 from ..sim.evaluate import eval_seeds
+from ..sim.faults import fault_setup
 from ..sim.traffic import load_arrival_log
 from .protocol import check_building_id, check_controller_id
 
@@ -34,6 +35,7 @@ def register(sub) -> None:
                    help="the first state waits this long for a controller (0: do not wait)")
     b.add_argument("--config", help="building config TOML")
     b.add_argument("--arrivals", help="replay an arrival log CSV (time_s,origin,destination)")
+    b.add_argument("--faults", help="car faults: a scenario JSON file, or 'random' (as `eval --faults`)")
     b.add_argument("--progress-every", type=int, default=50, metavar="STEPS")
     b.add_argument("--quiet", action="store_true", help="no progress lines on stdout")
     b.add_argument("--no-table", action="store_true", help="no metrics table at the end")
@@ -155,6 +157,7 @@ def run_building(args) -> int:
     except ValueError as err:
         raise UsageError(str(err)) from None
     arrivals = load_arrival_log(args.arrivals, config) if args.arrivals else None
+    config, faults, _ = fault_setup(getattr(args, "faults", None), config)
     traffic = ["morning_rush"] if arrivals else parse_traffic(args.traffic, args.scenario)
     opts = BuildingOptions(building_id=building_id, traffic=traffic, seeds=seeds, steps=args.steps,
                            speed=parse_speed(args.speed),
@@ -167,7 +170,7 @@ def run_building(args) -> int:
     serve(metrics.registry, args.metrics_port, args.metrics_addr)
     progress = None if args.quiet else _print_progress
     with sigterm_as_interrupt(), zs.open_session(conf, logger) as session:
-        node = BuildingNode(session, config, opts, metrics, logger, progress)
+        node = BuildingNode(session, config, opts, metrics, logger, progress, faults)
         try:
             records = node.run()
         finally:

@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ..sim import limits as L
 from ..sim.config import BuildingConfig
+from ..sim.faults import CAR_MODES
 from ..sim.state import BuildingState, CarState
 from ..sim.targets import target_floor
 
@@ -82,6 +83,8 @@ class CarPayload(_Msg):
     doors_open: bool
     load: int = Field(ge=0, le=L.MAX_CAPACITY)  # and <= capacity: check_state
     car_calls: Floors
+    # Additive (schema 1 still): a message without it reads "normal". sim/faults.py CAR_MODES.
+    mode: Literal[CAR_MODES] = "normal"  # type: ignore[valid-type]
 
 
 class StatePayload(_Msg):
@@ -101,6 +104,7 @@ class StatePayload(_Msg):
     waiting: Waiting
     registered_up: Registered
     registered_down: Registered
+    recall_floor: int = Field(-1, ge=-1, lt=L.MAX_FLOORS)  # fire recall's floor; -1: none (additive)
 
 
 class StateMsg(_Msg):
@@ -164,21 +168,21 @@ def state_to_payload(state: BuildingState) -> dict:
         "step": state.step, "time_s": float(state.time_s), "step_s": float(state.step_s),
         "n_floors": state.n_floors, "capacity": state.capacity,
         "cars": [{"position": float(c.position), "direction": c.direction, "doors_open": c.doors_open,
-                  "load": c.load, "car_calls": list(c.car_calls)} for c in state.cars],
+                  "load": c.load, "car_calls": list(c.car_calls), "mode": c.mode} for c in state.cars],
         "hall_up": list(state.hall_up), "hall_down": list(state.hall_down),
         "wait_up": [float(w) for w in state.wait_up], "wait_down": [float(w) for w in state.wait_down],
         "waiting": list(state.waiting), "registered_up": list(state.registered_up),
-        "registered_down": list(state.registered_down),
+        "registered_down": list(state.registered_down), "recall_floor": state.recall_floor,
     }
 
 
 def payload_to_state(p: StatePayload) -> BuildingState:
-    cars = tuple(CarState(c.position, c.direction, c.doors_open, c.load, tuple(c.car_calls))
+    cars = tuple(CarState(c.position, c.direction, c.doors_open, c.load, tuple(c.car_calls), c.mode)
                  for c in p.cars)
     return BuildingState(p.step, p.time_s, p.step_s, p.n_floors, p.capacity, cars,
                          tuple(p.hall_up), tuple(p.hall_down), tuple(p.wait_up),
                          tuple(p.wait_down), tuple(p.waiting), tuple(p.registered_up),
-                         tuple(p.registered_down))
+                         tuple(p.registered_down), p.recall_floor)
 
 
 def encode(msg: _Msg) -> bytes:
@@ -236,6 +240,8 @@ def check_state(msg: StateMsg, config: BuildingConfig) -> BuildingState:
         if not (0 <= c.position <= nf - 1) or not (0 <= c.load <= config.capacity):
             raise Rejected("out_of_range", f"car {i} position {c.position} or load {c.load} "
                                            f"(capacity {config.capacity})")
+    if p.recall_floor >= nf:
+        raise Rejected("out_of_range", f"recall_floor {p.recall_floor} (the building has {nf} floors)")
     # Negative or oversized counts and waits were refused by the field types already.
     if abs(p.time_s - p.step * p.step_s) > 1e-6 * max(1.0, p.time_s):
         raise Rejected("invalid", f"time_s {p.time_s} is not step {p.step} x step_s")

@@ -20,6 +20,7 @@ measured has no envelope and is out of scope, whatever its bound.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -220,3 +221,33 @@ def standing(promise: Promise, in_service: int, fire_recall: bool = False) -> St
     return Standing(k, n, False, bound, in_scope,
                     f"{promise.max_wait_s:.0f} s + drive bound {promise.drive_bound_s:.0f} s + margin"
                     f" {margin:.0f} s for a passenger whose car left service; envelope x {k}/{n}: {scaled}")
+
+
+def judge_waits(building, promise: Promise) -> dict[str, int]:
+    """Every passenger of a (faulted) run judged against the promise as it stood during their
+    wait, from the passenger ledger and the building's record of cars in service, never from the
+    shield's tables. A wait that overlapped a suspended promise (fire recall, no car in service)
+    is `suspended`, not judged; any other is judged against the largest bound that stood during
+    it (`standing`), and `over` counts those beyond it. Refused passengers (their call cancelled
+    by a recall) are suspended by construction."""
+    changes = building.service_changes
+    step_s, now = building.config.step_s, building.t
+    starts = [s for s, _k, _r in changes]
+    bounds = [standing(promise, k, r).max_wait_s for _s, k, r in changes]
+    judged = over = suspended = 0
+    worst = 0.0
+    for p in building.passengers:
+        end = p.board if p.board >= 0 else p.left if p.left >= 0 else now
+        lo = bisect.bisect_right(starts, p.arrival) - 1
+        hi = bisect.bisect_right(starts, max(p.arrival, end - 1)) - 1
+        seg = bounds[max(lo, 0):hi + 1]
+        if any(b is None for b in seg) or (p.board < 0 and p.left >= 0):
+            suspended += 1
+            continue
+        judged += 1
+        wait = (end - p.arrival) * step_s
+        if wait > max(seg):
+            over += 1
+        worst = max(worst, wait)
+    return {"judged": judged, "over_promise": over, "suspended": suspended,
+            "worst_judged_wait_s": worst}

@@ -112,6 +112,9 @@ class Building:
         self.down_car_steps = 0  # car-steps not in normal service
         self.mode_changes: list[tuple[int, str, str]] = []  # (car, was, now) at the last step
         self.overridden: list[int] = []  # cars whose command the last step overrode
+        # (step, cars in normal service, fire recall on) from each step the count changed: what
+        # the promise judged against a faulted run rests on (shield/promise.py judge_waits).
+        self.service_changes: list[tuple[int, int, bool]] = [(0, c.n_elevators, False)]
         self._apply_faults()
         return self.state()
 
@@ -210,6 +213,9 @@ class Building:
                 if mode is not NORMAL:
                     car.dwell = 0  # a door cycle in progress ends: the new mode decides the doors
                     car.doors = False
+        k = sum(1 for car in self.cars if car.mode is NORMAL)
+        if self.service_changes[-1][1:] != (k, recall):
+            self.service_changes.append((t, k, recall))
 
     def _own_target(self, car: Car) -> int:
         """Where a car not in normal service goes (the command for it is overridden)."""
@@ -456,6 +462,7 @@ class Building:
         b.t, b.tpf = self.t, self.tpf
         b.faults, b._plan, b._recall, b.recall_floor = self.faults, self._plan, self._recall, self.recall_floor
         b.recall_steps, b.down_car_steps, b.mode_changes, b.overridden = 0, 0, [], []
+        b.service_changes = [(self.t, *self.service_changes[-1][1:])]
         copies: dict[int, Passenger] = {}
 
         def copy(p: Passenger) -> Passenger:
@@ -501,6 +508,8 @@ class Building:
         self.t = t
         self._plan, self._recall, self.recall_floor = _NO_FAULTS, None, recall_floor
         self.mode_changes, self.overridden = [], []
+        self.service_changes = [(t, len(cars) if modes is None else sum(m == NORMAL for m in modes),
+                                 recall_floor >= 0)]
         self.traffic = arrivals if arrivals is not None else _NO_ARRIVALS
         self.energy_floors = 0.0
         nf = self.config.n_floors

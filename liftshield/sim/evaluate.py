@@ -21,6 +21,7 @@ from collections.abc import Callable
 from .building import Building
 from .config import BuildingConfig
 from .dispatch.base import Dispatcher
+from .faults import FaultSchedule
 from .metrics import VIOLATION_S, EpisodeMetrics, aggregate, episode_metrics
 
 TRAIN_SEED_BASE = 1_000_000
@@ -39,10 +40,12 @@ def eval_seeds(seed: int, episodes: int) -> list[int]:
 
 def run_episode(config: BuildingConfig, traffic: str, seed: int, dispatcher: Dispatcher,
                 log: dict | None = None, steps: int | None = None, drain: bool = True,
-                max_drain_s: float = MAX_DRAIN_S) -> tuple[EpisodeMetrics, Building]:
+                max_drain_s: float = MAX_DRAIN_S, faults: FaultSchedule | None = None
+                ) -> tuple[EpisodeMetrics, Building]:
     """One episode of `steps` (default the config's episode_steps) steps, then with `drain` the
-    drain described above. Shield statistics cover the drain's decisions too."""
-    building = Building(config, traffic, log)
+    drain described above. Shield statistics cover the drain's decisions too. `faults`: a
+    scenario (sim/faults.py); the config's random fault rates apply either way."""
+    building = Building(config, traffic, log, faults)
     state = building.reset(seed)
     dispatcher.reset(seed)
     for _ in range(steps or config.episode_steps):
@@ -67,7 +70,19 @@ def drain_building(building: Building, decide: Callable, max_drain_s: float = MA
 
 def evaluate(config: BuildingConfig, traffic: str, seeds: list[int],
              make_dispatcher: Callable[[], Dispatcher], log: dict | None = None,
-             drain: bool = True, steps: int | None = None) -> dict:
+             drain: bool = True, steps: int | None = None, faults: FaultSchedule | None = None,
+             judge: Callable[[Building], dict] | None = None) -> dict:
+    """Aggregate figures over the seeds; `judge(building)` (a dict of numbers per episode) is
+    summed into `<key>_total` (maxed for keys starting with `worst`)."""
     dispatcher = make_dispatcher()
-    episodes = [run_episode(config, traffic, s, dispatcher, log, steps, drain)[0] for s in seeds]
-    return {**aggregate(episodes), "uncensored": drain}
+    episodes, judged = [], []
+    for s in seeds:
+        m, building = run_episode(config, traffic, s, dispatcher, log, steps, drain, faults=faults)
+        episodes.append(m)
+        if judge is not None:
+            judged.append(judge(building))
+    out = {**aggregate(episodes), "uncensored": drain}
+    for key in (judged[0] if judged else {}):
+        vals = [j[key] for j in judged]
+        out[key if key.startswith("worst") else key + "_total"] = max(vals) if key.startswith("worst") else sum(vals)
+    return out

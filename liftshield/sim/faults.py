@@ -182,3 +182,23 @@ class FaultPlan:
 
     def at(self, step: int) -> tuple[list[FaultEvent], list[FaultEvent]]:
         return self.ends.get(step, []), self.starts.get(step, [])
+
+
+def fault_setup(value: str | None, config):
+    """(config, scenario, description) for a `--faults` flag: a scenario file, or `random` (the
+    config's rates, else DEFAULT_RANDOM's). Without the flag, the config's own rates (if any)."""
+    from .config import BuildingConfig
+    if value is None:
+        if config.faults.per_car_hour > 0:
+            return config, None, f"random: {config.faults.per_car_hour:g} per car-hour (config)"
+        return config, None, ""
+    if value == "random":
+        if config.faults.per_car_hour <= 0:
+            data = config.model_dump()
+            data["faults"] = DEFAULT_RANDOM.model_dump()
+            config = BuildingConfig.model_validate(data)
+        f = config.faults
+        return config, None, (f"random: {f.per_car_hour:g} failures per car-hour, mean repair "
+                              f"{f.mean_repair_s:g} s, kinds {', '.join(f.kinds)}")
+    schedule = load_faults(value).check(config.n_floors, config.n_elevators, config.step_s)
+    return config, schedule, f"scenario {value} ({len(schedule.events)} events)"

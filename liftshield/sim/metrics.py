@@ -34,7 +34,7 @@ class EpisodeMetrics:
     fallback_steps: int = 0  # steps the shield spent in nearest-car fallback mode
     drain_steps: int = 0  # steps run past the episode's end until everyone had boarded
     censored: int = 0  # passengers still waiting when the run stopped (wait counts as it stands)
-    undelivered: int = 0  # passengers not delivered when the run stopped (trip counts so far)
+    undelivered: int = 0  # passengers still in the building when the run stopped (trip counts so far)
     # Faults and fire recall (sim/faults.py): marked, never hidden. A refused passenger's wait
     # counts until the refusal, an evacuated one's trip until they were put out.
     refused: int = 0  # hall calls a fire recall cancelled or refused
@@ -78,7 +78,7 @@ def episode_metrics(building: Building, interventions: int = 0, fallback_steps: 
         fallback_steps=fallback_steps,
         drain_steps=drain_steps,
         censored=sum(1 for p in building.passengers if p.board < 0 and p.left < 0),
-        undelivered=sum(1 for p in building.passengers if p.alight < 0),
+        undelivered=sum(1 for p in building.passengers if p.alight < 0 and p.left < 0),
         refused=counts["refused"],
         evacuated=counts["evacuated"],
         recall_s=building.recall_steps * step_s,
