@@ -154,7 +154,11 @@ def load_faults(path: str | Path) -> FaultSchedule:
         size = p.stat().st_size
         if size > MAX_FAULT_FILE_BYTES:
             raise FaultError(f"{p}: {size} bytes, a fault scenario holds at most {MAX_FAULT_FILE_BYTES}")
-        data = json.loads(p.read_bytes())
+        raw = p.read_bytes()
+    except OSError as err:
+        raise FaultError(f"{p}: cannot read fault scenario ({err.strerror})") from None
+    try:
+        data = json.loads(raw)
     except OSError as err:
         raise FaultError(f"{p}: cannot read fault scenario ({err.strerror})") from None
     except (ValueError, RecursionError) as err:
