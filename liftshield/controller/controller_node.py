@@ -490,6 +490,13 @@ class ControllerNode:
                 b.rules.add(i.rule)
             self._event(b, "interventions", msg.seq,
                         {"records": [i.to_dict() for i in decision.interventions[:32]]})
+        standing = _standing(b)
+        if standing is not None and b.lease.holds and any(i.rule == "promise" for i in decision.interventions):
+            # Cars left or returned to service, or a fire recall began or ended: what is promised now.
+            degraded = standing.suspended or standing.cars_in_service < standing.n_elevators
+            log(self.logger, logging.WARNING if degraded else logging.INFO, "promise changed", building=b.building_id, promise=standing.summary(),
+                seq=msg.seq)
+            self._event(b, "promise", msg.seq, standing.to_dict())
         if decision.mode != b.mode:
             why = next((i.reason for i in decision.interventions if i.rule == "mode"), "")
             log(self.logger, logging.WARNING, "mode change", building=b.building_id,
@@ -551,6 +558,8 @@ class ControllerNode:
                 "promise": None if b.promise is None else {
                     "max_wait_s": b.promise.max_wait_s, "service_interval_s": b.promise.service_interval_s,
                     "in_scope": b.promise.in_scope, "summary": b.promise.summary()},
+                # The promise as it stands with the cars in service (shield/promise.py standing).
+                "promise_now": None if (st := _standing(b)) is None else st.to_dict(),
                 "mode": b.mode, "run_id": b.run_id,
                 "last_seq": b.last_seq, "commands": b.commands, "interventions": b.interventions,
                 "shield_fallback_steps": b.shield_fallback_steps, "policy_errors": b.policy_errors,
@@ -570,6 +579,11 @@ class ControllerNode:
                     query.reply(k, json.dumps(self.status(b)))
         finally:
             query.drop()
+
+
+def _standing(b):
+    """The shield's promise as it stands now, if the building is served with a shield."""
+    return getattr(getattr(b.shield, "shield", None), "standing", None)
 
 
 def _forget(metric, *labels) -> None:
