@@ -239,3 +239,23 @@ def test_search_finds_what_a_disabled_rule_lets_through():
                      shield={"enable_max_wait": False, "enable_fallback": False})
     assert any(o.violations for _c, o in reports[0].counterexamples)
     assert reports[0].worst[0] > 120
+
+
+def test_the_search_draws_fault_schedules_when_asked_and_replays_them_exactly():
+    """Faults are an optional dimension: with them each case carries its fault scenario, judged
+    against the promise as it stood, and replays to the same figures; without them the search
+    draws exactly what it drew before (default runs stay comparable)."""
+    from liftshield.falsify.case import Case
+    from liftshield.falsify.judge import run_case
+    from liftshield.falsify.search import CrossEntropy, search
+
+    plain = CrossEntropy(np.random.default_rng([7, 10, 3])).draw(5)
+    again = CrossEntropy(np.random.default_rng([7, 10, 3]), faults=False).draw(5)
+    assert [(m.family, list(m.u), m.scenario, list(m.v), m.w) for m in plain] == \
+        [(m.family, list(m.u), m.scenario, list(m.v), m.w) for m in again]
+    reports = search([(10, 3)], budget_episodes=4, budget_s=600, population=4, faults=True)
+    case = reports[0].worst[1]
+    assert case.faults and case.faults["events"][0]["kind"]
+    replayed = Case.from_dict(json.loads(case.to_json()))
+    assert replayed.faults == case.faults
+    assert run_case(replayed).figures() == run_case(case).figures()

@@ -386,3 +386,38 @@ def test_shield_keeps_s1_to_s6_with_drawn_fault_schedules_against_the_degraded_b
     # S2: no passenger waited beyond the bound standing during their wait.
     verdict = judge_waits(b, shield.promise)
     assert verdict["over_promise"] == 0, (verdict, schedule, policy, seed, pattern)
+
+
+def test_the_ledger_judge_uses_the_bound_that_stood_during_each_wait():
+    from liftshield.sim.building import Passenger
+    p = derive_promise(CONFIG)
+    b = Building(CONFIG, "quiet")
+    b.reset(0)
+    b.t = 400
+    b.service_changes = [(0, 3, False), (100, 2, False), (200, 3, False), (300, 3, True), (320, 3, False)]
+
+    def passenger(arrival, board=-1, left=-1):
+        q = Passenger(len(b.passengers), 0, 5, arrival)
+        q.board, q.left = board, left
+        b.passengers.append(q)
+
+    passenger(0, 61)      # 122 s, all cars in service: over 120 s
+    passenger(10, 60)     # 100 s: kept
+    passenger(90, 170)    # 160 s across the loss: within 184 s
+    passenger(150, 250)   # 200 s, partly with 2 cars: over 184 s
+    passenger(290, 310)   # overlaps the recall: suspended
+    passenger(305, -1, 305)  # refused: suspended
+    v = judge_waits(b, p)
+    assert v == {"judged": 4, "over_promise": 2, "suspended": 2, "worst_judged_wait_s": 200.0}
+
+
+def test_the_fault_suite_has_teeth_unshielded_an_adversary_breaks_the_degraded_bound():
+    faults = FaultSchedule(events=(FaultEvent(kind="stuck", car=0, start_s=60, duration_s=120),))
+    b = Building(SCALED, "morning_rush", faults=faults)
+    s = b.reset(11)
+    adversary = ADVERSARIES["always_top"](SCALED)
+    for _ in range(STEPS):
+        b.step(adversary.decide(s))
+        s = b.state()
+    drain_building(b, lambda s: [9] * len(s.cars), 300)
+    assert judge_waits(b, derive_promise(SCALED))["over_promise"] > 0

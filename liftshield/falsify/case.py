@@ -2,7 +2,8 @@
 
     {"family": "carry_away", "params": {...}, "scenario": "bursts", "scenario_params": {...},
      "seed": 10000042, "shape": [10, 3], "shield": {...ShieldConfig overrides...},
-     "found": {...the figures when it was found...}, "status": "open" | "fixed", "note": "..."}
+     "found": {...the figures when it was found...}, "status": "open" | "fixed", "note": "...",
+     "faults": {"events": [...]}}   (optional: a fault scenario, sim/faults.py; {} for none)
 
 `found` and `status` describe the case, they are not inputs: replaying reads the rest only.
 """
@@ -14,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ..errors import UsageError
+from ..sim.faults import FaultError, FaultSchedule
 from ..shield.adversaries import ADVERSARIES, FAMILIES
 from .scenarios import SCENARIOS
 
@@ -36,6 +38,10 @@ class Case:
     found: dict = field(default_factory=dict)
     status: str = "open"
     note: str = ""
+    faults: dict = field(default_factory=dict)  # a FaultSchedule as JSON; {}: no faults
+
+    def fault_schedule(self) -> FaultSchedule | None:
+        return FaultSchedule.model_validate(self.faults) if self.faults else None
 
     def key(self) -> str:
         return f"{self.shape[0]}x{self.shape[1]}-{self.family}-{self.scenario}-{self.seed}"
@@ -51,8 +57,9 @@ class Case:
         if not isinstance(d, dict) or set(d) - known or not REQUIRED <= set(d):
             raise UsageError(f"case: expected the fields {sorted(REQUIRED)} (and optionally "
                              f"{sorted(known - REQUIRED)}), got {sorted(d) if isinstance(d, dict) else d!r}")
-        if not all(isinstance(d.get(k, {}), dict) for k in ("params", "scenario_params", "shield", "found")):
-            raise UsageError("case: params, scenario_params, shield and found must be JSON objects")
+        if not all(isinstance(d.get(k, {}), dict) for k in ("params", "scenario_params", "shield", "found",
+                                                              "faults")):
+            raise UsageError("case: params, scenario_params, shield, found and faults must be JSON objects")
         case = cls(**{**d, "shape": tuple(d.get("shape", (10, 3)))})
         check(case)
         return case
@@ -72,6 +79,16 @@ def check(case: Case) -> None:
         raise UsageError(f"case: unknown scenario {case.scenario!r} (known: {', '.join(SCENARIOS)})")
     if not (isinstance(case.seed, int) and case.seed >= 0):
         raise UsageError(f"case: seed must be an integer >= 0, got {case.seed!r}")
+    if case.faults:
+        from pydantic import ValidationError
+
+        from ..sim.config import one_line
+        try:
+            case.fault_schedule().check(case.shape[0], case.shape[1], 2.0)
+        except ValidationError as err:
+            raise UsageError(f"case: faults: {one_line(err)}") from None
+        except FaultError as err:
+            raise UsageError(f"case: faults: {err}") from None
 
 
 def load_case(path: str | Path) -> Case:

@@ -26,6 +26,9 @@ def register(sub) -> None:
     p.add_argument("--population", type=int, default=24, help="episodes per generation of the search")
     p.add_argument("--out", default="falsify-cases", help="directory for the case files")
     p.add_argument("--jobs", type=int, default=1)
+    p.add_argument("--faults", action="store_true",
+                   help="also search over one car fault or fire recall per episode (judged against "
+                        "the promise as it stood); off by default, so default runs stay comparable")
     p.add_argument("--objective", choices=OBJECTIVES, default="wait",
                    help="what the search climbs: the worst wait (G2, default) or any guarantee's margin")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -82,7 +85,7 @@ def run(args) -> int:
 
     reports = search(shapes, args.budget_episodes, args.budget_s, args.seed_base, args.jobs,
                      args.population, shield, on_counterexample=keep, progress=progress,
-                     objective=args.objective)
+                     objective=args.objective, faults=args.faults)
     print(report_text(reports, shield))
     if written:
         print(f"{len(written)} case file(s) in {out}/")
@@ -101,7 +104,8 @@ def report_text(reports: list[ShapeReport], shield: dict) -> str:
         lines.append(f"{f}x{m}: {r.episodes} episodes (seeds {r.seeds[0]}..{r.seeds[1]}) in {r.seconds:.0f} s, "
                      f"worst wait {wait:.0f} s"
                      + (f" ({case.family} {case.params}, {case.scenario} {case.scenario_params}, "
-                        f"seed {case.seed}: {outcome.where})" if case else ""))
+                        f"seed {case.seed}: {outcome.where})" if case else "")
+                     + (f"; its fault: {case.faults['events']}" if case and case.faults else ""))
         lines.append(f"  the search ended leaning to: {r.leaning}")
         lines.append(f"  counterexamples: {len(r.counterexamples)} "
                      f"(G2 max wait {kinds['G2']}, G3 service gap {kinds['G3']}, G4 ride {kinds['G4']}); "

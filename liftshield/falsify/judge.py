@@ -20,12 +20,13 @@ The drain is sim.evaluate's (`drain_building`, the one behind `liftshield eval`)
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 from ..policies import make_policy
 from ..shield import Shield, ShieldConfig, ShieldedDispatcher
 from ..shield.adversaries import ADVERSARIES, FAMILIES
 from ..shield.config import ride_bound_s
+from ..shield.promise import judge_waits
 from ..sim.building import Building
 from ..sim.evaluate import MAX_DRAIN_S, drain_building
 from ..sim.state import UP
@@ -94,7 +95,7 @@ def building_for(case: Case):
     """(config, Building) of the case: its shape at the standard rates, then its scenario."""
     base = scenarios.standard_config(*case.shape)
     config, pattern, log = scenarios.build(case.scenario, case.scenario_params, base, case.seed)
-    return config, Building(config, pattern, log)
+    return config, Building(config, pattern, log, case.fault_schedule())
 
 
 def run_case(case: Case, shielded: bool = True) -> Outcome:
@@ -156,8 +157,31 @@ def run_drained(building: Building, seed: int, dispatcher, settings: ShieldConfi
     drained = drain_building(building, decide, DRAIN_S)
     gaps.after()
     shield = shield or getattr(dispatcher, "shield", None)
-    return _judge(building, settings, gaps.max_gap * building.config.step_s, drained,
-                  promised(shield, settings, "max_wait_s"), promised(shield, settings, "service_interval_s"))
+    out = _judge(building, settings, gaps.max_gap * building.config.step_s, drained,
+                 promised(shield, settings, "max_wait_s"), promised(shield, settings, "service_interval_s"))
+    if len(building.service_changes) > 1 and shield is not None:
+        out = _judge_faulted(building, shield, out)
+    return out
+
+
+def _judge_faulted(b: Building, shield, out: Outcome) -> Outcome:
+    """A run where cars left service (or a fire recall came): G2 against the promise as it stood
+    during each wait (shield/promise.py judge_waits: suspended waits are not judged); G4 only for
+    rides while every car was in service (a stuck car's riders wait for the repair, whatever the
+    dispatcher does); G3 not judged (no degraded service interval is derived)."""
+    verdict = judge_waits(b, shield.promise)
+    starts = [s for s, _k, _r in b.service_changes] + [10**12]
+    normal = [(s, starts[i + 1]) for i, (s, k, r) in enumerate(b.service_changes)
+              if k == b.config.n_elevators and not r]
+    ride_limit, now = out.limits[1], b.t
+    ride_viol = 0
+    for p in b.passengers:
+        if p.board >= 0:
+            end = p.alight if p.alight >= 0 else p.left if p.left >= 0 else now
+            inside = any(a <= p.board and end <= z for a, z in normal)
+            ride_viol += inside and (end - p.board) * b.config.step_s > ride_limit
+    return replace(out, violations=verdict["over_promise"], ride_violations=ride_viol, gap_violation=False,
+                   where=out.where + f"; faults: {verdict['suspended']} wait(s) suspended, bound as it stood")
 
 
 def promised(shield, settings: ShieldConfig, name: str) -> float:

@@ -9,6 +9,11 @@ floors on the probabilities and the spreads so the search never stops exploring.
 that breaks the promise is a counterexample, whatever its generation.
 
 Seeds are seed_base + the episode's index: far from every tuning range (docs/shield.md).
+
+With `faults=True` (`liftshield falsify --faults`) each member also draws one fault (its kind, car,
+start and duration: FAULT_SPACE, a Gaussian of its own in the unit cube, searched like the rest);
+the judge then holds the run to the promise as it stood (judge.py). Off by default, and then no
+random number is drawn for it, so a default search is the same search as before.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..shield.adversaries import ADVERSARIES, FAMILIES
+from ..sim.faults import CAR_FAULTS, FIRE_RECALL
 from .case import BASELINES, FIXED, Case
 from .judge import Outcome, run_case
 from .scenarios import SCENARIOS
@@ -33,6 +39,25 @@ SPACE: dict[str, dict[str, tuple[float, float, str]]] = {
     **{k: cls.PARAMS for k, cls in FAMILIES.items()},
     **{k: {"name": (0, len(v) - 1, "int")} for k, v in NAMED.items()},
 }
+
+
+# One drawn fault per episode: kind (the car faults, then a fire recall at the lobby), which car
+# (a fraction of the shape's cars), start and duration in seconds (within a 600 s episode).
+FAULT_KINDS = (*CAR_FAULTS, FIRE_RECALL)
+FAULT_SPACE: dict[str, tuple[float, float, str]] = {
+    "kind": (0, len(FAULT_KINDS) - 1, "int"), "car": (0.0, 0.999, "float"),
+    "start_s": (0, 540, "int"), "duration_s": (10, 300, "int")}
+
+
+def fault_events(w: np.ndarray, n_elevators: int, step_s: float = 2.0) -> dict:
+    """A unit-cube point -> one fault scenario as JSON (a Case's `faults`)."""
+    p = decode(FAULT_SPACE, w)
+    kind = FAULT_KINDS[p["kind"]]
+    event = {"kind": kind, "start_s": float(p["start_s"] // step_s * step_s),
+             "duration_s": float(p["duration_s"])}
+    if kind != FIRE_RECALL:
+        event["car"] = int(p["car"] * n_elevators)
+    return {"events": [event]}
 
 
 def decode(spec: dict[str, tuple[float, float, str]], u: np.ndarray) -> dict:
@@ -81,31 +106,36 @@ class Member:
     u: np.ndarray
     scenario: str
     v: np.ndarray
+    w: np.ndarray | None = None  # the drawn fault (FAULT_SPACE), when faults are searched
 
     def case(self, seed: int, shape: tuple[int, int], shield: dict) -> Case:
         params = decode(SPACE[self.family], self.u)
         if self.family in NAMED:
             params = {"name": NAMED[self.family][params["name"]]}
+        faults = fault_events(self.w, shape[1]) if self.w is not None else {}
         return Case(self.family, params, self.scenario, decode(SCENARIOS[self.scenario], self.v),
-                    seed, shape, dict(shield))
+                    seed, shape, dict(shield), faults=faults)
 
 
 class CrossEntropy:
     """The search state of one shape: draw a population, tell it the scores, repeat."""
 
     def __init__(self, rng: np.random.Generator, families: list[str] | None = None,
-                 scenarios: list[str] | None = None, elite_frac: float = 0.25, alpha: float = 0.6):
+                 scenarios: list[str] | None = None, elite_frac: float = 0.25, alpha: float = 0.6,
+                 faults: bool = False):
         self.families = _Categorical(families or list(SPACE), rng)
         self.scenarios = _Categorical(scenarios or list(SCENARIOS), rng)
         self.params = {f: _Gaussian(len(SPACE[f]), rng) for f in self.families.names}
         self.sparams = {s: _Gaussian(len(SCENARIOS[s]), rng) for s in self.scenarios.names}
         self.elite_frac, self.alpha = elite_frac, alpha
+        self.fparams = _Gaussian(len(FAULT_SPACE), rng) if faults else None
 
     def draw(self, n: int) -> list[Member]:
         out = []
         for _ in range(n):
             f, s = self.families.draw(), self.scenarios.draw()
-            out.append(Member(f, self.params[f].draw(), s, self.sparams[s].draw()))
+            out.append(Member(f, self.params[f].draw(), s, self.sparams[s].draw(),
+                              self.fparams.draw() if self.fparams is not None else None))
         return out
 
     def leaning(self, k: int = 3) -> str:
@@ -125,6 +155,8 @@ class CrossEntropy:
             g.update([m.u for m in elite if m.family == f], a, min_std=0.05)
         for s, g in self.sparams.items():
             g.update([m.v for m in elite if m.scenario == s], a, min_std=0.05)
+        if self.fparams is not None:
+            self.fparams.update([m.w for m in elite], a, min_std=0.05)
 
 
 @dataclass
@@ -156,7 +188,8 @@ def _run(case: Case) -> tuple[Case, Outcome, Outcome | None]:
 def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
            seed_base: int = SEED_BASE, jobs: int = 1, population: int = 24, shield: dict | None = None,
            on_counterexample: Callable[[Case, Outcome], None] | None = None,
-           progress: Callable[[str], None] | None = None, objective: str = "wait") -> list[ShapeReport]:
+           progress: Callable[[str], None] | None = None, objective: str = "wait",
+           faults: bool = False) -> list[ShapeReport]:
     """Search each shape in turn with an equal share of the budget (episodes and seconds),
     climbing `objective` (Outcome.objective); every broken guarantee is a counterexample."""
     if objective not in OBJECTIVES:
@@ -173,7 +206,7 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
             s_budget = (budget_s - sum(r.seconds for r in reports)) / left
             rep = ShapeReport(shape)
             first_seed = next_seed
-            cem = CrossEntropy(np.random.default_rng([seed_base, *shape]))
+            cem = CrossEntropy(np.random.default_rng([seed_base, *shape]), faults=faults)
             t0 = time.monotonic()
             while rep.episodes < ep_budget and time.monotonic() - t0 < s_budget:
                 members = cem.draw(min(population, ep_budget - rep.episodes))
