@@ -21,7 +21,8 @@ class DecisionModule:
             return f"{turns} proposals turning a moving car between floors in the last {len(self._turns)} steps"
         if len(self._waits) == s.red_flag_window:
             mean = sum(self._waits) / len(self._waits)
-            if mean > self.red_flag_wait_s * (0.75 if strict else 1.0):
+            # Scaled by the bound as it stands (cars out of service raise it: promise.standing).
+            if mean > self.red_flag_wait_s * self.wait_bound() / self.max_wait_s * (0.75 if strict else 1.0):
                 return f"rolling oldest wait {mean:.0f} s over {len(self._waits)} steps"
         if len(self._repairs) >= min(s.red_flag_window, 10):
             rate = sum(self._repairs) / len(self._repairs)
@@ -58,7 +59,7 @@ class DecisionModule:
                 and self._oldest_ride(state) < self.settings.check_ride_s):
             return ""
         suspect = self.suspect(state)
-        limit = self.max_wait_s - margin_s
+        limit = self.wait_bound() - margin_s
         # A trusted policy whose last window passed with room to spare is re-checked every few
         # steps only (waits grow 2 s a step); a suspect one every step.
         last_step, last_slack = self._last_check

@@ -119,9 +119,18 @@ class Shield(DecisionModule):
         if key != self._standing_key:
             self._standing_key = key
             self.standing = standing(self.promise, *key)
+            # Fewer cars make every prospect worse whatever the policy does: the backup window's
+            # anchored comparison (docs/shield.md) starts over from the new state.
+            self._anchor = None
             self._promise_records.append(
                 Intervention(PROMISE, -1, None, -1, self.standing.summary(), now))
         self._release(state)
+
+    def wait_bound(self) -> float:
+        """The wait bound the backup window and the red flags defend now: the promise as it
+        stands (higher with cars out of service), the building's own while it is suspended."""
+        b = self.standing.max_wait_s
+        return self.max_wait_s if b is None else b
 
     def commitments(self) -> list[Commitment]:
         return [*self.calls.values(), *self.floors.values()]
@@ -337,7 +346,7 @@ class Shield(DecisionModule):
             elif state.step - self._mode_since >= self.dwell_steps():
                 oldest = self._waits[-1]
                 exit_margin = max(s.exit_margin_s, s.caught_margin_s)
-                if (not self._red_flag(strict=True) and oldest < self.max_wait_s - exit_margin
+                if (not self._red_flag(strict=True) and oldest < self.wait_bound() - exit_margin
                         and not self._backup_fails(state, cand, exit_margin, entering=False)):
                     self._switch(POLICY_MODE, "healthy again", state, events)
 
