@@ -32,18 +32,21 @@ THOROUGH = settings().max_examples > 100
 
 
 def _conserved(b: Building) -> None:
+    """spawned = waiting + riding + delivered + evacuated + refused, and each passenger is in
+    exactly one place: the ledger's fate agrees with the queues and the cars."""
     c = b.counts()
     assert c["spawned"] == c["waiting"] + c["riding"] + c["delivered"] + c["evacuated"] + c["refused"], c
-    where = {}
-    for p in b.passengers:  # every passenger in exactly one place
-        states = [p.board < 0 and p.left < 0, p.board >= 0 and p.alight < 0 and p.left < 0,
-                  p.alight >= 0, p.left >= 0]
-        assert sum(states[:3]) + (p.left >= 0) == 1 or (p.left >= 0 and sum(states[:3]) == 0), p.pid
-        where[p.pid] = states
     queued = [p.pid for f in b.queues for q in f.values() for p in q]
     riding = [p.pid for car in b.cars for p in car.riders]
-    assert len(set(queued) | set(riding)) == len(queued) + len(riding)
-    assert all(where[i][0] for i in queued) and all(where[i][1] for i in riding)
+    assert len(set(queued) | set(riding)) == len(queued) + len(riding)  # nobody in two places
+    fate = {}
+    for p in b.passengers:
+        assert not (p.alight >= 0 and p.left >= 0), p.pid  # delivered or left, never both
+        fate[p.pid] = ("left" if p.left >= 0 else "delivered" if p.alight >= 0
+                       else "riding" if p.board >= 0 else "waiting")
+    assert all(fate[i] == "waiting" for i in queued) and all(fate[i] == "riding" for i in riding)
+    assert sum(v == "waiting" for v in fate.values()) == len(queued)
+    assert sum(v == "riding" for v in fate.values()) == len(riding)
 
 
 car_event = st.builds(
@@ -99,10 +102,9 @@ def test_conservation_and_mode_rules_in_every_faulted_episode(events, seed, boar
                 assert car.tick == tick and now == riders
             if mode not in ("normal",):  # a car not in normal service boards nobody from the hall
                 assert set(now) <= set(riders)
-        if b.recall_floor >= 0:  # Phase I: no hall call is lit, nobody waits
-            assert b.counts()["waiting"] == 0 and not any(state.hall_up + state.hall_down) or True
-            assert b.counts()["waiting"] == 0
         state = b.state()
+        if b.recall_floor >= 0:  # Phase I: no hall call is lit, nobody waits
+            assert b.counts()["waiting"] == 0 and not any(state.hall_up + state.hall_down)
     drain_building(b, lambda s: disp.decide(s) if policy != "random" else [0] * len(s.cars))
     _conserved(b)
 
