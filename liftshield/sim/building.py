@@ -255,7 +255,7 @@ class Building:
         car.load_moving += len(car.riders)
         car.doors = False
         if car.tick == target:
-            return 1, self._move_special(car)[1] if mode is not STUCK else False
+            return 1, self._move_special(car)[1]  # arrived: doors as a parked car's
         return 1, False
 
     def _exchange_special(self, car: Car) -> tuple[int, int]:

@@ -13,7 +13,8 @@ every other mode is the building's own (the command for that car is overridden):
   stuck           stuck where it is (between floors or at a floor), doors closed; its riders stay
                   aboard, counted as riding, until the repair
   door_hold       door obstruction: goes to the next floor in its way and holds its doors open
-                  there (riders alight and boarders board as usual) until the repair
+                  there until the repair (riders for the floor alight, nobody boards: the car
+                  cannot leave); a fire recall nudges the doors closed and takes it
   fire_recall     fire recall Phase I: straight to the designated floor, no stops, every rider
                   gets out there, doors held open
 
