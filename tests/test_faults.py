@@ -49,10 +49,14 @@ def _conserved(b: Building) -> None:
     assert sum(v == "riding" for v in fate.values()) == len(riding)
 
 
-car_event = st.builds(
-    lambda kind, car, start, dur: FaultEvent(kind=kind, car=car, start_s=start, duration_s=dur),
-    st.sampled_from(CAR_FAULTS), st.integers(0, 2), st.integers(0, 280).map(lambda s: 2.0 * s),
-    st.one_of(st.none(), st.integers(1, 120).map(lambda s: 2.0 * s)))
+def car_events(last_step: int):
+    return st.builds(
+        lambda kind, car, start, dur: FaultEvent(kind=kind, car=car, start_s=start, duration_s=dur),
+        st.sampled_from(CAR_FAULTS), st.integers(0, 2), st.integers(0, last_step).map(lambda s: 2.0 * s),
+        st.one_of(st.none(), st.integers(1, 120).map(lambda s: 2.0 * s)))
+
+
+car_event = car_events(280)
 recall_event = st.builds(lambda start, dur, floor: FaultEvent(kind="fire_recall", start_s=start,
                                                               duration_s=dur, floor=floor),
                          st.integers(0, 140).map(lambda s: 2.0 * s), st.integers(1, 60).map(lambda s: 2.0 * s),
@@ -332,14 +336,14 @@ def test_the_degraded_promise_is_derived_and_suspended_in_a_fire_recall():
 # S1-S6 with drawn fault schedules, at the envelope's rates scaled by (n-1)/n and at most one car
 # down at a time (where the degraded promise is in scope), plus an optional fire recall.
 FAULT_POLICIES = ["etd", *ADVERSARIES]
-STEPS = 150  # half an episode, then the drain: lean enough for CI
+STEPS = 300 if THOROUGH else 150  # CI: half an episode, then the drain (lean); thorough: whole ones
 SCALED = make_config({"traffic": {
     "morning_rush": 0.30, "evening_rush": 0.30, "lunch_time": 0.20, "quiet": 0.16}})
 
 
 @settings(max_examples=25 if not THOROUGH else 300, deadline=None, derandomize=not THOROUGH,
           database=None, suppress_health_check=[HealthCheck.too_slow])
-@given(events=st.lists(car_event, max_size=3), recall=st.one_of(st.none(), recall_event),
+@given(events=st.lists(car_events(140), max_size=3), recall=st.one_of(st.none(), recall_event),
        policy=st.sampled_from(FAULT_POLICIES), seed=st.integers(0, 10**6),
        pattern=st.sampled_from(["morning_rush", "evening_rush", "lunch_time", "quiet"]))
 def test_shield_keeps_s1_to_s6_with_drawn_fault_schedules_against_the_degraded_bound(
