@@ -259,3 +259,16 @@ def test_the_search_draws_fault_schedules_when_asked_and_replays_them_exactly():
     replayed = Case.from_dict(json.loads(case.to_json()))
     assert replayed.faults == case.faults
     assert run_case(replayed).figures() == run_case(case).figures()
+
+
+def test_a_passenger_a_fire_recall_refused_is_not_judged_as_still_waiting():
+    """Found by the first `falsify --faults` run: a refused passenger (their call cancelled by
+    the recall) was read as still waiting at the end of the drain, a 586 s 'wait' the search then
+    climbed. A refusal ends the wait, and suspended waits are not judged."""
+    from liftshield.falsify.case import Case
+    from liftshield.falsify.judge import run_case
+
+    case = Case("fixed", {"name": "decoy"}, "day", {"scale": 0.884}, 500000013, (10, 3),
+                faults={"events": [{"kind": "fire_recall", "start_s": 96.0, "duration_s": 145.0}]})
+    out = run_case(case)
+    assert out.ok and out.max_wait_s < 200 and "still waiting" not in out.where, out

@@ -180,8 +180,11 @@ def _judge_faulted(b: Building, shield, out: Outcome) -> Outcome:
             end = p.alight if p.alight >= 0 else p.left if p.left >= 0 else now
             inside = any(a <= p.board and end <= z for a, z in normal)
             ride_viol += inside and (end - p.board) * b.config.step_s > ride_limit
-    return replace(out, violations=verdict["over_promise"], ride_violations=ride_viol, gap_violation=False,
-                   where=out.where + f"; faults: {verdict['suspended']} wait(s) suspended, bound as it stood")
+    # The search climbs the worst wait that is judged (a suspended one cannot break the promise).
+    return replace(out, max_wait_s=verdict["worst_judged_wait_s"], violations=verdict["over_promise"],
+                   ride_violations=ride_viol, gap_violation=False,
+                   where=out.where + f"; faults: {verdict['suspended']} wait(s) suspended (not judged),"
+                                     f" the worst judged {verdict['worst_judged_wait_s']:.0f} s")
 
 
 def promised(shield, settings: ShieldConfig, name: str) -> float:
@@ -197,10 +200,12 @@ def _judge(b: Building, settings: ShieldConfig, max_gap_s: float, drained: int, 
     ride_limit = ride_bound_s(c, settings)
     worst, where, viol, ride_viol, max_ride = 0.0, "", 0, 0, 0.0
     for p in b.passengers:
-        wait = ((p.board if p.board >= 0 else now) - p.arrival) * step_s
+        # A passenger a fire recall refused stopped waiting then (p.left: sim/building.py).
+        wait = ((p.board if p.board >= 0 else p.left if p.left >= 0 else now) - p.arrival) * step_s
         if wait > worst:
             way = "up" if p.dest > p.origin else "down"
-            boarded = f"boarded {p.board * step_s:.0f} s" if p.board >= 0 else "still waiting"
+            boarded = (f"boarded {p.board * step_s:.0f} s" if p.board >= 0 else
+                       f"refused {p.left * step_s:.0f} s" if p.left >= 0 else "still waiting")
             worst, where = wait, f"floor {p.origin} {way}, arrived {p.arrival * step_s:.0f} s, {boarded}"
         viol += wait > limit
         if p.board >= 0:
