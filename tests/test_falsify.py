@@ -239,3 +239,36 @@ def test_search_finds_what_a_disabled_rule_lets_through():
                      shield={"enable_max_wait": False, "enable_fallback": False})
     assert any(o.violations for _c, o in reports[0].counterexamples)
     assert reports[0].worst[0] > 120
+
+
+def test_the_search_draws_fault_schedules_when_asked_and_replays_them_exactly():
+    """Faults are an optional dimension: with them each case carries its fault scenario, judged
+    against the promise as it stood, and replays to the same figures; without them the search
+    draws exactly what it drew before (default runs stay comparable)."""
+    from liftshield.falsify.case import Case
+    from liftshield.falsify.judge import run_case
+    from liftshield.falsify.search import CrossEntropy, search
+
+    plain = CrossEntropy(np.random.default_rng([7, 10, 3])).draw(5)
+    again = CrossEntropy(np.random.default_rng([7, 10, 3]), faults=False).draw(5)
+    assert [(m.family, list(m.u), m.scenario, list(m.v), m.w) for m in plain] == \
+        [(m.family, list(m.u), m.scenario, list(m.v), m.w) for m in again]
+    reports = search([(10, 3)], budget_episodes=4, budget_s=600, population=4, faults=True)
+    case = reports[0].worst[1]
+    assert case.faults and case.faults["events"][0]["kind"]
+    replayed = Case.from_dict(json.loads(case.to_json()))
+    assert replayed.faults == case.faults
+    assert run_case(replayed).figures() == run_case(case).figures()
+
+
+def test_a_passenger_a_fire_recall_refused_is_not_judged_as_still_waiting():
+    """Found by the first `falsify --faults` run: a refused passenger (their call cancelled by
+    the recall) was read as still waiting at the end of the drain, a 586 s 'wait' the search then
+    climbed. A refusal ends the wait, and suspended waits are not judged."""
+    from liftshield.falsify.case import Case
+    from liftshield.falsify.judge import run_case
+
+    case = Case("fixed", {"name": "decoy"}, "day", {"scale": 0.884}, 500000013, (10, 3),
+                faults={"events": [{"kind": "fire_recall", "start_s": 96.0, "duration_s": 145.0}]})
+    out = run_case(case)
+    assert out.ok and out.max_wait_s < 200 and "still waiting" not in out.where, out
