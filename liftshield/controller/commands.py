@@ -214,7 +214,9 @@ def resolve_policy(spec: str | None) -> str:
     return str(model)
 
 
-def run_controller(args) -> int:
+def run_controller(args, attach=None) -> int:
+    """`attach(node, source, logger)`, when given (deploy/commands.py: `--registry`), is called
+    once the node exists and returns an object with close(), called on the way out."""
     from . import session as zs
     from .controller_node import ControllerNode
     from .policy_source import PolicySource
@@ -248,6 +250,7 @@ def run_controller(args) -> int:
         node = ControllerNode(session, source, ids, metrics, logger, args.max_buildings,
                               idle_s=args.building_idle_s, controller_id=args.controller_id,
                               standby=args.standby)
+        attached = attach(node, source, logger) if attach is not None else None
         log(logger, logging.INFO if source.verified else logging.WARNING, "controller ready",
             model_id=source.model_id, policy=source.spec, verified=source.verified,
             shield=source.shield, buildings=args.buildings, controller_id=node.id,
@@ -256,6 +259,9 @@ def run_controller(args) -> int:
             node.serve(None if args.run_for is None else time.monotonic() + args.run_for)
         except KeyboardInterrupt:
             pass
+        finally:
+            if attached is not None:
+                attached.close()
         log(logger, logging.INFO, "controller stopping", buildings=len(node.buildings),
             rejected=dict(node.rejected), dropped=node.dropped)
     return 0

@@ -113,6 +113,9 @@ class ControllerNode:
         self._notes: deque = deque()  # (building, reason, detail, suppressed) to publish as events
         self._stop = threading.Event()
         self._next_sweep = 0.0
+        # Deploying models (deploy/rollout.py attaches itself): which model drives each building,
+        # swaps at step boundaries, shadow, rollback monitors. None: the one --policy everywhere.
+        self.deployment = None
         ids = [P.check_building_id(b) for b in buildings] if buildings else None
         self.named = set(ids or [])
         chunks = ids or ["*"]
@@ -300,11 +303,14 @@ class ControllerNode:
                 self.metrics.lost.inc(gap)
         b.skipped = 0
         b.last_seq, b.last_state, b.last_seen = msg.seq, state, time.monotonic()
-        if msg.episode != b.episode:  # a new episode: fresh memory, seeded like in-process eval
+        new_episode = msg.episode != b.episode
+        if new_episode:  # a new episode: fresh memory, seeded like in-process eval
             b.episode = msg.episode
             b.shield.reset(msg.seed)
             b.shield_resets += 1
             b.context.reset()
+        if self.deployment is not None:  # a staged swap or rollback takes effect on this state
+            self.deployment.before_decide(b, msg, state, new_episode)
         self._decide(b, msg, state, p.received)
 
     # -- the lease ---------------------------------------------------------------------------------
@@ -406,6 +412,8 @@ class ControllerNode:
                 del self.buildings[b.building_id]
             self.metrics.buildings.set(len(self.buildings))
         for b in idle:
+            if self.deployment is not None:
+                self.deployment.forget(b.building_id)
             for handle in (b.token, b.command_pub, b.events_pub, b.holder_token, b.claim_pub,
                            b.lease_sub):
                 try:
@@ -436,8 +444,9 @@ class ControllerNode:
             config = make_config(msg.config)
         except USER_ERRORS as err:  # not a building config at all: this message is bad
             raise P.Rejected("invalid", f"config: {err}") from None
+        source = self.source if self.deployment is None else self.deployment.source_for(b)
         try:
-            policy, shield = self.source.make(config)
+            policy, shield = source.make(config)
         except USER_ERRORS as err:
             if len(b.refused_configs) < REFUSED_CONFIGS:  # remembered so the model is not reloaded each step
                 b.refused_configs[key] = str(err)
@@ -490,6 +499,8 @@ class ControllerNode:
                 b.rules.add(i.rule)
             self._event(b, "interventions", msg.seq,
                         {"records": [i.to_dict() for i in decision.interventions[:32]]})
+        if self.deployment is not None:  # after the command is out: shadow, monitors, drift
+            self.deployment.after_decide(b, msg, state, proposed, decision, cmd)
         if decision.mode != b.mode:
             why = next((i.reason for i in decision.interventions if i.rule == "mode"), "")
             log(self.logger, logging.WARNING, "mode change", building=b.building_id,
@@ -559,6 +570,7 @@ class ControllerNode:
                 "superseded": self.superseded, "internal_errors": self.internal_errors,
                 "context": b.context.pattern() if b.context else None,
                 "last_decision_us": round(b.last_decision_us, 1),
+                "deployment": self.deployment.status(b) if self.deployment is not None else None,
                 "uptime_s": round(time.time() - self.started, 1)}
 
     def _answer(self, query: zenoh.Query) -> None:

@@ -10,6 +10,7 @@ stream of distinct configs costs no memory.
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 from .manifest import check_manifest
@@ -33,8 +34,13 @@ def default_model() -> Path | None:
 
 class PolicySource:
     def __init__(self, spec: str, shield: bool = True, allow_unverified: bool = False,
-                 config: BuildingConfig | None = None):
+                 config: BuildingConfig | None = None, sha256: str | None = None,
+                 label: str | None = None):
+        """`sha256`: the digest a registry verified the file by (deploy/); the bytes loaded are
+        checked against it instead of a manifest beside the file. `label`: its name in status
+        and events (default the spec)."""
         self.spec, self.shield = spec, shield
+        self.label = label or spec
         self.is_onnx = spec.endswith(".onnx")
         self.verified = not self.is_onnx  # a named heuristic is code, not a file
         self._onnx = None  # the one loaded graph (OnnxPolicy), checked against `config`
@@ -50,8 +56,14 @@ class PolicySource:
             except OSError as err:
                 raise UsageError(f"--policy: cannot read the ONNX file {spec} "
                                  f"({err.strerror or err})") from None
-            self.manifest = check_manifest(spec, required=not allow_unverified, data=data)
-            self.verified = self.manifest is not None
+            if sha256 is not None:  # the registry's digest, checked on the very bytes served
+                digest = hashlib.sha256(data).hexdigest()
+                if digest != sha256:
+                    raise UsageError(f"{spec}: sha256 {digest[:12]} is not the registry's {sha256[:12]}")
+                self.manifest, self.verified = {"sha256": sha256, "bytes": len(data)}, True
+            else:
+                self.manifest = check_manifest(spec, required=not allow_unverified, data=data)
+                self.verified = self.manifest is not None
             self._onnx = OnnxPolicy(path, config or BuildingConfig(), data=data)
             self.model_id = self._onnx.model_id  # sha256 prefix of the bytes actually served
         else:
@@ -61,12 +73,15 @@ class PolicySource:
         """Check against a config now (startup: refuse a bad model before serving)."""
         self.make(config)
 
+    def policy(self, config: BuildingConfig):
+        """A fresh policy for one building (its own memory); UsageError when it does not fit."""
+        if self._onnx is not None:
+            return self._onnx.for_config(config)  # the session is shared, the memory is not
+        return make_policy(self.spec, config)()
+
     def make(self, config: BuildingConfig):
         """(policy, shielded dispatcher) for one building; UsageError when the model does not fit."""
-        if self._onnx is not None:
-            policy = self._onnx.for_config(config)  # the session is shared, the memory is not
-        else:
-            policy = make_policy(self.spec, config)()
+        policy = self.policy(config)
         if self.shield:
             from ..shield import ShieldedDispatcher
 

@@ -325,3 +325,72 @@ def decode_lease_claim(raw: bytes, building_id: str) -> LeaseClaimMsg:
 
 def decode_lease(raw: bytes, building_id: str) -> LeaseMsg:
     return _load(raw, LeaseMsg, building_id)
+
+
+# -- deploying a model (docs/deployment.md: shadow, canary, hot swap, rollback) -------------------
+# Additive: new keys and messages; nothing above changes. The request is `put` by an operator (on
+# a secured site only the operator identity may: deploy/site.py), answered by every controller
+# serving the building on `deploy/result`; `shadow` carries the challenger's running comparison.
+
+DEPLOY_REQUEST, DEPLOY_RESULT, SHADOW = "deploy/request", "deploy/result", "shadow"
+DEPLOY_MAX_BYTES = 4096  # a request is a few hundred bytes: anything larger is dropped unread
+DEPLOY_ACTIONS = ("swap", "canary", "shadow", "shadow_off", "rollback")
+REQUEST_ID = re.compile(r"^[A-Za-z0-9_-]{8,64}$")
+
+
+class DeployRequestMsg(_Msg):
+    """Operator -> controllers, `liftshield/{id}/deploy/request`."""
+
+    kind: Literal["deploy_request"] = "deploy_request"
+    building_id: Text
+    request_id: str = Field(min_length=8, max_length=64, pattern=REQUEST_ID.pattern)
+    action: Literal[DEPLOY_ACTIONS]
+    version: str = Field("", max_length=40)  # a registry version (3, v3) or alias, resolved by the controller
+    override: bool = False  # serve a version whose gate did not pass (needs `reason`)
+    reason: str = Field("", max_length=500)
+    operator: str = Field("", max_length=64)  # who asks (self-declared: the site's ACL authenticates)
+
+
+class DeployResultMsg(_Msg):
+    """Controller -> operator, `liftshield/{id}/deploy/result`: the answer to one request."""
+
+    kind: Literal["deploy_result"] = "deploy_result"
+    building_id: Text
+    request_id: str = Field(max_length=64)
+    controller_id: str = Field(max_length=64)
+    action: str = Field(max_length=32)
+    accepted: bool
+    version: int | None = Field(None, ge=1, le=L.MAX_COUNT)
+    model_id: str = Field("", max_length=128)
+    previous: str = Field("", max_length=64)  # what drove (or shadowed) before
+    seq: int = Field(0, ge=0, le=L.MAX_COUNT)  # the first state the change applied to (0: none yet)
+    detail: str = Field("", max_length=500)
+
+
+class ShadowMsg(_Msg):
+    """Controller -> observers, `liftshield/{id}/shadow`: the challenger beside the driving model,
+    on the same live states, through its own shield copy; never applied."""
+
+    kind: Literal["shadow"] = "shadow"
+    building_id: Text
+    seq: int = Field(ge=0, le=L.MAX_COUNT)
+    version: int | None = Field(None, ge=1, le=L.MAX_COUNT)
+    model_id: str = Field(max_length=128)
+    driving: str = Field(max_length=64)  # the label of the model whose commands are applied
+    steps: int = Field(ge=0, le=L.MAX_COUNT)  # decisions compared since the shadow started
+    agreement: float = Field(ge=0, le=1)  # share of steps with every car's target equal
+    car_agreement: float = Field(ge=0, le=1)  # share of cars with equal targets
+    interventions: int = Field(ge=0, le=L.MAX_COUNT)  # repairs its own shield made to its proposals
+    repaired_steps: float = Field(ge=0, le=1)  # share of its steps its shield changed or replaced
+    fallback_steps: int = Field(ge=0, le=L.MAX_COUNT)
+    predicted: dict = Field(default_factory=dict)  # forward-model waits: challenger vs driving
+
+
+def decode_deploy_request(raw: bytes, building_id: str) -> DeployRequestMsg:
+    if len(raw) > DEPLOY_MAX_BYTES:
+        raise Rejected("oversized", f"{len(raw)} bytes, limit {DEPLOY_MAX_BYTES}")
+    return _load(raw, DeployRequestMsg, building_id)
+
+
+def decode_deploy_result(raw: bytes, building_id: str) -> DeployResultMsg:
+    return _load(raw, DeployResultMsg, building_id)

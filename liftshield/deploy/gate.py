@@ -38,6 +38,7 @@ from ..sim.config import PATTERNS, BuildingConfig
 from ..sim.dispatch import ETDDispatcher
 from ..sim.evaluate import TRAIN_SEED_BASE, evaluate
 from ..sim.metrics import paired_difference
+from .monitors import RecordingCallWaits, p95
 
 REPO = Path(__file__).resolve().parents[2]
 SUITE = REPO / "tests" / "test_shield_suite.py"
@@ -255,9 +256,13 @@ def check_evaluation(c: Candidate, b: Budget) -> Check:
     else:
         baselines[f"champion v{c.champion}"] = shielded(make_policy(str(c.champion_path), config), config)
     candidate = shielded(make_policy(str(c.path), config), config)
-    rows, worst, violations = [], None, 0
+    rows, worst, violations, predicted = [], None, 0, {}
     for pattern in PATTERNS:
-        cand = evaluate(config, pattern, seeds, candidate)
+        calls: list[float] = []  # the call waits the live rollback monitor compares with
+        cand = evaluate(config, pattern, seeds, lambda: RecordingCallWaits(candidate(), calls))
+        predicted[pattern] = {"call_wait_p95_s": round(p95(calls), 2), "calls": len(calls),
+                              "p95_wait_s": round(float(cand.get("p95_wait_s", 0.0)), 2),
+                              "avg_wait_s": round(cand["avg_wait_s"], 3)}
         violations += cand["violations_total"]
         for name, make in baselines.items():
             base = evaluate(config, pattern, seeds, make)
@@ -286,7 +291,10 @@ def check_evaluation(c: Candidate, b: Budget) -> Check:
     detail = {"seeds": f"{seeds[0]}..{seeds[-1]}", "episodes_per_pattern": len(seeds), "shield": "on",
               "rule": "refuse when paired mean difference (candidate - baseline) + its 95% half-width "
                       "exceeds margin_pct of the baseline's average wait, or any wait exceeds 120 s",
-              "note": note, "rows": rows, "violations_total": violations}
+              "note": note, "rows": rows, "violations_total": violations,
+              # What this candidate's waits are on these seeds, per pattern: the live rollback
+              # monitor's reference once it is champion (deploy/monitors.py, call waits).
+              "predicted": predicted}
     return Check("paired-evaluation", "pass" if ok else "fail", figure, detail=detail)
 
 
@@ -375,7 +383,8 @@ def check_falsifier(c: Candidate, b: Budget) -> Check:
     if proc.returncode != 0:
         err = (proc.stderr.strip().splitlines() or ["(no message)"])[-1][:200]
         return Check("falsifier", "unavailable", f"`liftshield falsify` exited {proc.returncode}: {err}", detail=detail)
-    episodes = sum(int(n) for n in re.findall(r"(\d+) episodes in", proc.stdout))
+    # "10x3: 200 episodes (seeds 500000000..500000199) in 16 s, worst wait 100 s": one line a shape
+    episodes = sum(int(n) for n in re.findall(r"^\S+: (\d+) episodes\b", proc.stdout, re.M))
     worst = [float(w) for w in re.findall(r"worst wait (\d+(?:\.\d+)?) s", proc.stdout)]
     if episodes == 0:
         return Check("falsifier", "fail", "the falsifier reported no episode run", detail=detail)

@@ -34,6 +34,7 @@ from ..controller.onnx_policy import META_PREFIX, OnnxPolicy, _session
 from ..controller.protocol import check_building_id
 from ..errors import UsageError
 from ..sim.config import BuildingConfig, ConfigError, make_config
+from .monitors import training_distribution
 
 FORMAT, FORMAT_VERSION = "liftshield-registry", 1
 MAX_MODEL_BYTES = 256 * 1024 * 1024  # bounded before any work: a policy here is ~0.3 MB
@@ -271,6 +272,9 @@ class Registry:
                 "building": config.model_dump(),
                 "train_config_digest": meta.get("train_config_digest"),
                 "train_config": _json_or_none(meta.get("train_config")),
+                # the traffic it was trained on, as the context estimator reads traffic: the
+                # controller's drift monitor compares live traffic with it (deploy/monitors.py)
+                "training_distribution": training_distribution(_json_or_none(meta.get("train_config")), config),
                 "training_run": run,
                 "export_manifest": export_manifest,
             }

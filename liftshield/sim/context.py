@@ -50,6 +50,12 @@ class ContextEstimator:
         self._last_step = state.step
         return self.onehot()
 
+    def window(self) -> tuple[int, int, int, int]:
+        """(steps in the window, arrivals, of them from the lobby, of them downward): the figures
+        the pattern is read from (deploy/monitors.py compares them with the training traffic)."""
+        n, lobby_n, down_n = self._sums
+        return len(self._window), n, lobby_n, down_n
+
     def pattern_index(self) -> int:
         if not self._window:
             return QUIET
