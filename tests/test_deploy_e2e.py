@@ -48,26 +48,37 @@ class Watch:
     """A zenoh observer: every command, event, shadow message of the buildings, as they come."""
 
     def __init__(self, endpoints: list[str]):
-        until = time.monotonic() + 30
-        while True:  # the buildings listen once their process is up
-            try:
-                self.session = zenoh.open(zenoh_config(None, endpoints, None, mode="client"))
-                break
-            except zenoh.ZError:
-                assert time.monotonic() < until, "the buildings never listened"
-                time.sleep(0.2)
-        time.sleep(1.0)  # a client connects to the first endpoint that answers: let both come up
+        # One client per building: a peer routes for its own clients only, so what building B
+        # itself publishes (its fallback events, its metrics) reaches a client of B's endpoint.
+        self.sessions = [self._open(e) for e in endpoints]
+        self.session = self.sessions[0]
         self.lock = threading.Lock()
         self.commands: dict[str, dict[int, str]] = {}  # building -> seq -> model_id
         self.events: list[dict] = []
         self.shadow: list[dict] = []
         self.metrics: list[dict] = []
-        self.subs = [self.session.declare_subscriber(P.key("*", leaf), self._on)
+        self._seen: set = set()
+        self.subs = [s.declare_subscriber(P.key("*", leaf), self._on) for s in self.sessions
                      for leaf in (P.COMMAND, P.EVENTS, P.SHADOW, P.METRICS)]
+        time.sleep(0.5)
+
+    @staticmethod
+    def _open(endpoint: str):
+        until = time.monotonic() + 30
+        while True:  # the building listens once its process is up
+            try:
+                return zenoh.open(zenoh_config(None, [endpoint], None, mode="client"))
+            except zenoh.ZError:
+                assert time.monotonic() < until, f"{endpoint} never listened"
+                time.sleep(0.2)
 
     def _on(self, sample) -> None:
-        msg = json.loads(sample.payload.to_bytes())
+        raw = sample.payload.to_bytes()
+        msg = json.loads(raw)
         with self.lock:
+            if raw in self._seen:  # the same message through both buildings' endpoints
+                return
+            self._seen.add(raw)
             if msg["kind"] == "command":
                 self.commands.setdefault(msg["building_id"], {})[msg["seq"]] = msg["model_id"]
             elif msg["kind"] == "event":
@@ -94,7 +105,8 @@ class Watch:
     def close(self) -> None:
         for s in self.subs:
             s.undeclare()
-        self.session.close()
+        for s in self.sessions:
+            s.close()
 
 
 @pytest.fixture
@@ -204,8 +216,8 @@ def test_train_register_promote_shadow_canary_swap_then_a_bad_model_is_rolled_ba
         watch.wait(lambda w: back["seq"] + 15 in w.commands["B"])
         assert watch.commands["B"][back["seq"]] == ids[tiny] and watch.commands["B"][back["seq"] - 1] == ids[bad]
         # 0 passengers over 120 s (those still waiting count with their wait so far)
-        last = watch.wait(lambda w: [m for m in w.metrics if m["building_id"] == "B"
-                                     and m["step"] > back["seq"] + 10])[-1]
+        seen = len(watch.metrics)  # a metrics message published after the rollback's steps
+        last = watch.wait(lambda w: [m for m in w.metrics[seen:] if m["building_id"] == "B"])[-1]
         assert last["figures"]["violations"] == 0 and last["figures"]["max_wait_s"] <= 120, last["figures"]
 
         # 8. The record: status, the audit log, the arrival log.
