@@ -72,7 +72,8 @@ def site(tmp_path_factory):
     root = tmp_path_factory.mktemp("site")
     port = free_port()
     assert cli.main(["certs", "make", "--out", str(root / "certs"), "--site", "test",
-                     "--buildings", "A,B", "--controllers", "ctl", "--observers", "ops"]) == 0
+                     "--buildings", "A,B", "--controllers", "ctl", "--observers", "ops",
+                     "--operators", "op"]) == 0
     assert cli.main(["site-config", "--certs", str(root / "certs"), "--out", str(root / "conf"),
                      "--router", f"tls/127.0.0.1:{port}"]) == 0
     # Attackers' material: the right name from another CA, and the site CA's cert with no CN.
@@ -126,8 +127,9 @@ def status_replies(asker: zenoh.Session) -> list[bytes]:
 
 @pytest.fixture(scope="module")
 def legit(site):
-    """The real parties: controller ctl, buildings A and B, observer ops."""
-    return {n: site.open(n) for n in ("controller.ctl", "building.A", "building.B", "observer.ops")}
+    """The real parties: controller ctl, buildings A and B, observer ops, operator op."""
+    return {n: site.open(n) for n in ("controller.ctl", "building.A", "building.B", "observer.ops",
+                                      "operator.op")}
 
 
 def test_the_right_identities_get_everything_through(site, legit):
@@ -209,6 +211,21 @@ def test_only_the_controller_declares_the_token_and_the_status_queryable(site, l
         sub.undeclare()
         for t in tokens + queryables:
             t.undeclare()
+
+
+def test_only_the_operator_puts_a_deploy_request(site, legit):
+    """A hot swap is asked for on `X/deploy/request`: the controller must hear it from the
+    operator's certificate only — never from a building, an observer, or the controller's own
+    identity replayed; the answer reaches the operator, and the shadow reaches observers."""
+    ctl, op = legit["controller.ctl"], legit["operator.op"]
+    req, res = P.key("A", P.DEPLOY_REQUEST), P.key("A", P.DEPLOY_RESULT)
+    assert delivered(op, req, ctl, P.key("*", P.DEPLOY_REQUEST)) == BURST
+    for who in ("building.A", "building.B", "observer.ops", "controller.ctl"):
+        assert delivered(site.open(who), req, ctl, P.key("*", P.DEPLOY_REQUEST)) == 0, who
+    assert delivered(ctl, res, op, P.key("*", P.DEPLOY_RESULT)) == BURST
+    assert delivered(op, res, legit["observer.ops"], P.key("*", P.DEPLOY_RESULT)) == 0  # no forged answers
+    assert delivered(ctl, P.key("A", P.SHADOW), legit["observer.ops"], P.key("*", P.SHADOW)) == BURST
+    assert delivered(op, P.key("A", P.COMMAND), legit["building.A"], P.key("A", P.COMMAND)) == 0
 
 
 def test_a_building_reads_nothing_of_another(site, legit):
@@ -352,7 +369,7 @@ def test_the_shipped_secure_configs_are_what_site_config_renders(tmp_path):
     shipped = Path(__file__).resolve().parents[1] / "liftshield" / "deploy" / "zenoh" / "secure"
     assert cli.main(["site-config", "--example", "--out", str(tmp_path)]) == 0
     rendered = sorted(p.name for p in tmp_path.iterdir())
-    assert rendered == sorted(p.name for p in shipped.glob("*.json5")) and len(rendered) == 6
+    assert rendered == sorted(p.name for p in shipped.glob("*.json5")) and len(rendered) == 7
     for name in rendered:
         assert (shipped / name).read_text() == (tmp_path / name).read_text(), \
             f"{name}: run `liftshield site-config --example --out {shipped}`"
@@ -368,10 +385,12 @@ def test_the_shipped_secure_configs_are_what_site_config_renders(tmp_path):
     assert all(r["permission"] == "allow" for r in acl["rules"])
     puts = {s: [k for r in acl["rules"] if r["id"].startswith(s + ":") and "put" in r["messages"]
                 and r["flows"] == ["ingress"] for k in r["key_exprs"]]
-            for s in ("controller.ctl", "building.lobby-a", "observer.ops")}
+            for s in ("controller.ctl", "building.lobby-a", "observer.ops", "operator.admin")}
     lease = hasattr(P, "LEASE_CLAIM")  # the authority work's keys, where the protocol has them
     assert puts == {"controller.ctl": ["liftshield/*/command", "liftshield/*/events"]
-                    + (["liftshield/*/lease/claim"] if lease else []),
+                    + (["liftshield/*/lease/claim"] if lease else [])
+                    + ["liftshield/*/deploy/result", "liftshield/*/shadow"],
+                    "operator.admin": ["liftshield/*/deploy/request"],
                     "building.lobby-a": ["liftshield/lobby-a/state", "liftshield/lobby-a/events",
                                          "liftshield/lobby-a/metrics"]
                     + (["liftshield/lobby-a/lease"] if lease else []),
@@ -385,7 +404,7 @@ def test_certs_make_keeps_keys_private_and_refuses_to_reissue(tmp_path, capsys):
     out = tmp_path / "c"
     assert cli.main(["certs", "make", "--out", str(out), "--site", "s", "--buildings", "x"]) == 0
     keys = sorted(out.glob("*.key"))
-    assert len(keys) == 5 and all(k.stat().st_mode & 0o077 == 0 for k in keys)
+    assert len(keys) == 6 and all(k.stat().st_mode & 0o077 == 0 for k in keys)  # with operator.admin
     cert = x509.load_pem_x509_certificate((out / "building.x.pem").read_bytes())
     assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "building.x"
     eku = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value

@@ -3,7 +3,7 @@
 Every zenoh link of a secured site is TLS with client authentication: the router admits only
 certificates signed by the site CA, and its access control matches each link by the certificate's
 common name. The names are `ROLE.NAME` (`controller.ctl`, `building.lobby-a`, `observer.ops`,
-`router.r1`); a building id has no dots, so a name cannot pose as another role's.
+`router.r1`, `operator.admin`: who may ask a controller to deploy a model); a building id has no dots, so a name cannot pose as another role's.
 
 This is a development CA (a key on disk, no revocation list): a production site issues the same
 names from its own PKI and keeps the CA key offline (docs/security.md).
@@ -26,7 +26,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from ..controller.protocol import check_building_id
 from ..errors import UsageError
 
-ROLES = ("router", "controller", "building", "observer")
+ROLES = ("router", "controller", "building", "observer", "operator")
 SITE_FILE = "site.json"  # what `certs make` issued: read by `site-config`
 CA_DAYS, LEAF_DAYS = 3650, 825
 
@@ -113,7 +113,8 @@ def make_leaf(ca_key, ca_cert, common_name: str | None, dns: list[str], ips: lis
 
 
 def make_site(out: Path, site: str, buildings: list[str], controllers: list[str],
-              observers: list[str], routers: list[str], router_hosts: list[str]) -> dict:
+              observers: list[str], routers: list[str], router_hosts: list[str],
+              operators: list[str] = ()) -> dict:
     """Write ca.pem/ca.key and ROLE.NAME.pem/.key for every identity, plus site.json.
     Refuses to overwrite an existing CA: reissuing a site is a deliberate act (delete the dir)."""
     try:
@@ -122,7 +123,7 @@ def make_site(out: Path, site: str, buildings: list[str], controllers: list[str]
         raise UsageError(f"--site {site!r}: expected 1-64 of A-Z a-z 0-9 _ -") from None
     if not buildings or not controllers or not routers:
         raise UsageError("a site needs at least one router, one controller and one building")
-    ids = _identities(routers, controllers, buildings, observers)  # all names checked first
+    ids = _identities(routers, controllers, buildings, observers, operators)  # all names checked first
     out.mkdir(parents=True, exist_ok=True)
     if (out / "ca.pem").exists():
         raise UsageError(f"{out / 'ca.pem'} exists: remove {out} to issue a new site "
@@ -135,24 +136,25 @@ def make_site(out: Path, site: str, buildings: list[str], controllers: list[str]
 
 
 def add_identities(out: Path, buildings: list[str], controllers: list[str],
-                   observers: list[str]) -> dict:
+                   observers: list[str], operators: list[str] = ()) -> dict:
     """Issue more identities from an existing site's CA (a new building, say); the routers'
     ACL learns them when site-config renders again and the routers restart."""
     _, known = load_site(out)
     ca_key, ca_cert = load_ca(out)
     record = json.loads((out / SITE_FILE).read_text())
-    new = _identities([], controllers, buildings, observers)
+    new = _identities([], controllers, buildings, observers, operators)
     clash = {i.common_name for i in new} & {i.common_name for i in known}
     if clash:
         raise UsageError(f"already issued: {', '.join(sorted(clash))}")
     return _issue(out, record, ca_key, ca_cert, new)
 
 
-def _identities(routers, controllers, buildings, observers) -> list[Identity]:
+def _identities(routers, controllers, buildings, observers, operators=()) -> list[Identity]:
     ids = ([identity("router", n) for n in routers]
            + [identity("controller", n) for n in controllers]
            + [identity("building", n) for n in buildings]
-           + [identity("observer", n) for n in observers])
+           + [identity("observer", n) for n in observers]
+           + [identity("operator", n) for n in operators])
     names = [i.common_name for i in ids]
     if len(set(names)) != len(names):
         raise UsageError("a name appears twice in one role")

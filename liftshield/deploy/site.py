@@ -12,6 +12,9 @@ router whose default is deny, in both directions:
 - observer.O: query `*/controller/status`; subscribe to `*/state`, `*/events`, `*/metrics`.
   It cannot publish anything.
 - router.R (another site router): everything under `liftshield/**`.
+- operator.O: put `*/deploy/request` and read `*/deploy/result` (a hot swap, a canary, a shadow,
+  a rollback: docs/deployment.md); nothing else. The controller subscribes to the requests and
+  answers; observers may read `*/shadow`.
 - the lease, where the protocol has one: controllers claim (`*/lease/claim`) and hold their own
   token (`*/controller/ID`); building X answers on `X/lease` and watches `X/controller/*`.
 
@@ -76,10 +79,32 @@ def _lease_rules(ident: Identity) -> list[dict]:
     return []
 
 
+def _deploy_rules(ident: Identity) -> list[dict]:
+    """Deploying a model (deploy/rollout.py): only an operator puts `*/deploy/request`; the
+    controller answers on `*/deploy/result` and publishes the challenger's `*/shadow`, which
+    observers (a dashboard) read."""
+    r, rid = ident.role, f"{ident.common_name}:deploy-"
+    req, res, shadow = _k("*", P.DEPLOY_REQUEST), _k("*", P.DEPLOY_RESULT), _k("*", P.SHADOW)
+    if r == "operator":
+        return [_rule(rid + "request", "ingress", ["put"], [req]),
+                _rule(rid + "results", "ingress", ["declare_subscriber"], [res]),
+                _rule(rid + "answers", "egress", ["put"], [res]),
+                _rule(rid + "matching", "egress", ["declare_subscriber"], [req])]
+    if r == "controller":
+        return [_rule(rid + "publish", "ingress", ["put"], [res, shadow]),
+                _rule(rid + "requests", "ingress", ["declare_subscriber"], [req]),
+                _rule(rid + "asked", "egress", ["put"], [req]),
+                _rule(rid + "matching", "egress", ["declare_subscriber"], [res, shadow])]
+    if r == "observer":
+        return [_rule(rid + "read", "ingress", ["declare_subscriber"], [shadow]),
+                _rule(rid + "see", "egress", ["put"], [shadow])]
+    return []
+
+
 def acl_rules(ident: Identity) -> list[dict]:
     """The allow rules of one identity, as the router sees them: `ingress` is what the identity
     sends, `egress` what the router may deliver to it."""
-    return _core_rules(ident) + _lease_rules(ident)
+    return _core_rules(ident) + _lease_rules(ident) + _deploy_rules(ident)
 
 
 def _core_rules(ident: Identity) -> list[dict]:
@@ -117,6 +142,8 @@ def _core_rules(ident: Identity) -> list[dict]:
             _rule(rid + "read", "egress", ["put"], read),
             _rule(rid + "matching", "egress", ["declare_queryable"], [_k("*", P.STATUS)]),
         ]
+    if r == "operator":
+        return []  # only the deploy request and its answer (_deploy_rules)
     if r == "router":
         every = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                  "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
@@ -229,4 +256,4 @@ EXAMPLE_CERTS = Path("/etc/liftshield/certs")
 def example_identities() -> list[Identity]:
     return [Identity("router", "r1"), Identity("router", "r2"), Identity("controller", "ctl"),
             Identity("building", "lobby-a"), Identity("building", "lobby-b"),
-            Identity("observer", "ops")]
+            Identity("observer", "ops"), Identity("operator", "admin")]

@@ -22,6 +22,8 @@ def register(sub) -> None:
     m.add_argument("--buildings", required=True, help="comma list of building ids")
     m.add_argument("--controllers", default="ctl", help="comma list of controller names")
     m.add_argument("--observers", default="ops", help="comma list of status/monitoring clients")
+    m.add_argument("--operators", default="admin",
+                   help="comma list of operators: the only identities that may put deploy requests")
     m.add_argument("--routers", default="r1", help="comma list of router names")
     m.add_argument("--router-hosts", default="localhost,127.0.0.1",
                    help="DNS names and IPs clients dial the routers by (in the routers' certs)")
@@ -31,6 +33,7 @@ def register(sub) -> None:
     a.add_argument("--buildings", default="")
     a.add_argument("--controllers", default="")
     a.add_argument("--observers", default="")
+    a.add_argument("--operators", default="")
     a.set_defaults(run=run_certs_add)
 
     s = sub.add_parser("site-config", help="render the router and client zenoh configs of a site")
@@ -55,7 +58,8 @@ def run_certs_make(args) -> int:
     from .certs import make_site
 
     record = make_site(Path(args.out), args.site, _names(args.buildings), _names(args.controllers),
-                       _names(args.observers), _names(args.routers), _names(args.router_hosts))
+                       _names(args.observers), _names(args.routers), _names(args.router_hosts),
+                       _names(args.operators))
     for e in record["identities"]:
         print(f"{args.out}/{e['common_name']}.pem")
     print(f"{args.out}/ca.pem (the CA key, ca.key, signs new identities: keep it off the hosts)")
@@ -66,9 +70,9 @@ def run_certs_add(args) -> int:
     from .certs import add_identities
 
     record = add_identities(Path(args.out), _names(args.buildings), _names(args.controllers),
-                            _names(args.observers))
+                            _names(args.observers), _names(args.operators))
     if not record["identities"]:
-        raise UsageError("certs add: name at least one --buildings, --controllers or --observers")
+        raise UsageError("certs add: name at least one --buildings, --controllers, --observers or --operators")
     for e in record["identities"]:
         print(f"{args.out}/{e['common_name']}.pem")
     print("now render the configs again (site-config) and restart the routers")
