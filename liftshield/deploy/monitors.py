@@ -19,7 +19,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..sim.config import PATTERNS, BuildingConfig
-from ..sim.context import WINDOW_STEPS
 from ..sim.state import BuildingState
 from ..sim.traffic import Traffic
 
@@ -185,16 +184,39 @@ def traffic_figures(building: BuildingConfig, pattern: str, steps: int = DRIFT_S
             "down_share": down / max(n, 1)}
 
 
+def log_figures(log: dict, building: BuildingConfig, name: str) -> dict:
+    """The same figures for a replayed arrival log, over the episode it fills."""
+    n = lobby = down = 0
+    for arrivals in log.values():
+        for o, d in arrivals:
+            n += 1
+            lobby += o == 0
+            down += d < o
+    return {"pattern": name, "rate": n / building.episode_steps, "lobby_share": lobby / max(n, 1),
+            "down_share": down / max(n, 1)}
+
+
 def training_distribution(train_config: dict | None, building: BuildingConfig) -> list[dict]:
-    """What the manifest records as the model's training traffic (registry add)."""
+    """What the manifest records as the model's training traffic (registry add). A model trained
+    on an arrival log (`liftshield train --arrivals`) is judged against that log's figures; an
+    unreadable log records none (drift then never fires for it, and its status says so)."""
     if isinstance(train_config, dict) and train_config.get("arrivals"):
-        return [dict(train_config["arrivals_figures"], pattern="arrival log")] \
-            if train_config.get("arrivals_figures") else []
+        from ..errors import USER_ERRORS
+        from ..sim.traffic import load_arrival_log
+
+        try:
+            log = load_arrival_log(train_config["arrivals"], building)
+        except (OSError, *USER_ERRORS):
+            return []
+        return [log_figures(log, building, "arrival log")]
     return [traffic_figures(building, p) for p in trained_patterns(train_config, building)]
 
 
 @dataclass(frozen=True)
 class DriftSettings:
+    # The context estimator's figures over a longer window than the policy's 2 minutes: at quiet
+    # traffic 2 minutes hold ~9 arrivals, too few to tell quiet from lunch (measured: flicker).
+    window_steps: int = 180
     sigmas: float = 3.0  # Poisson/binomial deviations allowed on a full window
     share_slack: float = 0.05  # plus this much on each share
     sustain_steps: int = 60  # out of (back in) distribution this long raises (clears) drift
@@ -202,7 +224,8 @@ class DriftSettings:
 
 class Drift:
     """Live traffic against the training distribution: out of distribution when no trained
-    pattern explains the context estimator's window (rate, lobby share, down share)."""
+    pattern explains the context estimator's window (rate, lobby share, down share). Feed it
+    `estimator.window()` of a ContextEstimator(config, DriftSettings.window_steps)."""
 
     def __init__(self, distribution: list[dict], settings: DriftSettings | None = None):
         self.distribution, self.s = distribution, settings or DriftSettings()
@@ -226,7 +249,7 @@ class Drift:
         """Feed the estimator's window (steps, arrivals, from the lobby, downward); 'raised' or
         'cleared' when the drift state changes, else None."""
         steps, n, lobby_n, down_n = window
-        if not self.distribution or steps < WINDOW_STEPS:
+        if not self.distribution or steps < self.s.window_steps:
             return None
         self.live = {"rate": round(n / steps, 3), "lobby_share": round(lobby_n / max(n, 1), 3),
                      "down_share": round(down_n / max(n, 1), 3), "window_steps": steps}

@@ -37,6 +37,7 @@ from ..controller.policy_source import PolicySource
 from ..controller.telemetry import log
 from ..errors import USER_ERRORS, UsageError
 from ..sim.config import BuildingConfig, make_config
+from ..sim.context import ContextEstimator
 from .arrivals import ArrivalRecorder
 from .monitors import Drift, RedFlags, RedFlagSettings, training_distribution
 from .registry import GATED, Registry, check_alias, parse_version
@@ -66,6 +67,7 @@ class Live:
     stack: list
     flags: RedFlags
     drift: Drift
+    traffic: object = None  # a ContextEstimator over the drift window (the policy's is shorter)
     staged: tuple | None = None  # (kind, slot or None, request, done Event, answer dict)
     shadow: Shadow | None = None
     shadow_pub: object = None
@@ -175,9 +177,10 @@ class Deployment:
         live = self.live.get(b.building_id)
         if live is None:
             return
-        live.seed = msg.seed if new_episode or not live.seed else live.seed
         if new_episode:
             live.flags.new_episode()
+            if live.traffic is not None:
+                live.traffic.reset()
             live.seed = msg.seed
             if live.shadow is not None:
                 live.shadow.new_episode(msg.seed)
@@ -217,7 +220,10 @@ class Deployment:
             repaired = False  # the previous model's fallback stretch is not this model's doing
         pattern = b.context.pattern() if b.context else "quiet"
         flags = live.flags.update(state, repaired, pattern)
-        change = live.drift.update(b.context.window()) if b.context else None
+        if live.traffic is None:
+            live.traffic = ContextEstimator(b.config, live.drift.s.window_steps)
+        live.traffic.update(state)
+        change = live.drift.update(live.traffic.window())
         if change:
             self._drift(b, live, msg.seq, change)
         if flags and live.pending_flag is None and b.lease.holds:

@@ -23,7 +23,8 @@ QUIET, MORNING, EVENING, LUNCH = (PATTERNS.index(p) for p in ("quiet", "morning_
 class ContextEstimator:
     """Online estimate of the traffic pattern; `update(state)` returns a one-hot over PATTERNS."""
 
-    def __init__(self, config: BuildingConfig):
+    def __init__(self, config: BuildingConfig, window_steps: int = WINDOW_STEPS):
+        self.window_steps = window_steps  # the policy's context uses the default; drift a longer one
         rates = config.traffic
         busy = min(rates.morning_rush, rates.evening_rush, rates.lunch_time)
         self.quiet_rate = (rates.quiet + busy) / 2  # below this, the window reads as quiet
@@ -44,7 +45,7 @@ class ContextEstimator:
         if self._last is not None:
             new = (total - self._last[2], lobby - self._last[0], down - self._last[1])
             self._window.append(new)
-            old = self._window.popleft() if len(self._window) > WINDOW_STEPS else (0, 0, 0)
+            old = self._window.popleft() if len(self._window) > self.window_steps else (0, 0, 0)
             self._sums = [s + a - b for s, a, b in zip(self._sums, new, old)]
         self._last = (lobby, down, total)
         self._last_step = state.step

@@ -21,6 +21,9 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, help="training seed (episodes use seeds >= 1,000,000)")
     p.add_argument("--out", default="runs/default", help="run directory (checkpoint.pt, log.jsonl)")
     p.add_argument("--resume", help="continue the run in this directory")
+    p.add_argument("--arrivals", metavar="LOG.csv",
+                   help="replay this arrival log (time_s,origin,destination) as every training "
+                        "episode's passengers, e.g. one `controller --record-arrivals` wrote")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a TrainConfig field (ablations), e.g. --set double_dqn=false")
     p.set_defaults(run=run_train)
@@ -66,6 +69,8 @@ def run_train(args) -> int:
     from .dqn import Progress, Trainer
 
     if args.resume:
+        if args.arrivals:
+            raise UsageError("--arrivals with --resume: the run keeps the log it started with")
         out = Path(args.resume)
         path = out / "checkpoint.pt"
         data = load(path)
@@ -78,6 +83,15 @@ def run_train(args) -> int:
         truncate_log(out / "log.jsonl", trainer.episode)
         print(f"resuming {path} at episode {trainer.episode}/{cfg.episodes}", file=sys.stderr)
     else:
+        if args.arrivals:  # recorded with its digest: the manifest names the traffic it learnt
+            import hashlib
+
+            from ..sim.traffic import load_arrival_log
+
+            building = building_config(args)
+            load_arrival_log(args.arrivals, building)  # a bad log: one line, before torch works
+            overrides["arrivals"] = str(Path(args.arrivals).resolve())
+            overrides["arrivals_sha256"] = hashlib.sha256(Path(args.arrivals).read_bytes()).hexdigest()
         cfg = preset(args.preset, episodes=args.episodes, traffic=args.traffic, seed=args.seed,
                      **overrides)
         out = Path(args.out)

@@ -76,6 +76,12 @@ class TrainConfig:
     validate_every: int = Field(50, ge=0)  # episodes; 0 = off
     validate_episodes: int = Field(2, ge=1)  # per pattern
     checkpoint_every: int = Field(100, ge=0)  # 0 = at the end only
+    # An arrival log (CSV time_s,origin,destination; `liftshield train --arrivals`) replayed as
+    # every training episode's passengers instead of `traffic`'s, e.g. one a controller recorded
+    # from a live building (`liftshield controller --record-arrivals`). Its sha256 is kept with
+    # it: a run resumed on another file is refused. Validation stays on the named patterns.
+    arrivals: str = Field("", max_length=4096)
+    arrivals_sha256: str = Field("", max_length=64)
 
     @field_validator("obs_version")
     @classmethod

@@ -75,11 +75,32 @@ class Progress:
         self.stream.flush()
 
 
+def arrival_log(cfg: TrainConfig, building: BuildingConfig) -> dict | None:
+    """The replayed arrival log of `cfg.arrivals`, checked against the sha256 recorded with it."""
+    if not cfg.arrivals:
+        return None
+    import hashlib
+
+    from ..errors import UsageError
+    from ..sim.traffic import load_arrival_log
+
+    path = Path(cfg.arrivals)
+    try:
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as err:
+        raise UsageError(f"--arrivals: cannot read {path} ({err.strerror})") from None
+    if cfg.arrivals_sha256 and digest != cfg.arrivals_sha256:
+        raise UsageError(f"--arrivals: {path} has sha256 {digest[:12]}, the run was trained on "
+                         f"{cfg.arrivals_sha256[:12]}")
+    return load_arrival_log(path, building)
+
+
 class Trainer:
     def __init__(self, cfg: TrainConfig, building: BuildingConfig):
         torch.set_num_threads(1)
         torch.manual_seed(cfg.seed)
         self.cfg, self.building = cfg, building
+        self.log = arrival_log(cfg, building)  # None: the patterns' own arrivals
         self.rng = np.random.default_rng(cfg.seed)
         self.net = make_net(cfg, building)
         self.target = copy.deepcopy(self.net)
@@ -106,7 +127,8 @@ class Trainer:
 
     def env(self, pattern: str) -> LiftEnv:
         if pattern not in self._envs:
-            self._envs[pattern] = LiftEnv(self.building, pattern, obs_version=self.cfg.obs_version)
+            self._envs[pattern] = LiftEnv(self.building, pattern, log=self.log,
+                                          obs_version=self.cfg.obs_version)
         return self._envs[pattern]
 
     def epsilon(self, i: int) -> float:
