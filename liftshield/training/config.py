@@ -97,7 +97,11 @@ class TrainConfig:
         return self
 
     def digest(self) -> str:
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+        d = asdict(self)
+        for k in ("arrivals", "arrivals_sha256"):  # unset: the digest runs had before the option
+            if not d[k]:
+                del d[k]
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def to_dict(self) -> dict:
         return asdict(self)
