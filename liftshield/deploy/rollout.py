@@ -422,6 +422,7 @@ class Deployment:
         return self._sources[version]
 
     def _slot(self, version: int, bid: str, role: str, config: BuildingConfig | None = None) -> Slot:
+        self.registry.model_path(version)  # the file verified at every request, loaded or not
         source = self._source(version)
         manifest = self.registry.manifest(version)
         if config is not None:
