@@ -250,11 +250,12 @@ class Deployment:
         if live is not None:
             if live.recorder is not None:
                 live.recorder.close()
-            if live.shadow_pub is not None:
-                try:
-                    live.shadow_pub.undeclare()
-                except Exception:  # noqa: BLE001 - the session may be closing
-                    pass
+            for pub in (live.shadow_pub, self._result_pub.pop(bid, None)):
+                if pub is not None:
+                    try:
+                        pub.undeclare()
+                    except Exception:  # noqa: BLE001 - the session may be closing
+                        pass
 
     def status(self, b) -> dict | None:
         live = self.live.get(b.building_id)
@@ -383,10 +384,10 @@ class Deployment:
         m.shadow_repaired.labels(bid).set(s["repaired_steps"])
         m.shadow_predicted.labels(bid, "challenger").set(s["predicted"]["challenger_worst_wait_mean_s"])
         m.shadow_predicted.labels(bid, "driving").set(s["predicted"]["driving_worst_wait_mean_s"])
-        new = s["interventions"] - getattr(live.shadow, "_counted", 0)
+        new = s["interventions"] - live.shadow.counted
         if new > 0:
             m.shadow_interventions.labels(bid).inc(new)
-        live.shadow._counted = s["interventions"]
+        live.shadow.counted = s["interventions"]
 
     # -- slots --------------------------------------------------------------------------------
     def _flags(self, slot: Slot) -> RedFlags:
@@ -568,11 +569,15 @@ class Deployment:
         return v
 
     def _reply(self, bid: str, answer: dict) -> None:
+        fields = {k: v for k, v in answer.items() if k in P.DeployResultMsg.model_fields}
+        payload = P.encode(P.DeployResultMsg(**fields))
+        if bid not in self.live:  # a building we do not serve (a forged id): no publisher kept
+            self.node.session.put(P.key(bid, P.DEPLOY_RESULT), payload)
+            return
         pub = self._result_pub.get(bid)
         if pub is None:
             pub = self._result_pub[bid] = qos.telemetry_publisher(self.node.session, P.key(bid, P.DEPLOY_RESULT))
-        fields = {k: v for k, v in answer.items() if k in P.DeployResultMsg.model_fields}
-        pub.put(P.encode(P.DeployResultMsg(**fields)))
+        pub.put(payload)
 
     # -- the audit log ---------------------------------------------------------------------------
     def _audit_line(self, action: str, **fields) -> None:

@@ -29,6 +29,7 @@ class Shadow:
         self.steps = self.agree = self.cars = self.cars_agree = 0
         self.interventions = self.repaired = self.errors = 0
         self.predictions = 0
+        self.counted = 0  # interventions already added to the Prometheus counter
         self.pred_sum = {"challenger": 0.0, "driving": 0.0}
         self.pred_last = {"challenger": None, "driving": None}
 

@@ -23,6 +23,8 @@ QUIET, MORNING, EVENING, LUNCH = (PATTERNS.index(p) for p in ("quiet", "morning_
 class ContextEstimator:
     """Online estimate of the traffic pattern; `update(state)` returns a one-hot over PATTERNS."""
 
+    window_steps = WINDOW_STEPS  # a class default too: copies made field by field keep it
+
     def __init__(self, config: BuildingConfig, window_steps: int = WINDOW_STEPS):
         self.window_steps = window_steps  # the policy's context uses the default; drift a longer one
         rates = config.traffic
