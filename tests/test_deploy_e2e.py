@@ -146,7 +146,9 @@ def test_train_register_promote_shadow_canary_swap_then_a_bad_model_is_rolled_ba
     for bid, end in zip(("A", "B"), ends):
         procs("building", "--building-id", bid, "--listen", end, "--traffic", "quiet", "--steps", str(STEPS),
               "--speed", SPEED, "--seed", "700", "--progress-every", "10", "--quiet")
+    metrics_port = free_port()
     controller = procs("controller", "--registry", str(reg_dir), "--policy", str(SHIPPED),
+                       "--metrics-port", str(metrics_port),
                        "--record-arrivals", str(tmp_path / "arrivals"), "--connect", ends[0],
                        "--connect", ends[1], "--controller-id", "ctl", "--log-format", "json")
     watch = Watch(ends)
@@ -220,7 +222,14 @@ def test_train_register_promote_shadow_canary_swap_then_a_bad_model_is_rolled_ba
         last = watch.wait(lambda w: [m for m in w.metrics[seen:] if m["building_id"] == "B"])[-1]
         assert last["figures"]["violations"] == 0 and last["figures"]["max_wait_s"] <= 120, last["figures"]
 
-        # 8. The record: status, the audit log, the arrival log.
+        # 8. The record: Prometheus, status, the audit log, the arrival log.
+        import urllib.request
+
+        scrape = urllib.request.urlopen(f"http://127.0.0.1:{metrics_port}/metrics", timeout=5).read().decode()
+        assert 'liftshield_controller_rollbacks_total{building="B"} 1.0' in scrape
+        assert 'liftshield_controller_shadow_agreement{building="A"}' in scrape
+        assert 'liftshield_controller_model_swaps_total{building="B",kind="swap"} 2.0' in scrape
+        assert 'liftshield_controller_deploy_requests_total{outcome="refused"} 1.0' in scrape
         status = json.loads(next(r.ok.payload.to_bytes() for r in watch.session.get(
             P.key("B", P.STATUS), timeout=3) if r.ok))
         assert status["deployment"]["driving"]["label"] == f"v{tiny}"
