@@ -115,6 +115,16 @@ def test_every_refusal_names_what_failed(reg, tmp_path):
         dep._verify("A", request("shadow", str(bad)))
 
 
+def test_a_champion_that_does_not_fit_the_building_leaves_it_on_the_policy(reg):
+    with reg.lock():
+        reg.assign("champion", 1, None)
+    ok, small = served("A"), served("S", BuildingConfig(n_floors=5, n_elevators=2))
+    dep = deployment(reg, {"A": ok, "S": small})
+    assert dep.live["A"].stack[-1].label == "v1" and dep.live["A"].stack[-1].role == "champion"
+    assert dep.live["S"].stack[-1].label == "nearest"  # the 10x3 champion cannot serve 5x2
+    assert dep.source_for(small).make(small.config)  # and what it got serves it
+
+
 def test_malformed_requests_are_rejected_before_any_work():
     good = P.encode(request("swap", "1"))
     assert P.decode_deploy_request(good, "A").version == "1"

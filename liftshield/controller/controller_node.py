@@ -444,7 +444,7 @@ class ControllerNode:
             config = make_config(msg.config)
         except USER_ERRORS as err:  # not a building config at all: this message is bad
             raise P.Rejected("invalid", f"config: {err}") from None
-        source = self.source if self.deployment is None else self.deployment.source_for(b)
+        source = self.source if self.deployment is None else self.deployment.source_for(b, config)
         try:
             policy, shield = source.make(config)
         except USER_ERRORS as err:

@@ -1,8 +1,9 @@
 """Deploying models to live buildings: shadow, canary, hot swap, automatic rollback and drift
 (docs/deployment.md). Attached to a ControllerNode (`attach`), which calls three hooks:
 
-- `source_for(b)`    which PolicySource drives building b (its champion from the registry at
-                     first sight, else the controller's --policy);
+- `source_for(b, config)` which PolicySource drives building b (its champion from the registry
+                     at first sight, if it verifies and fits the building, else the
+                     controller's --policy);
 - `before_decide(..)` at each step boundary, before the policy runs: installs a staged swap
                      (an operator's request, verified on the deploy thread), so the state
                      decided next is the first the new model answers — no step goes unanswered;
@@ -161,10 +162,10 @@ class Deployment:
         self._wake.set()
 
     # -- hooks the controller calls (its worker thread, one building at a time) ----------------
-    def source_for(self, b) -> PolicySource:
+    def source_for(self, b, config: BuildingConfig | None = None) -> PolicySource:
         live = self.live.get(b.building_id)
         if live is None:
-            slot = self._initial_slot(b.building_id)
+            slot = self._initial_slot(b.building_id, config or b.config)
             live = Live(stack=[slot], flags=self._flags(slot), drift=Drift(slot.distribution))
             with self._lock:
                 self.live[b.building_id] = live
@@ -396,14 +397,14 @@ class Deployment:
     def _etd_slot(self) -> Slot:
         return Slot("etd", None, self._etd, "fallback")
 
-    def _initial_slot(self, bid: str) -> Slot:
+    def _initial_slot(self, bid: str, config: BuildingConfig | None) -> Slot:
         try:
             v = self.registry.resolve(GATED, bid) if self.registry.exists() else None
         except USER_ERRORS:
             v = None
         if v is not None:
-            try:
-                return self._slot(v, bid, "champion")
+            try:  # a champion that does not verify or fit this building: --policy serves, said once
+                return self._slot(v, bid, "champion", config)
             except USER_ERRORS as err:
                 log(self.logger, logging.ERROR, "champion cannot serve", building=bid, version=v,
                     reason=str(err)[:300])
