@@ -24,6 +24,8 @@ def register(sub) -> None:
     m.add_argument("--observers", default="ops", help="comma list of status/monitoring clients")
     m.add_argument("--dashboards", default="dash",
                    help="comma list of `liftshield dashboard` identities (read-only)")
+    m.add_argument("--operators", default="admin",
+                   help="comma list of operators: the only identities that may put deploy requests")
     m.add_argument("--routers", default="r1", help="comma list of router names")
     m.add_argument("--router-hosts", default="localhost,127.0.0.1",
                    help="DNS names and IPs clients dial the routers by (in the routers' certs)")
@@ -34,6 +36,7 @@ def register(sub) -> None:
     a.add_argument("--controllers", default="")
     a.add_argument("--observers", default="")
     a.add_argument("--dashboards", default="")
+    a.add_argument("--operators", default="")
     a.set_defaults(run=run_certs_add)
 
     s = sub.add_parser("site-config", help="render the router and client zenoh configs of a site")
@@ -59,7 +62,7 @@ def run_certs_make(args) -> int:
 
     record = make_site(Path(args.out), args.site, _names(args.buildings), _names(args.controllers),
                        _names(args.observers), _names(args.routers), _names(args.router_hosts),
-                       _names(args.dashboards))
+                       _names(args.dashboards), _names(args.operators))
     for e in record["identities"]:
         print(f"{args.out}/{e['common_name']}.pem")
     print(f"{args.out}/ca.pem (the CA key, ca.key, signs new identities: keep it off the hosts)")
@@ -70,10 +73,10 @@ def run_certs_add(args) -> int:
     from .certs import add_identities
 
     record = add_identities(Path(args.out), _names(args.buildings), _names(args.controllers),
-                            _names(args.observers), _names(args.dashboards))
+                            _names(args.observers), _names(args.dashboards), _names(args.operators))
     if not record["identities"]:
-        raise UsageError("certs add: name at least one --buildings, --controllers, --observers "
-                         "or --dashboards")
+        raise UsageError("certs add: name at least one --buildings, --controllers, --observers, "
+                         "--dashboards or --operators")
     for e in record["identities"]:
         print(f"{args.out}/{e['common_name']}.pem")
     print("now render the configs again (site-config) and restart the routers")

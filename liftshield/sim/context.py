@@ -23,7 +23,10 @@ QUIET, MORNING, EVENING, LUNCH = (PATTERNS.index(p) for p in ("quiet", "morning_
 class ContextEstimator:
     """Online estimate of the traffic pattern; `update(state)` returns a one-hot over PATTERNS."""
 
-    def __init__(self, config: BuildingConfig):
+    window_steps = WINDOW_STEPS  # a class default too: copies made field by field keep it
+
+    def __init__(self, config: BuildingConfig, window_steps: int = WINDOW_STEPS):
+        self.window_steps = window_steps  # the policy's context uses the default; drift a longer one
         rates = config.traffic
         busy = min(rates.morning_rush, rates.evening_rush, rates.lunch_time)
         self.quiet_rate = (rates.quiet + busy) / 2  # below this, the window reads as quiet
@@ -44,11 +47,17 @@ class ContextEstimator:
         if self._last is not None:
             new = (total - self._last[2], lobby - self._last[0], down - self._last[1])
             self._window.append(new)
-            old = self._window.popleft() if len(self._window) > WINDOW_STEPS else (0, 0, 0)
+            old = self._window.popleft() if len(self._window) > self.window_steps else (0, 0, 0)
             self._sums = [s + a - b for s, a, b in zip(self._sums, new, old)]
         self._last = (lobby, down, total)
         self._last_step = state.step
         return self.onehot()
+
+    def window(self) -> tuple[int, int, int, int]:
+        """(steps in the window, arrivals, of them from the lobby, of them downward): the figures
+        the pattern is read from (deploy/monitors.py compares them with the training traffic)."""
+        n, lobby_n, down_n = self._sums
+        return len(self._window), n, lobby_n, down_n
 
     def pattern_index(self) -> int:
         if not self._window:

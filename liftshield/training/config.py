@@ -76,6 +76,12 @@ class TrainConfig:
     validate_every: int = Field(50, ge=0)  # episodes; 0 = off
     validate_episodes: int = Field(2, ge=1)  # per pattern
     checkpoint_every: int = Field(100, ge=0)  # 0 = at the end only
+    # An arrival log (CSV time_s,origin,destination; `liftshield train --arrivals`) replayed as
+    # every training episode's passengers instead of `traffic`'s, e.g. one a controller recorded
+    # from a live building (`liftshield controller --record-arrivals`). Its sha256 is kept with
+    # it: a run resumed on another file is refused. Validation stays on the named patterns.
+    arrivals: str = Field("", max_length=4096)
+    arrivals_sha256: str = Field("", max_length=64)
 
     @field_validator("obs_version")
     @classmethod
@@ -91,7 +97,11 @@ class TrainConfig:
         return self
 
     def digest(self) -> str:
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+        d = asdict(self)
+        for k in ("arrivals", "arrivals_sha256"):  # unset: the digest runs had before the option
+            if not d[k]:
+                del d[k]
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def to_dict(self) -> dict:
         return asdict(self)
