@@ -272,3 +272,28 @@ def test_a_passenger_a_fire_recall_refused_is_not_judged_as_still_waiting():
                 faults={"events": [{"kind": "fire_recall", "start_s": 96.0, "duration_s": 145.0}]})
     out = run_case(case)
     assert out.ok and out.max_wait_s < 200 and "still waiting" not in out.where, out
+
+
+def test_a_candidate_policy_is_the_only_one_run_and_its_cases_replay(tmp_path):
+    """`falsify --policy` (the promotion gate's check): every episode runs the candidate, shielded,
+    over drawn scenarios; an unshielded always-top candidate breaks the promise, so the search
+    must find it, and each case replays to its figures; a case whose ONNX file changed is refused."""
+    import shutil
+
+    model = tmp_path / "m.onnx"
+    shutil.copy(Path(__file__).resolve().parents[1] / "models" / "default.onnx", model)
+    shutil.copy(Path(__file__).resolve().parents[1] / "models" / "default.manifest.json",
+                tmp_path / "m.manifest.json")
+    reports = search([(10, 3)], budget_episodes=4, budget_s=600, population=4, policy=str(model))
+    cases = [r.worst[1] for r in reports]
+    assert all(c.family == "candidate" and c.params["policy"] == str(model) for c in cases)
+    case = cases[0]
+    assert run_case(load_case(write_case(case, tmp_path))).figures() == {
+        k: v for k, v in case.found.items() if k != "fallback_alone"}
+    model.write_bytes(model.read_bytes() + b"\0")
+    with pytest.raises(UsageError, match="sha256 differs"):
+        load_case(tmp_path / f"{case.key()}.json")
+    # Teeth: the always-top adversary as the candidate with the shield's rules off is caught.
+    bad = search([(10, 3)], budget_episodes=6, budget_s=600, population=6, policy="adversarial:always_top",
+                 shield={"enable_max_wait": False, "enable_fallback": False})
+    assert bad[0].counterexamples and all(c.family == "candidate" for c, _o in bad[0].counterexamples)

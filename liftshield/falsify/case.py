@@ -21,6 +21,9 @@ from .scenarios import SCENARIOS
 
 FIXED = "fixed"  # the family of the shipped, parameterless adversaries (params: {"name": ...})
 BASELINES = ("etd", "nearest", "random")  # good or blind policies, as a family "baseline"
+# A policy under judgement (the promotion gate's candidate): params {"policy": a policy name or an
+# ONNX path, "sha256": the file's digest}; the search then runs over scenarios and faults only.
+CANDIDATE = "candidate"
 
 
 REQUIRED = {"family", "params", "scenario", "scenario_params", "seed"}
@@ -73,8 +76,11 @@ def check(case: Case) -> None:
     elif case.family == "baseline":
         if case.params.get("name") not in BASELINES:
             raise UsageError(f"case: unknown baseline {case.params.get('name')!r}")
+    elif case.family == CANDIDATE:
+        check_candidate(case.params)
     elif case.family not in FAMILIES:
-        raise UsageError(f"case: unknown family {case.family!r} (known: {', '.join([*FAMILIES, FIXED, 'baseline'])})")
+        raise UsageError(f"case: unknown family {case.family!r} "
+                         f"(known: {', '.join([*FAMILIES, FIXED, 'baseline', CANDIDATE])})")
     if case.scenario not in SCENARIOS:
         raise UsageError(f"case: unknown scenario {case.scenario!r} (known: {', '.join(SCENARIOS)})")
     if not (isinstance(case.seed, int) and case.seed >= 0):
@@ -89,6 +95,26 @@ def check(case: Case) -> None:
             raise UsageError(f"case: faults: {one_line(err)}") from None
         except FaultError as err:
             raise UsageError(f"case: faults: {err}") from None
+
+
+def file_sha256(path: str | Path) -> str:
+    import hashlib
+
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def check_candidate(params: dict) -> None:
+    """A candidate case names its policy and, for a file, the file's digest: a replay against a
+    different file than the one judged is refused, not silently run."""
+    policy, digest = params.get("policy"), params.get("sha256", "")
+    if not isinstance(policy, str) or not policy or set(params) - {"policy", "sha256"}:
+        raise UsageError(f"case: a candidate's params are {{'policy': NAME_OR_ONNX, 'sha256': ...}}, got {params!r}")
+    if policy.endswith(".onnx"):
+        if not Path(policy).is_file():
+            raise UsageError(f"case: candidate: no ONNX file at {policy}")
+        if digest != file_sha256(policy):
+            raise UsageError(f"case: candidate: {policy} is not the file this case judged (sha256 differs)")
 
 
 def load_case(path: str | Path) -> Case:

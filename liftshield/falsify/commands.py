@@ -31,6 +31,10 @@ def register(sub) -> None:
                         "the promise as it stood); off by default, so default runs stay comparable")
     p.add_argument("--objective", choices=OBJECTIVES, default="wait",
                    help="what the search climbs: the worst wait (G2, default) or any guarantee's margin")
+    p.add_argument("--policy", metavar="NAME_OR_ONNX",
+                   help="judge this policy (a name as in `liftshield eval`, or an ONNX file) under the "
+                        "shield: the search runs over scenarios (and faults) only, the adversary "
+                        "families are left out; the promotion gate's falsifier check")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a ShieldConfig override for every episode (repeatable), e.g. --set hold_steps=6")
     p.set_defaults(run=run)
@@ -74,6 +78,12 @@ def run(args) -> int:
     if args.seed_base < 1_000_000:
         raise UsageError("--seed-base must be >= 1,000,000 (below are evaluation and tuning seeds)")
     shield = shield_overrides(args.set)
+    if args.policy is not None:
+        from ..policies import make_policy
+        from .scenarios import standard_config
+
+        for f, m in shapes:  # refuse a policy that cannot drive the shape before any episode
+            make_policy(args.policy, standard_config(f, m))
     out = Path(args.out)
     written: list[Path] = []
 
@@ -85,15 +95,16 @@ def run(args) -> int:
 
     reports = search(shapes, args.budget_episodes, args.budget_s, args.seed_base, args.jobs,
                      args.population, shield, on_counterexample=keep, progress=progress,
-                     objective=args.objective, faults=args.faults)
-    print(report_text(reports, shield))
+                     objective=args.objective, faults=args.faults, policy=args.policy)
+    print(report_text(reports, shield, args.policy))
     if written:
         print(f"{len(written)} case file(s) in {out}/")
     return 0
 
 
-def report_text(reports: list[ShapeReport], shield: dict) -> str:
-    lines = [f"falsifier: shield {'defaults' if not shield else shield}"]
+def report_text(reports: list[ShapeReport], shield: dict, policy: str | None = None) -> str:
+    lines = [f"falsifier: shield {'defaults' if not shield else shield}"
+             + (f"; policy {policy} (the only one run)" if policy else "; the adversary families")]
     for r in reports:
         f, m = r.shape
         wait, case, outcome = r.worst

@@ -31,7 +31,7 @@ from ..sim.building import Building
 from ..sim.evaluate import MAX_DRAIN_S, drain_building
 from ..sim.state import UP
 from . import scenarios
-from .case import FIXED, Case
+from .case import CANDIDATE, FIXED, Case
 
 DRAIN_S = MAX_DRAIN_S  # past it, whoever is still waiting counts with the wait so far
 
@@ -88,6 +88,8 @@ def make_opponent(case: Case, config, settings: ShieldConfig):
         return ADVERSARIES[case.params["name"]](config)
     if case.family == "baseline":
         return make_policy(case.params["name"], config)()
+    if case.family == CANDIDATE:
+        return make_policy(case.params["policy"], config)()
     return FAMILIES[case.family](config, settings, **case.params)
 
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..shield.adversaries import ADVERSARIES, FAMILIES
 from ..sim.faults import CAR_FAULTS, FIRE_RECALL
-from .case import BASELINES, FIXED, Case
+from .case import BASELINES, CANDIDATE, FIXED, Case, file_sha256
 from .judge import Outcome, run_case
 from .scenarios import SCENARIOS
 
@@ -38,6 +38,7 @@ NAMED = {FIXED: list(ADVERSARIES), "baseline": list(BASELINES)}
 SPACE: dict[str, dict[str, tuple[float, float, str]]] = {
     **{k: cls.PARAMS for k, cls in FAMILIES.items()},
     **{k: {"name": (0, len(v) - 1, "int")} for k, v in NAMED.items()},
+    CANDIDATE: {},  # no parameter: the policy is given (search(..., policy=...))
 }
 
 
@@ -108,10 +109,12 @@ class Member:
     v: np.ndarray
     w: np.ndarray | None = None  # the drawn fault (FAULT_SPACE), when faults are searched
 
-    def case(self, seed: int, shape: tuple[int, int], shield: dict) -> Case:
+    def case(self, seed: int, shape: tuple[int, int], shield: dict, candidate: dict | None = None) -> Case:
         params = decode(SPACE[self.family], self.u)
         if self.family in NAMED:
             params = {"name": NAMED[self.family][params["name"]]}
+        if self.family == CANDIDATE:
+            params = dict(candidate)
         faults = fault_events(self.w, shape[1]) if self.w is not None else {}
         return Case(self.family, params, self.scenario, decode(SCENARIOS[self.scenario], self.v),
                     seed, shape, dict(shield), faults=faults)
@@ -123,7 +126,7 @@ class CrossEntropy:
     def __init__(self, rng: np.random.Generator, families: list[str] | None = None,
                  scenarios: list[str] | None = None, elite_frac: float = 0.25, alpha: float = 0.6,
                  faults: bool = False):
-        self.families = _Categorical(families or list(SPACE), rng)
+        self.families = _Categorical(families or [f for f in SPACE if f != CANDIDATE], rng)
         self.scenarios = _Categorical(scenarios or list(SCENARIOS), rng)
         self.params = {f: _Gaussian(len(SPACE[f]), rng) for f in self.families.names}
         self.sparams = {s: _Gaussian(len(SCENARIOS[s]), rng) for s in self.scenarios.names}
@@ -189,12 +192,17 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
            seed_base: int = SEED_BASE, jobs: int = 1, population: int = 24, shield: dict | None = None,
            on_counterexample: Callable[[Case, Outcome], None] | None = None,
            progress: Callable[[str], None] | None = None, objective: str = "wait",
-           faults: bool = False) -> list[ShapeReport]:
+           faults: bool = False, policy: str | None = None) -> list[ShapeReport]:
     """Search each shape in turn with an equal share of the budget (episodes and seconds),
-    climbing `objective` (Outcome.objective); every broken guarantee is a counterexample."""
+    climbing `objective` (Outcome.objective); every broken guarantee is a counterexample.
+    With `policy` (a policy name or an ONNX path) that policy is the only one run, shielded, and
+    the search is over the arrival scenarios (and faults): the promotion gate's question."""
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     shield = shield or {}
+    candidate = None
+    if policy is not None:
+        candidate = {"policy": policy, "sha256": file_sha256(policy) if policy.endswith(".onnx") else ""}
     reports = []
     pool = ProcessPoolExecutor(jobs) if jobs > 1 else None
     try:
@@ -206,11 +214,12 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
             s_budget = (budget_s - sum(r.seconds for r in reports)) / left
             rep = ShapeReport(shape)
             first_seed = next_seed
-            cem = CrossEntropy(np.random.default_rng([seed_base, *shape]), faults=faults)
+            cem = CrossEntropy(np.random.default_rng([seed_base, *shape]), faults=faults,
+                               families=[CANDIDATE] if candidate else None)
             t0 = time.monotonic()
             while rep.episodes < ep_budget and time.monotonic() - t0 < s_budget:
                 members = cem.draw(min(population, ep_budget - rep.episodes))
-                cases = [m.case(next_seed + i, shape, shield) for i, m in enumerate(members)]
+                cases = [m.case(next_seed + i, shape, shield, candidate) for i, m in enumerate(members)]
                 next_seed += len(cases)
                 results = list(pool.map(_run, cases)) if pool else [_run(c) for c in cases]
                 for case, out, ref in results:
