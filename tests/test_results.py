@@ -44,3 +44,13 @@ def test_verdict_calls_leads_ties_and_misses():
     assert "**met, but a tie within the paired 95% CI**" in lines["evening_rush"]
     assert "**missed**" in lines["lunch_time"]
     assert "**met**" in lines["quiet"] and "within 5%" in lines["quiet"]
+
+
+def test_a_regeneration_keeps_the_sections_below_the_marker():
+    from liftshield.training.results import KEPT, with_kept_sections
+
+    old = f"# Results\n\nold tables\n{KEPT}\n\n## With car faults\n\nfault table\n"
+    page = with_kept_sections("# Results\n\nnew tables\n", old)
+    assert page.startswith("# Results\n\nnew tables\n") and "old tables" not in page
+    assert page.endswith(f"{KEPT}\n\n## With car faults\n\nfault table\n")
+    assert with_kept_sections("new\n", "no marker here") == "new\n"

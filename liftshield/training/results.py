@@ -71,6 +71,16 @@ def verdict(records: list[dict]) -> list[str]:
     return lines
 
 
+# Below this line the page holds sections written from other commands (the fault tables): a
+# regeneration keeps them as they are.
+KEPT = "<!-- kept by `liftshield results`: sections below are measured by the commands they quote -->"
+
+
+def with_kept_sections(new: str, old: str) -> str:
+    """The generated page, then the old page's sections from the KEPT marker on, unchanged."""
+    return new + ("\n" + old[old.index(KEPT):] if KEPT in old else "")
+
+
 def write_results(model: str | Path, out: str | Path, episodes: int) -> None:
     from ..controller.onnx_policy import OnnxPolicy
 
@@ -106,4 +116,5 @@ def write_results(model: str | Path, out: str | Path, episodes: int) -> None:
         lines += [f"## {pattern}", "", "```", format_table(records, pattern), "```", ""]
     lines += [f"Evaluation wall time {wall:.0f} s on {platform.machine()} ({platform.python_version()}).", ""]
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    Path(out).write_text("\n".join(lines))
+    old = Path(out).read_text() if Path(out).is_file() else ""
+    Path(out).write_text(with_kept_sections("\n".join(lines), old))
