@@ -345,7 +345,7 @@ class BuildingNode:
                 "applied": list(decision.targets),
                 "records": [r.to_dict() for r in changed[:32]]})
         self._gateway_mode(decision, state.step)
-        return list(decision.targets)
+        return decision.targets  # a sim.targets.Command: the express cars go with the targets
 
     def _gateway_mode(self, decision, step: int) -> None:
         g = self.gateway

@@ -94,7 +94,7 @@ class Deployed:
         self.gateway.reset()
 
     def decide(self, state: BuildingState) -> list[int]:
-        return list(self.gateway.command(state, self.controller.decide(state)).targets)
+        return self.gateway.command(state, self.controller.decide(state)).targets  # express cars kept
 
     def stats(self) -> dict:
         return self.controller.stats()

@@ -44,14 +44,16 @@ def can_board(car: CarState, floor: int, direction: int, capacity: int) -> bool:
                                     for g in calls)
 
 
-def eta_steps(state: BuildingState, config: BuildingConfig, i: int, floor: int, direction: int) -> float:
+def eta_steps(state: BuildingState, config: BuildingConfig, i: int, floor: int, direction: int,
+              express: bool = False) -> float:
     """Estimated steps until car i can board at `floor` going `direction` (IDLE: just stop there
     with room): travel, a dwell per stop on the way, the car's own dwell; a car that must first
     deliver riders the other way sweeps them out before heading over. A route on which the car
-    would be captured first (docs/shield.md) costs a round trip of the shaft extra."""
+    would be captured first (docs/shield.md) costs a round trip of the shaft extra, unless the
+    car runs `express` (hall-call bypass: it boards nobody before the floor, so nothing captures it)."""
     car = state.cars[i]
     tpf, dw = config.ticks_per_floor, config.dwell_steps
-    capture = 2 * (state.n_floors - 1) * tpf
+    capture = 0 if express else 2 * (state.n_floors - 1) * tpf
     t = float(dw if car.doors_open else 0)
     calls = car_call_floors(car)
     if can_board(car, floor, direction, state.capacity):
@@ -130,3 +132,32 @@ def drive_target(state: BuildingState, c: Commitment) -> int:
         return c.floor
     nxt = next_car_call(car)
     return c.floor if nxt is None else nxt
+
+
+def needs_express(state: BuildingState, config: BuildingConfig, c: Commitment, target: int,
+                  slack_s: float) -> bool:
+    """Whether the committed car, driven to `target` this step, must run express (hall-call bypass)
+    to keep its commitment: always when it goes elsewhere first (its riders) or travels against the
+    call's direction (riders boarded on the way would bar the call's direction: capture); on a
+    run in the call's direction, only once stopping at every call on the way could use up the
+    `slack_s` left, or the queues on the way could fill it. Stopping while there is slack keeps the
+    car serving: at a tall building's rush an express car that passes calls with room costs the
+    throughput the promise needs."""
+    car = state.cars[c.car]
+    if target != c.floor or c.direction == IDLE:
+        return True
+    p = car.position
+    m = 1 if c.floor > p else -1 if c.floor < p else 0
+    if m == 0:
+        return False
+    if m != c.direction:
+        return True
+    lit = state.hall_up if m > 0 else state.hall_down
+    on_way = [g for g in range(state.n_floors) if lit[g] and (g - p) * m > 0 and (c.floor - g) * m > 0]
+    dropped = sum(1 for g in car_call_floors(car) if (g - p) * m > 0 and (c.floor - g) * m > 0)
+    if car.load - dropped + sum(state.waiting[g] for g in on_way) >= state.capacity:
+        return True
+    calls = set(car_call_floors(car)) | set(on_way)
+    stops = sum(1 for g in calls if (g - p) * m > 0 and (c.floor - g) * m > 0)
+    steps = abs(c.floor - p) * config.ticks_per_floor + (stops + 1) * config.dwell_steps + 1
+    return steps * state.step_s > slack_s

@@ -68,6 +68,15 @@ def drive_bound_steps(config: BuildingConfig) -> int:
     return (c.n_floors - 1) * c.ticks_per_floor + max(0, c.n_floors - 2) * c.dwell_steps + c.dwell_steps + 1
 
 
+def express_drive_bound_steps(config: BuildingConfig) -> int:
+    """The same for a car sent express (hall-call bypass, sim/targets.py `Command`): the full shaft,
+    a stop at each of its riders' floors only (at most capacity of them, none new boarding on the
+    way), its current dwell, and the step in which the shield sees it."""
+    c = config
+    stops = min(c.capacity, max(0, c.n_floors - 2))
+    return (c.n_floors - 1) * c.ticks_per_floor + stops * c.dwell_steps + c.dwell_steps + 1
+
+
 def ride_bound_s(config: BuildingConfig, shield: ShieldConfig) -> float:
     """Rule 3's (ride_bound) stated bound on a rider's time aboard: the guard, then at most two forced sweeps
     (riders of one car can be bound both ways when a policy turned it round)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from ..sim.config import BuildingConfig
 from ..sim.state import BuildingState
+from ..sim.targets import Command
 from .config import ShieldConfig
 from .records import Decision
 from .shield import Shield
@@ -37,7 +38,7 @@ class ShieldedDispatcher:
         decision = self.shield.filter(state, proposed)
         self.last_decision = decision
         self.interventions += sum(1 for r in decision.interventions if r.car >= 0)
-        return list(decision.targets)
+        return Command(decision.targets, decision.targets.express)  # a copy, express cars kept
 
     def stats(self) -> dict[str, int]:
         return {"interventions": self.interventions, "fallback_steps": self.shield.fallback_steps}

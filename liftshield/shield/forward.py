@@ -26,6 +26,7 @@ from ..sim.config import BuildingConfig
 from ..sim.dispatch.base import car_call_floors
 from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import DOWN, UP, BuildingState
+from ..sim.targets import Command
 
 
 class _ExpectedArrivals:
@@ -135,10 +136,12 @@ class ForwardModel:
 
     def check(self, state: BuildingState, first: list[int], limit_s: float,
               rates: tuple[list[float], list[float]] | None = None, hold_steps: int = 2,
-              horizon_s: float | None = None) -> ForwardResult:
+              horizon_s: float | None = None, keep: dict[int, tuple[int, bool]] | None = None) -> ForwardResult:
         """Apply `first` for hold_steps, then nearest-car, until every passenger waiting now has
         boarded (or horizon_s, default 1.5 x limit_s, has passed); report the longest wait seen,
-        counting new arrivals too. ok when it stays within limit_s."""
+        counting new arrivals too. ok when it stays within limit_s. `keep`: car -> (floor,
+        express) for cars the shield drives (its commitments), driven there throughout (express
+        as flagged) until they stand at it, with nearest-car working around them."""
         self._load(state)
         up, down = rates or ([0.0] * state.n_floors, [0.0] * state.n_floors)
         self.arrivals.set(up, down, state.step)
@@ -154,7 +157,17 @@ class ForwardModel:
                 pending += 1
             if pending == known:
                 break
-            advance(first if steps < hold_steps else nearest_car_targets(snapshot()))
+            if keep:
+                tpf = self.sim.tpf
+                keep = {i: k for i, k in keep.items() if b.cars[i].tick != k[0] * tpf}
+                express = [i for i, (_f, x) in keep.items() if x]
+                if steps < hold_steps:
+                    advance(Command(first, express))
+                else:
+                    advance(Command(nearest_car_targets(snapshot(), {i: f for i, (f, _x) in keep.items()}),
+                                    express))
+            else:
+                advance(first if steps < hold_steps else nearest_car_targets(snapshot()))
             steps += 1
         heads = [q[0].arrival for floor in b.queues for q in floor.values() if q]
         if heads:

@@ -24,7 +24,7 @@ def safe_actions(state: BuildingState, shield: Shield | None = None) -> np.ndarr
     shield.plan(state, nearest_car_targets(state))
     n, nf = len(state.cars), state.n_floors
     mask = np.ones((n, nf), dtype=bool)
-    forced = {i: f for i, (f, _r, _w) in shield.forced(state).items()}
+    forced = {i: f for i, (f, _r, _w, _x) in shield.forced(state).items()}
     if shield.mode == FALLBACK_MODE and shield.settings.enable_fallback:
         forced = dict(enumerate(nearest_car_targets(state, forced)))
     for i, f in forced.items():

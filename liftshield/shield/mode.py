@@ -49,11 +49,13 @@ class DecisionModule:
         return bool(self._entries) and state.step - self._last_entry < self.settings.suspicion_steps
 
     def _backup_fails(self, state: BuildingState, cand: list[int], margin_s: float,
-                      entering: bool = True) -> str:
+                      entering: bool = True, keep: dict[int, tuple[int, bool]] | None = None) -> str:
         """The backup window: the proposal held for a few steps, then nearest-car, must board
         everyone within max_wait_s - margin_s. Entering the fallback helps only when nearest-car
         from now does better: otherwise the state is beyond what any switch repairs and the
-        commitments carry the promise. Leaving it (entering=False) needs the window to pass."""
+        commitments carry the promise. Leaving it (entering=False) needs the window to pass.
+        `keep` (where committed cars run express): the cars rules 3-5 drive, modelled as driven
+        to their floors throughout, the fallback working around them, as the building runs."""
         if (self._waits[-1] < self.settings.check_wait_s
                 and self._oldest_ride(state) < self.settings.check_ride_s):
             return ""
@@ -67,7 +69,7 @@ class DecisionModule:
             return ""
         rates = self.arrival_rates()
         hold = self.settings.suspect_hold_steps if suspect else self.settings.hold_steps
-        res = self.forward.check(state, cand, limit, rates, hold_steps=hold)
+        res = self.forward.check(state, cand, limit, rates, hold_steps=hold, keep=keep)
         self._last_check = (state.step, limit - res.worst_wait_s)
         if res.ok:
             if entering:
@@ -75,8 +77,8 @@ class DecisionModule:
             return ""
         if not entering:
             return f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait"
-        plain = nearest_car_targets(state)
-        alt = res if cand == plain else self.forward.check(state, plain, limit, rates, hold_steps=0)
+        plain = nearest_car_targets(state, {i: f for i, (f, _x) in (keep or {}).items()})
+        alt = res if cand == plain else self.forward.check(state, plain, limit, rates, hold_steps=0, keep=keep)
         # The window failed: the shield acts. The policy keeps control only while its plan is
         # predicted no worse than the fallback's from now AND the fallback's prospect is no worse
         # than when the window first failed (by switch_gain_s at most): a policy that loses a

@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass, field
 
 from ..sim.config import PATTERNS, BuildingConfig
-from .config import ShieldConfig, drive_bound_steps, ride_bound_s
+from .config import ShieldConfig, drive_bound_steps, express_drive_bound_steps, ride_bound_s
 
 STANDARD_CARS = 3  # the default building's, whose rates are the source chapter's
 
@@ -61,11 +61,12 @@ class Promise:
     service_interval_s: float  # no floor with demand goes longer without a stop with room
     ride_bound_s: float  # no rider stays aboard longer
     requested_wait_s: float  # what ShieldConfig asked for
-    drive_bound_s: float  # worst drive of a car sent to a floor
+    drive_bound_s: float  # worst drive of a car sent to a floor (express where `express`)
     run_s: float  # a plain run of the whole shaft, no stop between
     guard_s: float  # the static commitment guard, max_wait - drive_bound - margin (may be < 0)
     service_guard_s: float  # the same for the service interval (may be < 0)
     commit_at_call: bool  # every call committed when it appears (the requested bound's guard < 0)
+    express: bool  # committed cars run express (hall-call bypass) to keep the requested bounds
     envelope: dict[str, float] | None  # measured per-step rates per pattern; None: not measured
     rates: dict[str, float]  # the building's configured per-step rates
     standard: dict[str, float]  # the shape's standard rates (scaled by cars)
@@ -84,6 +85,8 @@ class Promise:
     def summary(self) -> str:
         scope = "in scope" if self.in_scope else f"OUT OF SCOPE ({self.why_not})"
         how = f"guard {self.guard_s:.0f} s" if not self.commit_at_call else "calls committed on arrival"
+        if self.express:
+            how += ", committed cars run express"
         kept = "" if self.max_wait_s == self.requested_wait_s else \
             f" (requested {self.requested_wait_s:.0f} s not derivable)"
         return (f"promise {self.n_floors}x{self.n_elevators}: max wait {self.max_wait_s:.0f} s{kept}, "
@@ -106,19 +109,38 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
     s = settings or ShieldConfig()
     c = config
     step = c.step_s
-    drive_s = drive_bound_steps(c) * step
+    stops_s = drive_bound_steps(c) * step
+    express_s = express_drive_bound_steps(c) * step
     run_s = ((c.n_floors - 1) * c.ticks_per_floor + c.dwell_steps + 1) * step
     margin = s.guard_margin_s
+    # Express runs (hall-call bypass for committed cars) where the stop-everywhere drive leaves
+    # no guard for a requested bound and the express drive does: a tall building's committed car
+    # is never captured on its way, and the drive it needs is the shaft plus its riders' stops.
+    needed = stops_s + margin > min(s.max_wait_s, s.service_interval_s)
+    express = needed and express_s + margin <= s.max_wait_s
+    drive_s = express_s if express else stops_s
     wait = _bound(s.max_wait_s, drive_s, margin)
+    # Where a stop-everywhere drive leaves no guard for the wait, every call is committed when it
+    # appears (the tall building's rule, kept with express runs: committing early is within the
+    # guard, and it leaves the controller's plan alone where a car of its own serves in time).
+    at_call = stops_s + margin > s.max_wait_s
     service = _bound(s.service_interval_s, drive_s, margin)
     guard = wait - drive_s - margin
     service_guard = service - drive_s - margin
     lines = [
-        f"drive bound = ((floors-1)*ticks_per_floor + (floors-2)*dwell + dwell + 1) * step"
-        f" = (({c.n_floors - 1})*{c.ticks_per_floor} + {max(0, c.n_floors - 2)}*{c.dwell_steps}"
-        f" + {c.dwell_steps} + 1) * {step:g} = {drive_s:.0f} s",
+        f"drive bound, a stop at every floor = ((floors-1)*ticks_per_floor + (floors-2)*dwell + dwell + 1)"
+        f" * step = (({c.n_floors - 1})*{c.ticks_per_floor} + {max(0, c.n_floors - 2)}*{c.dwell_steps}"
+        f" + {c.dwell_steps} + 1) * {step:g} = {stops_s:.0f} s",
         f"plain run of the shaft = ((floors-1)*ticks_per_floor + dwell + 1) * step = {run_s:.0f} s",
     ]
+    if express:
+        lines.append(
+            f"{stops_s:.0f} + {margin:.0f} s margin > {min(s.max_wait_s, s.service_interval_s):.0f} s:"
+            f" committed cars run express (hall-call bypass: they stop only for their riders' floors"
+            f" and board only at the committed floor); express drive bound = ((floors-1)*ticks_per_floor"
+            f" + min(capacity, floors-2)*dwell + dwell + 1) * step = (({c.n_floors - 1})*{c.ticks_per_floor}"
+            f" + {min(c.capacity, max(0, c.n_floors - 2))}*{c.dwell_steps} + {c.dwell_steps} + 1) * {step:g}"
+            f" = {express_s:.0f} s, the drive bound below")
     if wait == s.max_wait_s:
         lines.append(f"static guard = {wait:.0f} - {drive_s:.0f} - {margin:.0f} = {guard:.0f} s:"
                      f" a call that old is committed whatever the cars' positions")
@@ -155,7 +177,8 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
     return Promise(
         n_floors=c.n_floors, n_elevators=c.n_elevators, max_wait_s=wait, service_interval_s=service,
         ride_bound_s=ride, requested_wait_s=s.max_wait_s, drive_bound_s=drive_s, run_s=run_s,
-        guard_s=guard, service_guard_s=service_guard, commit_at_call=wait != s.max_wait_s,
+        guard_s=guard, service_guard_s=service_guard, commit_at_call=at_call,
+        express=express,
         envelope=None if envelope is None else dict(envelope), rates=rates,
         standard=standard_rates(c), in_scope=in_scope, why_not="; ".join(reasons),
         derivation=tuple(lines))

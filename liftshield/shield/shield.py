@@ -24,8 +24,9 @@ from ..sim.config import BuildingConfig
 from ..sim.dispatch.base import car_call_floors
 from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import IDLE, UP, BuildingState
+from ..sim.targets import Command
 from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps,
-                          route_eta)
+                          needs_express, route_eta)
 from .config import ShieldConfig
 from .forward import ForwardModel
 from .mode import DecisionModule
@@ -141,8 +142,10 @@ class Shield(DecisionModule):
         """eta_steps, plus a round trip of the shaft when the car must carry riders away from
         their floors to get there and the oldest of them reaches the ride guard first: rule 3
         would then turn the car back to them and the call would be left behind."""
-        e = eta_steps(state, self.config, i, f, d)
+        e = eta_steps(state, self.config, i, f, d, self.promise.express)
         car = state.cars[i]
+        if self.promise.express and not can_board(car, f, d, state.capacity):
+            return e  # the estimate already delivers them first (drive_target), as rule 3 would
         ages = [t for t in self._call_since[i] if t is not None]
         if ages and state.time_s - min(ages) + e * state.step_s >= self.settings.ride_guard_s:
             lo, hi = sorted((car.position, f))
@@ -179,8 +182,8 @@ class Shield(DecisionModule):
                         k.car = j
             at_call = self.promise.commit_at_call
             for f, d, w in state.hall_calls():  # oldest first
-                if w < self.guard_s:
-                    break  # (never, where the guard is negative: every call committed at once)
+                if w < self.guard_s and not at_call:
+                    break
                 if (f, d) in self.calls:
                     continue
                 free = [i for i in range(n) if i not in busy]
@@ -225,16 +228,24 @@ class Shield(DecisionModule):
                 if not free:
                     continue
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, IDLE) is not None]
-                e, best = min((eta_steps(state, c, i, f, IDLE), i) for i in (sent or free))
+                e, best = min((eta_steps(state, c, i, f, IDLE, self.promise.express), i) for i in (sent or free))
                 if gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
                     self.floors[f] = Commitment(
                         f, IDLE, best, state.step, state.time_s,
                         f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s")
                     busy.add(best)
 
-    def forced(self, state: BuildingState, base: list[int] | None = None) -> dict[int, tuple[int, str, str]]:
-        """Cars rules 3-5 drive this step: car -> (floor, rule, reason). A committed car whose
-        `base` target (the controller's) already serves its call in time keeps that target."""
+    def _budget(self, state: BuildingState, k: Commitment) -> float:
+        """Seconds left before commitment k's bound (the promised wait, or the service interval)."""
+        if k.direction == IDLE:
+            return self.service_interval_s - self._floor_gap(state, k.floor)
+        return self.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
+
+    def forced(self, state: BuildingState, base: list[int] | None = None) -> dict[int, tuple[int, str, str, bool]]:
+        """Cars rules 3-5 drive this step: car -> (floor, rule, reason, express). A committed car
+        whose `base` target (the controller's) already serves its call in time keeps that target;
+        one the shield drives itself runs express where the promise says so (hall-call bypass:
+        never captured on its way, so the express drive bound holds for it)."""
         out: dict[int, tuple[int, str, str]] = {}
         now, s = state.time_s, self.settings
         if self.settings.enable_ride_guard:
@@ -243,18 +254,15 @@ class Shield(DecisionModule):
                 if ages:
                     t, f = min(ages)
                     if now - t >= self.settings.ride_guard_s:
-                        out[i] = (f, RIDE, f"rider for floor {f} aboard for {now - t:.0f} s")
+                        out[i] = (f, RIDE, f"rider for floor {f} aboard for {now - t:.0f} s", False)
         for k in self.commitments():
             if k.car in out:
                 continue
             if base is not None:
                 e = route_eta(state, self.config, k.car, base[k.car], k.floor, k.direction)
-                if k.direction == IDLE:
-                    budget = self.service_interval_s - self._floor_gap(state, k.floor)
-                else:
-                    budget = self.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
+                budget = self._budget(state, k)
                 if e is not None and e * state.step_s + s.guard_margin_s <= budget:
-                    out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
+                    out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
                     continue
                 if self.promise.commit_at_call:
                     # Committed at call time, long before it is urgent: when another car's own
@@ -266,9 +274,12 @@ class Shield(DecisionModule):
                         and ej * state.step_s + s.guard_margin_s <= budget)), None)
                     if j is not None:
                         k.car = j
-                        out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
+                        out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
                         continue
-            out[k.car] = (drive_target(state, k), MAX_WAIT if k.direction != IDLE else SERVICE, k.reason)
+            to = drive_target(state, k)
+            express = self.promise.express and (base is None or needs_express(
+                state, self.config, k, to, self._budget(state, k) - s.guard_margin_s))
+            out[k.car] = (to, MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, express)
         return out
 
     # -- the filter ---------------------------------------------------------------------------
@@ -284,7 +295,7 @@ class Shield(DecisionModule):
             base = raw
         self.plan(state, base)
         forced = self.forced(state, base)
-        fallback = nearest_car_targets(state, {i: f for i, (f, _r, _w) in forced.items()})
+        fallback = nearest_car_targets(state, {i: f for i, (f, _r, _w, _x) in forced.items()})
         self._bad.append(bool(problems))
         # A car turned round between floors makes no progress (a policy flipping targets each step
         # parks it mid-shaft, riders and all, while the backup window sees a steady target).
@@ -294,23 +305,28 @@ class Shield(DecisionModule):
 
         why: dict[int, tuple[str, str]] = {i: (VALIDITY, r) for i, _x, r in problems}
         cand = [fallback[i] if f is None else f for i, f in enumerate(raw)]
-        for i, (f, rule, reason) in forced.items():
+        for i, (f, rule, reason, _x) in forced.items():
             if cand[i] != f:
                 cand[i] = f
                 why[i] = (rule, reason if i not in why else f"{why[i][1]}; {reason}")
 
         events: list[Intervention] = []
+        # Where committed cars run express the window models them (docs/shield.md): the forward
+        # model's plain nearest-car would otherwise stop them for every call and predict the
+        # captures that express runs rule out.
+        keep = {i: (f, x) for i, (f, _r, _w, x) in forced.items()} if self.promise.express else None
         if s.enable_fallback:
             if self.mode == POLICY_MODE:
                 flag = self._red_flag() or self._backup_fails(
-                    state, cand, s.caught_margin_s if self.suspect(state) else s.backup_margin_s)
+                    state, cand, s.caught_margin_s if self.suspect(state) else s.backup_margin_s,
+                    keep=keep)
                 if flag:
                     self._switch(FALLBACK_MODE, flag, state, events)
             elif state.step - self._mode_since >= self.dwell_steps():
                 oldest = self._waits[-1]
                 exit_margin = max(s.exit_margin_s, s.caught_margin_s)
                 if (not self._red_flag(strict=True) and oldest < self.max_wait_s - exit_margin
-                        and not self._backup_fails(state, cand, exit_margin, entering=False)):
+                        and not self._backup_fails(state, cand, exit_margin, entering=False, keep=keep)):
                     self._switch(POLICY_MODE, "healthy again", state, events)
 
         if self.mode == FALLBACK_MODE:
@@ -325,12 +341,14 @@ class Shield(DecisionModule):
             # shield's own plan, not a sign of a policy needing repair: they would trip the
             # intervention-rate flag on any good policy (ETD at 20x5 sat 83% of evening steps in
             # fallback). The backup window still judges those states.
+            own_plan = self.promise.commit_at_call
             self._repairs.append(any(targets[i] != raw[i] for i in why
-                                     if not (self.promise.commit_at_call and why[i][0] == MAX_WAIT)))
+                                     if not (own_plan and why[i][0] == MAX_WAIT)))
 
         records = [Intervention(rule, i, _proposed(proposed, i), targets[i], reason, state.time_s)
                    for i, (rule, reason) in sorted(why.items()) if targets[i] != raw[i]]
-        return Decision(list(targets), events + records, self.mode)
+        express = [i for i, (f, _r, _w, x) in forced.items() if x and targets[i] == f]
+        return Decision(Command(targets, express), events + records, self.mode)
 
 
 def _idle(car, target: int) -> bool:

@@ -18,7 +18,7 @@ from operator import add
 from .config import BuildingConfig
 from .state import (DOWN, IDLE, UP, BuildingState, CarState, ScratchBuildingState,
                     ScratchCarState)
-from .targets import check_target
+from .targets import check_target, express_cars
 from .traffic import Traffic
 
 # Reward of the source chapter, per step.
@@ -46,7 +46,8 @@ class Passenger:
 
 
 class Car:
-    __slots__ = ("tick", "target", "direction", "dwell", "doors", "riders", "moved_steps", "load_moving")
+    __slots__ = ("tick", "target", "direction", "dwell", "doors", "riders", "moved_steps", "load_moving",
+                 "express")
 
     def __init__(self, tick: int):
         self.tick = tick
@@ -57,6 +58,7 @@ class Car:
         self.riders: list[Passenger] = []
         self.moved_steps = 0  # steps in which the car moved (for utilisation)
         self.load_moving = 0  # sum of load over those steps
+        self.express = False  # this step: stop only for riders and the target, board only there
 
 
 class Building:
@@ -100,10 +102,12 @@ class Building:
         needs only the passengers' fate): (delivered, boarded, floors moved) this step.
         Bad targets raise ValueError before anything changes, so a caller may catch and retry."""
         floors = self._check_targets(targets)
+        express = express_cars(targets)
         self._arrive()
         tpf = self.tpf
-        for car, f in zip(self.cars, floors):
+        for i, (car, f) in enumerate(zip(self.cars, floors)):
             car.target = f * tpf
+            car.express = i in express
         delivered = boarded = 0
         moved_ticks = 0
         for car in self.cars:
@@ -166,6 +170,8 @@ class Building:
             return True
         if any(p.dest == f for p in car.riders):
             return True
+        if car.express:  # hall-call bypass: the queues on the way wait for another car
+            return False
         return len(car.riders) < self.config.capacity and bool(self.queues[f][car.direction])
 
     def _service_direction(self, car: Car, f: int) -> int:
@@ -197,7 +203,7 @@ class Building:
         car.riders = stay
         d = self._service_direction(car, f)
         boarded = 0
-        if d != IDLE:
+        if d != IDLE and not (car.express and car.tick != car.target):
             q = self.queues[f][d]
             room = self.config.capacity - len(stay)
             while q and room > 0:

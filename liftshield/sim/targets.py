@@ -33,6 +33,24 @@ def target_floor(x, n_floors: int) -> tuple[int | None, str]:
     return f, ""
 
 
+class Command(list):
+    """One step's targets (a list, one floor per car) plus the cars that run express this step:
+    an express car (hall-call bypass, a standard lift feature) stops only for its riders' floors
+    and at its target, and boards nobody before its target. The shield sends cars committed to a
+    call this way on tall buildings (docs/shield.md). A plain list is a command with no express car."""
+
+    __slots__ = ("express",)
+
+    def __init__(self, targets=(), express=()):
+        super().__init__(targets)
+        self.express = frozenset(express)
+
+
+def express_cars(targets) -> frozenset:
+    """The cars a command runs express (none for a plain sequence)."""
+    return getattr(targets, "express", None) or frozenset()
+
+
 def check_target(x, n_floors: int, who: str) -> int:
     """The floor, or ValueError naming `who` (say "car 2" or "elevator_2") and what is wrong."""
     f, why = target_floor(x, n_floors)
