@@ -22,6 +22,7 @@ from liftshield.sim.dispatch.base import car_call_floors
 from liftshield.sim.dispatch.nearest import nearest_car_targets
 from liftshield.sim.evaluate import run_episode
 from liftshield.sim.state import DOWN, UP
+from liftshield.sim.targets import Command
 
 
 class _ReferenceArrivals:
@@ -47,7 +48,7 @@ class _ReferenceArrivals:
         return out
 
 
-def reference_check(config, state, first, limit_s, rates=None, hold_steps=2, horizon_s=None):
+def reference_check(config, state, first, limit_s, rates=None, hold_steps=2, horizon_s=None, keep=None):
     b, tpf, now = Building(config, "quiet"), config.ticks_per_floor, state.step
     b.t = now
     b.registered = {UP: list(state.registered_up), DOWN: list(state.registered_down)}
@@ -84,8 +85,13 @@ def reference_check(config, state, first, limit_s, rates=None, hold_steps=2, hor
     known = len(b.passengers)
     horizon = int((horizon_s if horizon_s is not None else 1.5 * limit_s) / state.step_s)
     steps = 0
+    keep = dict(keep or {})
     while steps < horizon and not all(p.board >= 0 for p in b.passengers[:known]):
-        b.step(first if steps < hold_steps else nearest_car_targets(b.state()))
+        for i in [i for i, (f, _x) in keep.items() if b.cars[i].tick == f * b.tpf]:
+            del keep[i]  # a driven car is released once it stands at its floor
+        targets = first if steps < hold_steps else nearest_car_targets(
+            b.state(), {i: f for i, (f, _x) in keep.items()} if keep else None)
+        b.step(Command(targets, [i for i, (_f, x) in keep.items() if x]))
         steps += 1
     worst = 0.0
     heads = [q[0].arrival for floor in b.queues for q in floor.values() if q]
@@ -107,11 +113,12 @@ def reference_check(config, state, first, limit_s, rates=None, hold_steps=2, hor
 def test_forward_check_matches_reference(policy, traffic, config):
     sd = ShieldedDispatcher(make_policy(policy, config)(), config)
     fast = sd.shield.forward.check
-    compared = []
+    compared, kept = [], []
 
-    def both(state, first, limit_s, rates=None, hold_steps=2, horizon_s=None):
-        got = fast(state, first, limit_s, rates, hold_steps=hold_steps, horizon_s=horizon_s)
-        want = reference_check(config, state, first, limit_s, rates, hold_steps, horizon_s)
+    def both(state, first, limit_s, rates=None, hold_steps=2, horizon_s=None, keep=None):
+        got = fast(state, first, limit_s, rates, hold_steps=hold_steps, horizon_s=horizon_s, keep=keep)
+        want = reference_check(config, state, first, limit_s, rates, hold_steps, horizon_s, keep)
+        kept.append(bool(keep))
         assert got == want, (state.step, hold_steps)
         compared.append(got)
         return got
@@ -121,6 +128,8 @@ def test_forward_check_matches_reference(policy, traffic, config):
         run_episode(config, traffic, seed, sd)
     assert len(compared) > 50  # the window ran, failing and passing
     assert {r.ok for r in compared} == {True, False}
+    # Where committed cars run express (20x5) the window models the cars the shield drives.
+    assert any(kept) == sd.shield.promise.express
 
 
 def test_scratch_snapshot_is_the_snapshot():

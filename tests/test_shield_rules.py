@@ -296,11 +296,15 @@ def test_switch_cannot_be_starved_by_a_policy_losing_a_step_at_a_time():
 def test_promise_per_shape_is_derived_and_never_clamped():
     p10 = Shield(CONFIG).promise
     assert (p10.max_wait_s, p10.guard_s, p10.commit_at_call, p10.in_scope) == (120, 56, False, True)
+    assert not p10.express  # the stop-everywhere drive leaves a guard: no express runs
     p20 = Shield(CONFIG.with_shape(20, 5)).promise
-    # 120 - 116 - 8 < 0 at 20 floors: stated, not clamped; the bound is the drive bound + margin.
-    assert p20.commit_at_call and p20.max_wait_s == 116 + 8 and p20.guard_s == 0
-    assert "= -4 s < 0" in "\n".join(p20.derivation) and "cannot be derived" in p20.why_not
-    assert Shield(CONFIG.with_shape(15, 4)).promise.service_interval_s == 86 + 8  # 90 s cannot be derived
+    # 120 - 116 - 8 < 0 at 20 floors with a stop everywhere; committed cars run express there, and
+    # the express drive (the shaft and at most 8 riders' stops: 96 s) leaves a 16 s guard.
+    assert p20.express and p20.commit_at_call and p20.max_wait_s == 120 and p20.guard_s == 120 - 96 - 8
+    assert p20.drive_bound_s == 96 and "express drive bound" in "\n".join(p20.derivation)
+    assert p20.service_interval_s == 96 + 8  # 90 s cannot be derived even express: stated
+    p15 = Shield(CONFIG.with_shape(15, 4)).promise  # 86 + 8 > 90 s with a stop everywhere
+    assert p15.express and p15.service_interval_s == 90 and not p15.commit_at_call
     p50 = Shield(CONFIG.with_shape(50, 10)).promise
     assert p50.max_wait_s == 296 + 8 and p50.max_wait_s != p50.requested_wait_s
     assert "cannot be derived" in p50.why_not and "requested 120 s" in p50.summary()
@@ -309,7 +313,7 @@ def test_promise_per_shape_is_derived_and_never_clamped():
     hot = Shield(CONFIG.model_copy(update={"traffic": CONFIG.traffic.model_copy(update={"morning_rush": 0.6})})).promise
     assert not hot.in_scope and "morning_rush 0.6/step > 0.45" in hot.why_not
     assert p20.standard["morning_rush"] == pytest.approx(0.75)  # the standard rates scale by cars
-    assert Shield(CONFIG.with_shape(20, 5)).guard_s == 0  # the shield runs on the promise's figures
+    assert Shield(CONFIG.with_shape(20, 5)).guard_s == 16  # the shield runs on the promise's figures
 
 
 def test_promise_command(capsys):
