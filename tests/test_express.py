@@ -1,0 +1,100 @@
+"""Express runs (hall-call bypass): the building's rule, and the shield's use of it on tall
+buildings (docs/model.md, Movement; docs/shield.md, "Express runs")."""
+
+from __future__ import annotations
+
+from liftshield.shield import Shield, ShieldedDispatcher
+from liftshield.sim.building import Building
+from liftshield.sim.config import BuildingConfig
+from liftshield.sim.state import DOWN, UP
+from liftshield.sim.targets import Command, express_cars
+
+TALL = BuildingConfig().with_shape(20, 1)
+
+
+def _building(config: BuildingConfig, waiting, dests=()) -> Building:
+    """One car at the lobby (riders for `dests`), the given waiting passengers
+    (arrival, floor, direction, destination), no arrivals."""
+    return Building.from_snapshot(config, 10, [(0, UP, 0, False, list(dests))], waiting)
+
+
+def test_an_express_car_passes_the_calls_on_its_way_and_boards_only_at_its_target():
+    waiting = [(5, 3, UP, 15), (6, 8, UP, 12)]
+    plain = _building(TALL, waiting)
+    for _ in range(30):
+        plain.step([8])
+    assert plain.passengers[0].board >= 0  # a plain car stops for the up call at floor 3
+
+    express = _building(TALL, waiting)
+    for _ in range(30):
+        express.step(Command([8], express=[0]))
+    first, second = express.passengers
+    assert first.board < 0 and second.board >= 0  # passed floor 3, boarded at its target
+    assert express.cars[0].tick == 8 * express.tpf
+
+
+def test_an_express_car_still_lets_its_riders_off_and_boards_nobody_there():
+    b = _building(TALL, [(5, 4, UP, 9)], dests=[4])
+    for _ in range(25):
+        b.step(Command([10], express=[0]))
+    (waiting,) = b.passengers  # the ledger holds the waiting passenger (restored riders are not in it)
+    assert waiting.board < 0  # stopped at 4 for its rider, boarded nobody there
+    assert not b.cars[0].riders and b.cars[0].tick == 10 * b.tpf  # the rider got off, the car went on
+    assert express_cars([1, 2]) == frozenset() and express_cars(Command([1], [0])) == {0}
+
+
+def test_the_shield_runs_a_committed_car_express_against_the_calls_that_would_capture_it():
+    """20 floors: a down call at floor 12, up calls at 3, 5 and 7 below it (riders bound past 12),
+    a policy that parks the one car at the lobby. The shield commits the call; the car, driven up
+    against the call's direction, runs express and boards the call: with plain stops it would
+    board the up riders and could not take the down call at 12 (capture)."""
+    assert Shield(TALL).promise.express
+    waiting = [(8, 12, DOWN, 0), (9, 3, UP, 15), (9, 5, UP, 16), (9, 7, UP, 18)]
+    b = _building(TALL, waiting)
+
+    class Parks:
+        def reset(self, seed=0):
+            pass
+
+        def decide(self, state):
+            return [0]
+
+    def run(express: bool):
+        b = _building(TALL, waiting)
+        d = ShieldedDispatcher(Parks(), TALL)
+        d.reset()
+        seen = False
+        for _ in range(40):
+            targets = d.decide(b.state())
+            seen |= 0 in express_cars(targets)
+            b.step(targets if express else list(targets))
+        return b.passengers, seen
+
+    (down, *ups), seen_express = run(express=True)
+    assert seen_express and down.board >= 0
+    assert (down.board - down.arrival) * TALL.step_s <= Shield(TALL).promise.max_wait_s
+    assert all(p.board < 0 or p.board > down.board for p in ups)  # none boarded before it
+    (down, *_ups), _seen = run(express=False)  # the same targets with plain stops: captured
+    assert down.board < 0
+
+
+def test_the_default_building_runs_no_car_express():
+    config = BuildingConfig()
+    assert not Shield(config).promise.express
+    b = Building(config, "evening_rush")
+    state = b.reset(3)
+    d = ShieldedDispatcher(_Lobby(), config)
+    d.reset(3)
+    for _ in range(120):
+        targets = d.decide(state)
+        assert not express_cars(targets)
+        b.step(targets)
+        state = b.state()
+
+
+class _Lobby:
+    def reset(self, seed=0):
+        pass
+
+    def decide(self, state):
+        return [0] * len(state.cars)
