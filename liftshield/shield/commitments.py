@@ -137,9 +137,9 @@ def drive_target(state: BuildingState, c: Commitment) -> int:
 def needs_express(state: BuildingState, config: BuildingConfig, c: Commitment, target: int,
                   slack_s: float) -> bool:
     """Whether the committed car, driven to `target` this step, must run express (hall-call bypass)
-    to keep its commitment: always when it goes elsewhere first (its riders) or travels against the
-    call's direction (riders boarded on the way would bar the call's direction: capture); on a
-    run in the call's direction, only once stopping at every call on the way could use up the
+    to keep its commitment: always when it goes elsewhere first (its riders); against the call's
+    direction (riders boarded on the way would bar the call's direction: capture) once a capture's
+    detour could use up the slack; on a run in the call's direction, only once stopping at every call on the way could use up the
     `slack_s` left, or the queues on the way could fill it. Stopping while there is slack keeps the
     car serving: at a tall building's rush an express car that passes calls with room costs the
     throughput the promise needs."""
@@ -150,8 +150,14 @@ def needs_express(state: BuildingState, config: BuildingConfig, c: Commitment, t
     m = 1 if c.floor > p else -1 if c.floor < p else 0
     if m == 0:
         return False
+    tpf, dw = config.ticks_per_floor, config.dwell_steps
     if m != c.direction:
-        return True
+        # Against the call's way: riders boarded on the way may ride on past the floor first.
+        # Plain stops only while even that (on to the end of the shaft, back to the floor, a stop
+        # at every floor) fits in the slack.
+        end = state.n_floors - 1 if m > 0 else 0
+        floors = abs(end - p) + abs(end - c.floor)
+        return (floors * tpf + (floors + 1) * dw + 1) * state.step_s > slack_s
     lit = state.hall_up if m > 0 else state.hall_down
     on_way = [g for g in range(state.n_floors) if lit[g] and (g - p) * m > 0 and (c.floor - g) * m > 0]
     dropped = sum(1 for g in car_call_floors(car) if (g - p) * m > 0 and (c.floor - g) * m > 0)
@@ -159,5 +165,5 @@ def needs_express(state: BuildingState, config: BuildingConfig, c: Commitment, t
         return True
     calls = set(car_call_floors(car)) | set(on_way)
     stops = sum(1 for g in calls if (g - p) * m > 0 and (c.floor - g) * m > 0)
-    steps = abs(c.floor - p) * config.ticks_per_floor + (stops + 1) * config.dwell_steps + 1
+    steps = abs(c.floor - p) * tpf + (stops + 1) * dw + 1
     return steps * state.step_s > slack_s
