@@ -9,10 +9,16 @@ The wait bound. A car sent to a floor arrives within the drive bound (the full s
 every floor between, its own dwell, the step in which the shield sees the call). While the
 requested bound leaves a non-negative guard `max_wait - drive_bound - margin`, a call that old is
 committed whatever the cars' positions (the static guard: the default building's 56 s), and the
-requested bound is the promise. Where it does not (from 15 floors up for the 90 s interval, from
-20 floors up for 120 s), the requested bound cannot be derived: the shield commits every call when
-it appears, to the car with the best ETA, and promises the drive bound plus the margin instead
-(`commit_at_call`; 124 s at 20 floors, 304 s at 50), saying so in `why_not`. Nothing is clamped.
+requested bound is the promise. Where the stop-everywhere drive leaves no guard (from 15 floors up
+for the 90 s interval, from 20 floors up for 120 s), committed cars run express (hall-call bypass:
+`express`, sim/targets.py `Command`): they stop only for their riders' floors, so their drive bound
+is the shaft plus at most `capacity` stops (96 s at 20 floors), and the requested bound is derived
+from that one (20 x 5: 120 - 96 - 8 = 16 s of guard). Where the stop-everywhere guard for the wait
+is negative, every call is also committed when it appears (`commit_at_call`), as before: early,
+within the guard, and moved to any car whose own target serves it in time. Where even the express
+drive leaves no guard (50 floors: 216 s), the requested bound cannot be derived: the shield
+promises the stop-everywhere drive bound plus the margin instead (304 s at 50 floors; express is
+not used there: not measured), saying so in `why_not`. Nothing is clamped.
 
 The load envelope is measured, not derived (docs/shield.md lists the runs); a shape that was not
 measured has no envelope and is out of scope, whatever its bound.
@@ -144,6 +150,10 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
     if wait == s.max_wait_s:
         lines.append(f"static guard = {wait:.0f} - {drive_s:.0f} - {margin:.0f} = {guard:.0f} s:"
                      f" a call that old is committed whatever the cars' positions")
+        if at_call:
+            lines.append(f"{stops_s:.0f} + {margin:.0f} > {s.max_wait_s:.0f} s: every call is committed"
+                         f" when it appears (within the guard), to a car whose own target serves it in"
+                         f" time if there is one, else the best ETA")
     else:
         lines.append(f"static guard = {s.max_wait_s:.0f} - {drive_s:.0f} - {margin:.0f}"
                      f" = {s.max_wait_s - drive_s - margin:.0f} s < 0: the requested {s.max_wait_s:.0f} s"
