@@ -53,8 +53,9 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, adversaries reach 148 s > 124 s on"
-             " fresh seeds 9000..9019, 5 of 640 episodes (docs/shield.md)",
+    (20, 5): "measured at the default rates: not held, adversaries reach 164 s > 120 s on"
+             " holdout seeds 12000..12019, 18 of 640 episodes; the falsifier 166 s, 64 of 5,000"
+             " episodes (docs/shield.md)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
