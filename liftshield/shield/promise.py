@@ -9,10 +9,16 @@ The wait bound. A car sent to a floor arrives within the drive bound (the full s
 every floor between, its own dwell, the step in which the shield sees the call). While the
 requested bound leaves a non-negative guard `max_wait - drive_bound - margin`, a call that old is
 committed whatever the cars' positions (the static guard: the default building's 56 s), and the
-requested bound is the promise. Where it does not (from 15 floors up for the 90 s interval, from
-20 floors up for 120 s), the requested bound cannot be derived: the shield commits every call when
-it appears, to the car with the best ETA, and promises the drive bound plus the margin instead
-(`commit_at_call`; 124 s at 20 floors, 304 s at 50), saying so in `why_not`. Nothing is clamped.
+requested bound is the promise. Where the stop-everywhere drive leaves no guard (from 15 floors up
+for the 90 s interval, from 20 floors up for 120 s), committed cars run express (hall-call bypass:
+`express`, sim/targets.py `Command`): they stop only for their riders' floors, so their drive bound
+is the shaft plus at most `capacity` stops (96 s at 20 floors), and the requested bound is derived
+from that one (20 x 5: 120 - 96 - 8 = 16 s of guard). Where the stop-everywhere guard for the wait
+is negative, every call is also committed when it appears (`commit_at_call`), as before: early,
+within the guard, and moved to any car whose own target serves it in time. Where even the express
+drive leaves no guard (50 floors: 216 s), the requested bound cannot be derived: the shield
+promises the stop-everywhere drive bound plus the margin instead (304 s at 50 floors; express is
+not used there: not measured), saying so in `why_not`. Nothing is clamped.
 
 The load envelope is measured, not derived (docs/shield.md lists the runs); a shape that was not
 measured has no envelope and is out of scope, whatever its bound.
@@ -25,7 +31,7 @@ import math
 from dataclasses import dataclass, field
 
 from ..sim.config import PATTERNS, BuildingConfig
-from .config import ShieldConfig, drive_bound_steps, ride_bound_s
+from .config import ShieldConfig, drive_bound_steps, express_drive_bound_steps, ride_bound_s
 
 STANDARD_CARS = 3  # the default building's, whose rates are the source chapter's
 
@@ -48,8 +54,9 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, adversaries reach 148 s > 124 s on"
-             " fresh seeds 9000..9019, 5 of 640 episodes (docs/shield.md)",
+    (20, 5): "measured at the default rates: not held, adversaries reach 164 s > 120 s on"
+             " holdout seeds 12000..12019, 18 of 640 episodes; the falsifier 166 s, 64 of 5,000"
+             " episodes (docs/shield.md)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
@@ -62,11 +69,12 @@ class Promise:
     service_interval_s: float  # no floor with demand goes longer without a stop with room
     ride_bound_s: float  # no rider stays aboard longer
     requested_wait_s: float  # what ShieldConfig asked for
-    drive_bound_s: float  # worst drive of a car sent to a floor
+    drive_bound_s: float  # worst drive of a car sent to a floor (express where `express`)
     run_s: float  # a plain run of the whole shaft, no stop between
     guard_s: float  # the static commitment guard, max_wait - drive_bound - margin (may be < 0)
     service_guard_s: float  # the same for the service interval (may be < 0)
     commit_at_call: bool  # every call committed when it appears (the requested bound's guard < 0)
+    express: bool  # committed cars run express (hall-call bypass) to keep the requested bounds
     envelope: dict[str, float] | None  # measured per-step rates per pattern; None: not measured
     rates: dict[str, float]  # the building's configured per-step rates
     standard: dict[str, float]  # the shape's standard rates (scaled by cars)
@@ -85,6 +93,8 @@ class Promise:
     def summary(self) -> str:
         scope = "in scope" if self.in_scope else f"OUT OF SCOPE ({self.why_not})"
         how = f"guard {self.guard_s:.0f} s" if not self.commit_at_call else "calls committed on arrival"
+        if self.express:
+            how += ", committed cars run express"
         kept = "" if self.max_wait_s == self.requested_wait_s else \
             f" (requested {self.requested_wait_s:.0f} s not derivable)"
         return (f"promise {self.n_floors}x{self.n_elevators}: max wait {self.max_wait_s:.0f} s{kept}, "
@@ -107,22 +117,45 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
     s = settings or ShieldConfig()
     c = config
     step = c.step_s
-    drive_s = drive_bound_steps(c) * step
+    stops_s = drive_bound_steps(c) * step
+    express_s = express_drive_bound_steps(c) * step
     run_s = ((c.n_floors - 1) * c.ticks_per_floor + c.dwell_steps + 1) * step
     margin = s.guard_margin_s
+    # Express runs (hall-call bypass for committed cars) where the stop-everywhere drive leaves
+    # no guard for a requested bound and the express drive does: a tall building's committed car
+    # is never captured on its way, and the drive it needs is the shaft plus its riders' stops.
+    needed = stops_s + margin > min(s.max_wait_s, s.service_interval_s)
+    express = needed and express_s + margin <= s.max_wait_s
+    drive_s = express_s if express else stops_s
     wait = _bound(s.max_wait_s, drive_s, margin)
+    # Where a stop-everywhere drive leaves no guard for the wait, every call is committed when it
+    # appears (the tall building's rule, kept with express runs: committing early is within the
+    # guard, and it leaves the controller's plan alone where a car of its own serves in time).
+    at_call = stops_s + margin > s.max_wait_s
     service = _bound(s.service_interval_s, drive_s, margin)
     guard = wait - drive_s - margin
     service_guard = service - drive_s - margin
     lines = [
-        f"drive bound = ((floors-1)*ticks_per_floor + (floors-2)*dwell + dwell + 1) * step"
-        f" = (({c.n_floors - 1})*{c.ticks_per_floor} + {max(0, c.n_floors - 2)}*{c.dwell_steps}"
-        f" + {c.dwell_steps} + 1) * {step:g} = {drive_s:.0f} s",
+        f"drive bound, a stop at every floor = ((floors-1)*ticks_per_floor + (floors-2)*dwell + dwell + 1)"
+        f" * step = (({c.n_floors - 1})*{c.ticks_per_floor} + {max(0, c.n_floors - 2)}*{c.dwell_steps}"
+        f" + {c.dwell_steps} + 1) * {step:g} = {stops_s:.0f} s",
         f"plain run of the shaft = ((floors-1)*ticks_per_floor + dwell + 1) * step = {run_s:.0f} s",
     ]
+    if express:
+        lines.append(
+            f"{stops_s:.0f} + {margin:.0f} s margin > {min(s.max_wait_s, s.service_interval_s):.0f} s:"
+            f" committed cars run express (hall-call bypass: they stop only for their riders' floors"
+            f" and board only at the committed floor); express drive bound = ((floors-1)*ticks_per_floor"
+            f" + min(capacity, floors-2)*dwell + dwell + 1) * step = (({c.n_floors - 1})*{c.ticks_per_floor}"
+            f" + {min(c.capacity, max(0, c.n_floors - 2))}*{c.dwell_steps} + {c.dwell_steps} + 1) * {step:g}"
+            f" = {express_s:.0f} s, the drive bound below")
     if wait == s.max_wait_s:
         lines.append(f"static guard = {wait:.0f} - {drive_s:.0f} - {margin:.0f} = {guard:.0f} s:"
                      f" a call that old is committed whatever the cars' positions")
+        if at_call:
+            lines.append(f"{stops_s:.0f} + {margin:.0f} > {s.max_wait_s:.0f} s: every call is committed"
+                         f" when it appears (within the guard), to a car whose own target serves it in"
+                         f" time if there is one, else the best ETA")
     else:
         lines.append(f"static guard = {s.max_wait_s:.0f} - {drive_s:.0f} - {margin:.0f}"
                      f" = {s.max_wait_s - drive_s - margin:.0f} s < 0: the requested {s.max_wait_s:.0f} s"
@@ -157,7 +190,8 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
     return Promise(
         n_floors=c.n_floors, n_elevators=c.n_elevators, max_wait_s=wait, service_interval_s=service,
         ride_bound_s=ride, requested_wait_s=s.max_wait_s, drive_bound_s=drive_s, run_s=run_s,
-        guard_s=guard, service_guard_s=service_guard, commit_at_call=wait != s.max_wait_s,
+        guard_s=guard, service_guard_s=service_guard, commit_at_call=at_call,
+        express=express,
         envelope=None if envelope is None else dict(envelope), rates=rates,
         standard=standard_rates(c), in_scope=in_scope, why_not="; ".join(reasons),
         derivation=tuple(lines))

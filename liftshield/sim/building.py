@@ -25,7 +25,7 @@ from .faults import (DOOR_HOLD, FIRE_RECALL, INDEPENDENT, INSPECTION, NORMAL, OU
                      RECALL_EXEMPT, STUCK, FaultPlan, FaultSchedule, random_schedule)
 from .state import (DOWN, IDLE, UP, BuildingState, CarState, ScratchBuildingState,
                     ScratchCarState)
-from .targets import check_target
+from .targets import check_target, express_cars
 from .traffic import Traffic
 
 # Reward of the source chapter, per step.
@@ -58,7 +58,7 @@ class Passenger:
 
 class Car:
     __slots__ = ("tick", "target", "direction", "dwell", "doors", "riders", "moved_steps", "load_moving",
-                 "mode", "base", "fault", "credit")
+                 "mode", "base", "fault", "credit", "express")
 
     def __init__(self, tick: int):
         self.tick = tick
@@ -73,6 +73,7 @@ class Car:
         self.base = NORMAL  # its mode without a fire recall (its own fault's kind, or normal)
         self.fault = None  # the FaultEvent that set `base`, if any
         self.credit = 0.0  # passengers it may still move at this stop (per-passenger boarding time)
+        self.express = False  # this step: stop only for riders and the target, board only there
 
 
 class Building:
@@ -131,14 +132,17 @@ class Building:
         needs only the passengers' fate): (delivered, boarded, floors moved) this step.
         Bad targets raise ValueError before anything changes, so a caller may catch and retry."""
         floors = self._check_targets(targets)
+        express = express_cars(targets)
         self._arrive()
         tpf = self.tpf
         overridden = self.overridden = []
         for i, (car, f) in enumerate(zip(self.cars, floors)):
             if car.mode is NORMAL:
                 car.target = f * tpf
+                car.express = i in express
             else:  # not in normal service: the building's own target, whatever the command said
                 car.target = self._own_target(car) * tpf
+                car.express = False
                 overridden.append(i)
         delivered = boarded = 0
         moved_ticks = 0
@@ -341,6 +345,8 @@ class Building:
             return True
         if any(p.dest == f for p in car.riders):
             return True
+        if car.express:  # hall-call bypass: the queues on the way wait for another car
+            return False
         return len(car.riders) < self.config.capacity and bool(self.queues[f][car.direction])
 
     def _service_direction(self, car: Car, f: int) -> int:
@@ -385,7 +391,7 @@ class Building:
         boarded = 0
         q = None
         room = self.config.capacity - len(stay)
-        if d != IDLE:
+        if d != IDLE and not (car.express and car.tick != car.target):
             q = self.queues[f][d]
             while q and room > 0 and (budget is None or boarded < budget):
                 p = q.popleft()
