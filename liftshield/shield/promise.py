@@ -58,6 +58,12 @@ NOT_HELD: dict[tuple[int, int], str] = {
              " holdout seeds 12000..12019, 18 of 640 episodes; the falsifier 166 s, 64 of 5,000"
              " episodes (docs/shield.md)",
 }
+# Shapes in scope where the falsifier still found counterexamples on fresh seeds: the promise is
+# stated with them, never as if it were proven (docs/shield.md, "Falsifier").
+FALSIFIED: dict[tuple[int, int], str] = {
+    (10, 3): "falsified on fresh seeds: the white-box adversary got 28 of 4,608 falsifier episodes over"
+             " 120 s (worst 148 s), and 405 of 5,608 missed the 90 s service interval (worst gap 126 s)",
+}
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
 
@@ -80,6 +86,7 @@ class Promise:
     standard: dict[str, float]  # the shape's standard rates (scaled by cars)
     in_scope: bool  # the configured rates lie inside a measured envelope for this shape
     why_not: str  # "" when in scope and the requested bound is kept
+    falsified: str = ""  # in scope, but counterexamples known (FALSIFIED): what they are
     derivation: tuple[str, ...] = field(default=())
 
     def covers(self, pattern: str, rate: float | None = None) -> bool:
@@ -92,6 +99,8 @@ class Promise:
 
     def summary(self) -> str:
         scope = "in scope" if self.in_scope else f"OUT OF SCOPE ({self.why_not})"
+        if self.in_scope and self.falsified:
+            scope += f", but {self.falsified}"
         how = f"guard {self.guard_s:.0f} s" if not self.commit_at_call else "calls committed on arrival"
         if self.express:
             how += ", committed cars run express"
@@ -194,6 +203,7 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
         express=express,
         envelope=None if envelope is None else dict(envelope), rates=rates,
         standard=standard_rates(c), in_scope=in_scope, why_not="; ".join(reasons),
+        falsified=FALSIFIED.get((c.n_floors, c.n_elevators), "") if in_scope else "",
         derivation=tuple(lines))
 
 
