@@ -189,9 +189,11 @@ def test_distinct_configs_cost_no_memory_that_stays(endpoint):
                 grant(s, "c0", f"r{i}", i + 2, i + 1)
                 s.put("liftshield/c0/state", state_payload("c0", seq=i + 2, run_id=f"r{i}", config=c))
                 time.sleep(0.01)
-            time.sleep(1.0)
+            served, until = 0, time.monotonic() + 10.0  # bounded: a busy controller answers late
+            while served < 150 and time.monotonic() < until:
+                time.sleep(0.5)
+                served = status(s).get("c0", {}).get("commands", 0)
             grown = rss_mb(proc.pid)
-            served = status(s).get("c0", {}).get("commands", 0)
             time.sleep(2.5)  # c0 falls silent and is forgotten
             gone = "c0" not in status(s)
             after = rss_mb(proc.pid)
