@@ -361,23 +361,17 @@ def check_falsifier(c: Candidate, b: Budget) -> Check:
                      "(`liftshield falsify` comes with the falsifier branch): the check did not run")
     base = [sys.executable, "-m", "liftshield.cli", "falsify"]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p)}
-    help_text = subprocess.run([*base, "--help"], capture_output=True, text=True, env=env, timeout=60).stdout
-    takes_policy = "--policy" in help_text
     with tempfile.TemporaryDirectory(prefix="liftshield-falsify-") as tmp:
         cmd = [*base, "--budget-episodes", str(b.falsify_episodes), "--budget-s", str(b.falsify_seconds),
                "--n-floors", str(c.config.n_floors), "--n-elevators", str(c.config.n_elevators),
-               "--out", tmp]
-        if takes_policy:
-            cmd += ["--policy", str(c.path)]
+               "--out", tmp, "--policy", str(c.path)]
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, env=env,
                                   timeout=b.falsify_seconds * 2 + 120)
         except subprocess.TimeoutExpired:
             return Check("falsifier", "fail", f"did not finish within twice its {b.falsify_seconds:.0f} s budget")
         cases = sorted(p.name for p in Path(tmp).glob("*.json"))
-    scope = ("the candidate as the policy" if takes_policy else
-             "the falsifier's own adversary families on the candidate's building shape (this "
-             "falsifier takes no --policy: the candidate itself was not among the policies searched)")
+    scope = "the candidate as the policy"  # the only one run, shielded, over drawn arrivals
     detail = {"command": " ".join(cmd[3:]).replace(tmp, "CASES"), "scope": scope, "exit_code": proc.returncode,
               "report": proc.stdout[-4000:], "case_files": cases[:50]}
     if proc.returncode != 0:

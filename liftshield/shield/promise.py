@@ -61,7 +61,7 @@ NOT_HELD: dict[tuple[int, int], str] = {
 # Shapes in scope where the falsifier still found counterexamples on fresh seeds: the promise is
 # stated with them, never as if it were proven (docs/shield.md, "Falsifier").
 FALSIFIED: dict[tuple[int, int], str] = {
-    (10, 3): "falsified on fresh seeds: the white-box adversary got 28 of 4,608 falsifier episodes over"
+    (10, 3): "falsified on fresh seeds: the white-box adversary got 28 of 5,608 falsifier episodes over"
              " 120 s (worst 148 s), and 405 of 5,608 missed the 90 s service interval (worst gap 126 s)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
