@@ -38,7 +38,8 @@ class ShieldedDispatcher:
         decision = self.shield.filter(state, proposed)
         self.last_decision = decision
         self.interventions += sum(1 for r in decision.interventions if r.car >= 0)
-        return Command(decision.targets, decision.targets.express)  # a copy, express cars kept
+        t = decision.targets
+        return Command(t, t.express, t.deliver)  # a copy, express cars kept
 
     def stats(self) -> dict[str, int]:
         return {"interventions": self.interventions, "fallback_steps": self.shield.fallback_steps}

@@ -26,7 +26,7 @@ from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import IDLE, UP, BuildingState
 from ..sim.targets import Command
 from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps,
-                          needs_express, route_eta)
+                          needs_express, route_eta, route_holds)
 from .config import ShieldConfig
 from .forward import ForwardModel
 from .mode import DecisionModule
@@ -200,9 +200,8 @@ class Shield(DecisionModule):
             busy.add(j)
         if s.enable_max_wait:
             for (f, d), k in self.calls.items():  # a held car that would now be late may move
-                w = state.wait_up[f] if d == UP else state.wait_down[f]
                 e = self._eta(state, k.car, f, d)
-                late = w + e * step_s + s.guard_margin_s > self.max_wait_s
+                late = e * step_s + s.guard_margin_s > self._budget(state, k)
                 if not late and can_board(state.cars[k.car], f, d, state.capacity):
                     continue
                 free = [i for i in range(n) if i not in busy]
@@ -220,6 +219,18 @@ class Shield(DecisionModule):
                     break
                 if (f, d) in self.calls:
                     continue
+                way = "up" if d == UP else "down"
+                held = self.floors.get(f)
+                if held is not None and can_board(state.cars[held.car], f, d, state.capacity):
+                    # The car already committed to stop at the floor takes the call too: a second
+                    # car sent to the same floor is one fewer for the others.
+                    e = self._eta(state, held.car, f, d)
+                    del self.floors[f]
+                    self.calls[(f, d)] = Commitment(
+                        f, d, held.car, self._oldest_arrival(state, f, d), state.time_s,
+                        f"call {f} {way} waited {w:.0f} s, car {held.car} (stopping there) boards it"
+                        f" in ~{w + e * step_s:.0f} s")
+                    continue
                 free = [i for i in range(n) if i not in busy]
                 if not free:
                     break
@@ -228,7 +239,6 @@ class Shield(DecisionModule):
                 if at_call and not sent:  # a car that would carry its riders away comes last
                     pool = [i for i in free if not _carries_away(state.cars[i], f)] or free
                 e, best = min((self._eta(state, i, f, d), i) for i in pool)
-                way = "up" if d == UP else "down"
                 self.calls[(f, d)] = Commitment(
                     f, d, best, self._oldest_arrival(state, f, d), state.time_s,
                     f"call {f} {way} waited {w:.0f} s, car {best} boards it in ~{w + e * step_s:.0f} s")
@@ -263,7 +273,12 @@ class Shield(DecisionModule):
                     continue
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, IDLE) is not None]
                 e, best = min((eta_steps(state, c, i, f, IDLE, self.promise.express), i) for i in (sent or free))
-                if gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
+                # A floor down to its last car that can still stop there in time is committed to
+                # that car now: an estimate that is fine can be made late by the very next
+                # proposals (that car leaving with riders bound away), and then no car is left.
+                able = sum(1 for i in free if gap + s.guard_margin_s + eta_steps(
+                    state, c, i, f, IDLE, self.promise.express) * step_s < self.service_interval_s)
+                if able <= 1 or gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
                     self.floors[f] = Commitment(
                         f, IDLE, best, state.step, state.time_s,
                         f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s")
@@ -271,9 +286,32 @@ class Shield(DecisionModule):
 
     def _budget(self, state: BuildingState, k: Commitment) -> float:
         """Seconds left before commitment k's bound (the promised wait, or the service interval)."""
+        interval = self.service_interval_s - self._floor_gap(state, k.floor)
         if k.direction == IDLE:
-            return self.service_interval_s - self._floor_gap(state, k.floor)
-        return self.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
+            return interval
+        wait = self.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
+        # A call's stop is also its floor's stop (rule 5 leaves a floor with a committed call to
+        # rule 4): the call is late once either bound is at risk.
+        return min(wait, interval) if self.settings.enable_service_interval else wait
+
+    def _rescuable(self, state: BuildingState, k: Commitment) -> bool:
+        """A call young enough that a drive from anywhere, seen a step late, still boards it in
+        time (its wait short of the static guard): a route that might fill on the way is kept,
+        since the commitment can still be driven when it does."""
+        if k.direction == IDLE:
+            return False
+        w = (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
+        return w + state.step_s <= self.guard_s
+
+    def _reserve(self, state: BuildingState, k: Commitment, budget_s: float) -> bool:
+        """A floor commitment's car may follow the controller while driving it there from where
+        it will be next step, with a stop on the way, still fits: it can stop there with room
+        (no rider bound away) and its drive, a floor further and a dwell later, ends in time."""
+        car, c = state.cars[k.car], self.config
+        if not _passes(car, k.floor, state.capacity):
+            return False
+        e = eta_steps(state, c, k.car, k.floor, IDLE, self.promise.express) + c.ticks_per_floor + c.dwell_steps + 1
+        return e * state.step_s + self.settings.guard_margin_s < budget_s
 
     def forced(self, state: BuildingState, base: list[int] | None = None) -> dict[int, tuple[int, str, str, bool]]:
         """Cars rules 3-5 drive this step: car -> (floor, rule, reason, express). A committed car
@@ -282,6 +320,7 @@ class Shield(DecisionModule):
         never captured on its way, so the express drive bound holds for it)."""
         out: dict[int, tuple[int, str, str]] = {}
         now, s = state.time_s, self.settings
+        self._delivering = set()  # express cars sent to their riders' floors first: they board nobody
         if self.settings.enable_ride_guard:
             for i, since in enumerate(self._call_since):
                 if state.cars[i].mode != "normal":
@@ -297,9 +336,14 @@ class Shield(DecisionModule):
             if base is not None:
                 e = route_eta(state, self.config, k.car, base[k.car], k.floor, k.direction)
                 budget = self._budget(state, k)
-                if e is not None and e * state.step_s + s.guard_margin_s <= budget:
+                # The controller's route is kept only where nothing boarded on the way can fill
+                # the car or carry it past the floor: else the commitment could be lost on the way.
+                if (e is not None and e * state.step_s + s.guard_margin_s <= budget
+                        and (self._rescuable(state, k) or route_holds(state, k.car, base[k.car], k.floor))):
                     out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
                     continue
+                if k.direction == IDLE and self._reserve(state, k, budget):
+                    continue  # held in reserve: the controller keeps the car while there is slack
                 if self.promise.commit_at_call:
                     # Committed at call time, long before it is urgent: when another car's own
                     # target already serves the call in time, the promise moves to that car
@@ -308,15 +352,20 @@ class Shield(DecisionModule):
                     j = next((j for j in range(len(state.cars)) if j not in held
                               and state.cars[j].mode == "normal" and (
                         (ej := route_eta(state, self.config, j, base[j], k.floor, k.direction)) is not None
-                        and ej * state.step_s + s.guard_margin_s <= budget)), None)
+                        and ej * state.step_s + s.guard_margin_s <= budget
+                        and (self._rescuable(state, k) or route_holds(state, j, base[j], k.floor)))), None)
                     if j is not None:
                         k.car = j
                         out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
                         continue
             to = drive_target(state, k)
-            express = self.promise.express and (base is None or needs_express(
-                state, self.config, k, to, self._budget(state, k) - s.guard_margin_s))
+            # Where the promise needs express runs, every drive the shield makes is one; elsewhere
+            # only the drives that plain stops could make late or fill (needs_express).
+            express = (self.promise.express and base is None) or needs_express(
+                state, self.config, k, to, self._budget(state, k) - s.guard_margin_s)
             out[k.car] = (to, MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, express)
+            if express and to != k.floor:
+                self._delivering.add(k.car)
         return out
 
     # -- the filter ---------------------------------------------------------------------------
@@ -351,7 +400,8 @@ class Shield(DecisionModule):
         # Where committed cars run express the window models them (docs/shield.md): the forward
         # model's plain nearest-car would otherwise stop them for every call and predict the
         # captures that express runs rule out.
-        keep = {i: (f, x) for i, (f, _r, _w, x) in forced.items()} if self.promise.express else None
+        keep = ({i: (f, x) for i, (f, _r, _w, x) in forced.items()}
+                if self.promise.express or any(x for *_a, x in forced.values()) else None)
         if s.enable_fallback:
             if self.mode == POLICY_MODE:
                 flag = self._red_flag() or self._backup_fails(
@@ -389,7 +439,7 @@ class Shield(DecisionModule):
             events = self._promise_records + events
             self._promise_records = []
         express = [i for i, (f, _r, _w, x) in forced.items() if x and targets[i] == f]
-        return Decision(Command(targets, express), events + records, self.mode)
+        return Decision(Command(targets, express, self._delivering), events + records, self.mode)
 
 
 def _idle(car, target: int) -> bool:

@@ -25,7 +25,7 @@ from .faults import (DOOR_HOLD, FIRE_RECALL, INDEPENDENT, INSPECTION, NORMAL, OU
                      RECALL_EXEMPT, STUCK, FaultPlan, FaultSchedule, random_schedule)
 from .state import (DOWN, IDLE, UP, BuildingState, CarState, ScratchBuildingState,
                     ScratchCarState)
-from .targets import check_target, express_cars
+from .targets import check_target, deliver_cars, express_cars
 from .traffic import Traffic
 
 # Reward of the source chapter, per step.
@@ -58,7 +58,7 @@ class Passenger:
 
 class Car:
     __slots__ = ("tick", "target", "direction", "dwell", "doors", "riders", "moved_steps", "load_moving",
-                 "mode", "base", "fault", "credit", "express")
+                 "mode", "base", "fault", "credit", "express", "deliver")
 
     def __init__(self, tick: int):
         self.tick = tick
@@ -74,6 +74,7 @@ class Car:
         self.fault = None  # the FaultEvent that set `base`, if any
         self.credit = 0.0  # passengers it may still move at this stop (per-passenger boarding time)
         self.express = False  # this step: stop only for riders and the target, board only there
+        self.deliver = False  # this step (express): board nobody, not even at the target
 
 
 class Building:
@@ -132,7 +133,7 @@ class Building:
         needs only the passengers' fate): (delivered, boarded, floors moved) this step.
         Bad targets raise ValueError before anything changes, so a caller may catch and retry."""
         floors = self._check_targets(targets)
-        express = express_cars(targets)
+        express, deliver = express_cars(targets), deliver_cars(targets)
         self._arrive()
         tpf = self.tpf
         overridden = self.overridden = []
@@ -140,9 +141,10 @@ class Building:
             if car.mode is NORMAL:
                 car.target = f * tpf
                 car.express = i in express
+                car.deliver = i in deliver
             else:  # not in normal service: the building's own target, whatever the command said
                 car.target = self._own_target(car) * tpf
-                car.express = False
+                car.express = car.deliver = False
                 overridden.append(i)
         delivered = boarded = 0
         moved_ticks = 0
@@ -391,7 +393,7 @@ class Building:
         boarded = 0
         q = None
         room = self.config.capacity - len(stay)
-        if d != IDLE and not (car.express and car.tick != car.target):
+        if d != IDLE and not (car.express and (car.tick != car.target or car.deliver)):
             q = self.queues[f][d]
             while q and room > 0 and (budget is None or boarded < budget):
                 p = q.popleft()

@@ -37,18 +37,26 @@ class Command(list):
     """One step's targets (a list, one floor per car) plus the cars that run express this step:
     an express car (hall-call bypass, a standard lift feature) stops only for its riders' floors
     and at its target, and boards nobody before its target. The shield sends cars committed to a
-    call this way on tall buildings (docs/shield.md). A plain list is a command with no express car."""
+    call this way (docs/shield.md). `deliver`: express cars that board nobody this step, not even at
+    their target (a committed car delivering its riders before it heads for its call: a rider boarded
+    there could take it further away). A plain list is a command with no express car."""
 
-    __slots__ = ("express",)
+    __slots__ = ("express", "deliver")
 
-    def __init__(self, targets=(), express=()):
+    def __init__(self, targets=(), express=(), deliver=()):
         super().__init__(targets)
         self.express = frozenset(express)
+        self.deliver = frozenset(deliver) & self.express
 
 
 def express_cars(targets) -> frozenset:
     """The cars a command runs express (none for a plain sequence)."""
     return getattr(targets, "express", None) or frozenset()
+
+
+def deliver_cars(targets) -> frozenset:
+    """The express cars a command lets board nobody this step."""
+    return getattr(targets, "deliver", None) or frozenset()
 
 
 def check_target(x, n_floors: int, who: str) -> int:
