@@ -39,7 +39,7 @@ class ShieldedDispatcher:
         self.last_decision = decision
         self.interventions += sum(1 for r in decision.interventions if r.car >= 0)
         t = decision.targets
-        return Command(t, t.express, t.deliver)  # a copy, express cars kept
+        return Command(t, t.express, t.deliver, t.ways)  # a copy, express cars kept
 
     def stats(self) -> dict[str, int]:
         return {"interventions": self.interventions, "fallback_steps": self.shield.fallback_steps}

@@ -162,9 +162,11 @@ class Shield(DecisionModule):
         """eta_steps, plus a round trip of the shaft when the car must carry riders away from
         their floors to get there and the oldest of them reaches the ride guard first: rule 3
         would then turn the car back to them and the call would be left behind."""
-        e = eta_steps(state, self.config, i, f, d, self.promise.express)
+        # The shield drives a committed car express wherever a capture could make it late
+        # (needs_express) and it serves the call's way there (Command.ways): no capture penalty.
+        e = eta_steps(state, self.config, i, f, d, True)
         car = state.cars[i]
-        if self.promise.express and not can_board(car, f, d, state.capacity):
+        if not can_board(car, f, d, state.capacity):
             return e  # the estimate already delivers them first (drive_target), as rule 3 would
         ages = [t for t in self._call_since[i] if t is not None]
         if ages and state.time_s - min(ages) + e * state.step_s >= self.settings.ride_guard_s:
@@ -344,10 +346,10 @@ class Shield(DecisionModule):
                     continue
                 if k.direction == IDLE and self._reserve(state, k, budget):
                     continue  # held in reserve: the controller keeps the car while there is slack
-                if self.promise.commit_at_call:
-                    # Committed at call time, long before it is urgent: when another car's own
-                    # target already serves the call in time, the promise moves to that car
-                    # (the shield adds a promise, not a new plan).
+                if True:
+                    # When another car's own target already serves the call in time (and nothing
+                    # on its way can fill it), the promise moves to that car (the shield adds a
+                    # promise, not a new plan).
                     held = {x.car for x in self.commitments()} | set(out)
                     j = next((j for j in range(len(state.cars)) if j not in held
                               and state.cars[j].mode == "normal" and (
@@ -439,7 +441,9 @@ class Shield(DecisionModule):
             events = self._promise_records + events
             self._promise_records = []
         express = [i for i, (f, _r, _w, x) in forced.items() if x and targets[i] == f]
-        return Decision(Command(targets, express, self._delivering), events + records, self.mode)
+        ways = {k.car: k.direction for k in self.commitments() if k.car in express and k.direction != IDLE
+                and targets[k.car] == k.floor}
+        return Decision(Command(targets, express, self._delivering, ways), events + records, self.mode)
 
 
 def _idle(car, target: int) -> bool:

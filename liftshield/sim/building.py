@@ -25,7 +25,7 @@ from .faults import (DOOR_HOLD, FIRE_RECALL, INDEPENDENT, INSPECTION, NORMAL, OU
                      RECALL_EXEMPT, STUCK, FaultPlan, FaultSchedule, random_schedule)
 from .state import (DOWN, IDLE, UP, BuildingState, CarState, ScratchBuildingState,
                     ScratchCarState)
-from .targets import check_target, deliver_cars, express_cars
+from .targets import check_target, deliver_cars, express_cars, express_ways
 from .traffic import Traffic
 
 # Reward of the source chapter, per step.
@@ -58,7 +58,7 @@ class Passenger:
 
 class Car:
     __slots__ = ("tick", "target", "direction", "dwell", "doors", "riders", "moved_steps", "load_moving",
-                 "mode", "base", "fault", "credit", "express", "deliver")
+                 "mode", "base", "fault", "credit", "express", "deliver", "way")
 
     def __init__(self, tick: int):
         self.tick = tick
@@ -75,6 +75,7 @@ class Car:
         self.credit = 0.0  # passengers it may still move at this stop (per-passenger boarding time)
         self.express = False  # this step: stop only for riders and the target, board only there
         self.deliver = False  # this step (express): board nobody, not even at the target
+        self.way = 0  # this step (express): the direction it serves at its target (0: the usual rule)
 
 
 class Building:
@@ -133,7 +134,7 @@ class Building:
         needs only the passengers' fate): (delivered, boarded, floors moved) this step.
         Bad targets raise ValueError before anything changes, so a caller may catch and retry."""
         floors = self._check_targets(targets)
-        express, deliver = express_cars(targets), deliver_cars(targets)
+        express, deliver, ways = express_cars(targets), deliver_cars(targets), express_ways(targets)
         self._arrive()
         tpf = self.tpf
         overridden = self.overridden = []
@@ -142,9 +143,11 @@ class Building:
                 car.target = f * tpf
                 car.express = i in express
                 car.deliver = i in deliver
+                car.way = ways.get(i, 0)
             else:  # not in normal service: the building's own target, whatever the command said
                 car.target = self._own_target(car) * tpf
                 car.express = car.deliver = False
+                car.way = 0
                 overridden.append(i)
         delivered = boarded = 0
         moved_ticks = 0
@@ -361,6 +364,8 @@ class Building:
         if tf != f:
             return UP if tf > f else DOWN
         q = self.queues[f]
+        if car.express and car.way and q[car.way]:
+            return car.way  # sent for that call (Command.ways)
         if car.direction != IDLE and q[car.direction]:
             return car.direction
         if q[UP] and q[DOWN]:

@@ -39,14 +39,17 @@ class Command(list):
     and at its target, and boards nobody before its target. The shield sends cars committed to a
     call this way (docs/shield.md). `deliver`: express cars that board nobody this step, not even at
     their target (a committed car delivering its riders before it heads for its call: a rider boarded
-    there could take it further away). A plain list is a command with no express car."""
+    there could take it further away). `ways`: car -> direction (+1 up, -1 down) an express car
+    serves at its target (the committed call's; without it a car arriving upward boards the up
+    queue first). A plain list is a command with no express car."""
 
-    __slots__ = ("express", "deliver")
+    __slots__ = ("express", "deliver", "ways")
 
-    def __init__(self, targets=(), express=(), deliver=()):
+    def __init__(self, targets=(), express=(), deliver=(), ways=None):
         super().__init__(targets)
         self.express = frozenset(express)
         self.deliver = frozenset(deliver) & self.express
+        self.ways = {i: d for i, d in (ways or {}).items() if i in self.express and d in (1, -1)}
 
 
 def express_cars(targets) -> frozenset:
@@ -57,6 +60,11 @@ def express_cars(targets) -> frozenset:
 def deliver_cars(targets) -> frozenset:
     """The express cars a command lets board nobody this step."""
     return getattr(targets, "deliver", None) or frozenset()
+
+
+def express_ways(targets) -> dict:
+    """car -> the direction an express car serves at its target (none given: the building's rule)."""
+    return getattr(targets, "ways", None) or {}
 
 
 def check_target(x, n_floors: int, who: str) -> int:
