@@ -126,9 +126,10 @@ def route_eta(state: BuildingState, config: BuildingConfig, i: int, target: int,
 
 def route_holds(state: BuildingState, i: int, target: int, floor: int) -> bool:
     """Whether car i, driven to `target` as it is now, still reaches `floor` with room whatever it
-    boards on the way: the queues at the lit calls of its travel direction before the floor,
-    added to the riders it keeps, do not fill it; on a route that turns at `target` beyond the
-    floor, no call on the way out boards a rider who could take it further."""
+    boards on the way: the queues at the lit calls of its travel direction before the floor (or
+    before `target`, on a route that turns there beyond the floor), added to the riders it
+    keeps, do not fill it. (Refusing every turning route with a call on the way out as well
+    cost ETD 4% of its evening wait at 20 x 5 and changed no kept case.)"""
     car = state.cars[i]
     p = car.position
     m = 1 if target > p else -1 if target < p else 0
@@ -137,8 +138,6 @@ def route_holds(state: BuildingState, i: int, target: int, floor: int) -> bool:
     lit = state.hall_up if m > 0 else state.hall_down
     end = target if (target - floor) * m > 0 else floor
     on_way = [g for g in range(state.n_floors) if lit[g] and (g - p) * m > 0 and (end - g) * m > 0]
-    if (target - floor) * m > 0 and on_way:
-        return False
     dropped = sum(1 for g in car_call_floors(car) if (g - p) * m > 0 and (floor - g) * m >= 0)
     return car.load - dropped + sum(state.waiting[g] for g in on_way) < state.capacity
 

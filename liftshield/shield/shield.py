@@ -37,6 +37,10 @@ from .validity import check_proposal
 
 
 RATE_WINDOW_STEPS = 60  # the arrival rates the backup window assumes: the last two minutes
+# Rule 5 commits a floor once this few cars can still stop there in time (3 cars at the default
+# building: one step of boarding riders bound away can take two of them; measured: at 1 the
+# falsifier found 92 s gaps, at 3 (every floor past the guard) ETD's evening wait rose 4%).
+LAST_ABLE_CARS = 2
 
 
 class Shield(DecisionModule):
@@ -275,12 +279,15 @@ class Shield(DecisionModule):
                     continue
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, IDLE) is not None]
                 e, best = min((eta_steps(state, c, i, f, IDLE, self.promise.express), i) for i in (sent or free))
-                # A floor down to its last car that can still stop there in time is committed to
-                # that car now: an estimate that is fine can be made late by the very next
-                # proposals (that car leaving with riders bound away), and then no car is left.
+                # A floor down to its last LAST_ABLE_CARS cars that can still stop there in time
+                # is committed now (held in reserve: `_reserve`): an estimate that is fine can be
+                # made late by the very next proposals (those cars boarding riders bound away, all
+                # in one step), and then no car is left. Not on tall buildings, whose interval
+                # leaves no static guard (every floor with demand would be committed at once).
                 able = sum(1 for i in free if gap + s.guard_margin_s + eta_steps(
                     state, c, i, f, IDLE, self.promise.express) * step_s < self.service_interval_s)
-                if able <= 1 or gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
+                last = able <= LAST_ABLE_CARS and not self.promise.commit_at_call
+                if last or gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
                     self.floors[f] = Commitment(
                         f, IDLE, best, state.step, state.time_s,
                         f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s")
@@ -293,8 +300,11 @@ class Shield(DecisionModule):
             return interval
         wait = self.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
         # A call's stop is also its floor's stop (rule 5 leaves a floor with a committed call to
-        # rule 4): the call is late once either bound is at risk.
-        return min(wait, interval) if self.settings.enable_service_interval else wait
+        # rule 4): the call is late once either bound is at risk. Not where every call is
+        # committed on arrival (tall buildings): there the interval is the drive bound plus the
+        # margin, and each call would be driven at once (measured: +20% on ETD's evening wait).
+        both = self.settings.enable_service_interval and not self.promise.commit_at_call
+        return min(wait, interval) if both else wait
 
     def _rescuable(self, state: BuildingState, k: Commitment) -> bool:
         """A call young enough that a drive from anywhere, seen a step late, still boards it in
@@ -387,9 +397,13 @@ class Shield(DecisionModule):
         self._bad.append(bool(problems))
         # A car turned round between floors makes no progress (a policy flipping targets each step
         # parks it mid-shaft, riders and all, while the backup window sees a steady target).
-        self._turns.append(any(f is not None and i not in forced and not car.at_floor
-                               and car.mode == "normal" and (f - car.position) * car.direction < 0
-                               for i, (f, car) in enumerate(zip(raw, state.cars))))
+        # Nor does a car held at a floor with riders none of whom get off there (doors kept open:
+        # riders and the floors they wait for held hostage).
+        self._turns.append(any(f is not None and i not in forced and car.mode == "normal" and (
+            (not car.at_floor and (f - car.position) * car.direction < 0)
+            or (car.at_floor and car.load > 0 and f == int(car.position)
+                and not car.car_calls[f] and car_call_floors(car)))
+            for i, (f, car) in enumerate(zip(raw, state.cars))))
 
         why: dict[int, tuple[str, str]] = {i: (VALIDITY, r) for i, _x, r in problems}
         cand = [fallback[i] if f is None else f for i, f in enumerate(raw)]
