@@ -78,18 +78,42 @@ def test_the_shield_runs_a_committed_car_express_against_the_calls_that_would_ca
     assert down.board < 0
 
 
-def test_the_default_building_runs_no_car_express():
-    config = BuildingConfig()
-    assert not Shield(config).promise.express
-    b = Building(config, "evening_rush")
-    state = b.reset(3)
-    d = ShieldedDispatcher(_Lobby(), config)
-    d.reset(3)
-    for _ in range(120):
-        targets = d.decide(state)
-        assert not express_cars(targets)
-        b.step(targets)
-        state = b.state()
+def test_an_express_car_serves_the_way_it_was_sent_for():
+    """A car arriving upward boards the up queue first (collective rule), unless the command says
+    which way it serves there (Command.ways: the committed call's)."""
+    waiting = [(5, 4, DOWN, 0), (6, 4, UP, 9)]
+    plain = _building(TALL, waiting)
+    for _ in range(12):
+        plain.step(Command([4], express=[0]))
+    assert plain.passengers[1].board >= 0 and plain.passengers[0].board < 0
+
+    sent = _building(TALL, waiting)
+    for _ in range(12):
+        sent.step(Command([4], express=[0], ways={0: DOWN}))
+    assert sent.passengers[0].board >= 0 and sent.passengers[1].board < 0
+
+
+def test_an_express_car_delivering_first_boards_nobody_at_its_target():
+    """Command.deliver: a committed car taking its riders to their floor before its call boards
+    nobody there, so no new rider can take it further away."""
+    waiting = [(5, 6, UP, 15)]
+    plain = _building(TALL, waiting, dests=[6])
+    for _ in range(16):
+        plain.step(Command([6], express=[0]))
+    assert [p.board >= 0 for p in plain.passengers if p.origin == 6] == [True]  # boarded at its target
+
+    held = _building(TALL, waiting, dests=[6])
+    for _ in range(16):
+        held.step(Command([6], express=[0], deliver=[0]))
+    assert [p.board >= 0 for p in held.passengers if p.origin == 6] == [False]
+    assert not held.cars[0].riders  # its rider got off
+
+
+def test_the_default_building_promise_derives_no_express_bound():
+    """At 10 x 3 the stop-everywhere drive bound leaves the static guard: the promise is derived
+    without express runs (the shield still runs a committed car express where a capture or a
+    fill could make it late: docs/shield.md, "Express runs")."""
+    assert not Shield(BuildingConfig()).promise.express
 
 
 class _Lobby:

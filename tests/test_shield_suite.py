@@ -192,19 +192,17 @@ REGRESSIONS = [
     ("random", "evening_rush", 1014),  # committed car with riders 92 s aboard climbing away
     ("oscillating", "lunch_time", 1025),  # cars parked mid-shaft by targets flipping each step
     ("oscillating", "evening_rush", 2008),
+    # G3 misses (92-104 s gaps), known failures until the session-5 shield: floor commitments held
+    # in reserve for the floor's last able cars, and an express car serving its call's way.
+    ("hostage", "morning_rush", 2),
+    ("hostage", "morning_rush", 1),
+    ("always_lobby", "evening_rush", 1),
 ]
 
 
 # Found and not fixed (strict, so the day the shield handles one this fails and it moves to
-# REGRESSIONS). None left on the fresh-seed sweep (tests/shield_sweep.py) at the time of writing.
-KNOWN_FAILURES: list[tuple[str, str, int]] = [
-    # G3, the 90 s service interval, was asserted nowhere before the ledger checks; today's shield
-    # misses it here (tests/shield_harness.py, check_service): a floor with demand and no stop
-    # with room for 92-104 s, while no passenger waits over 120 s.
-    ("hostage", "morning_rush", 2),  # floor 3 at 160 s: 104 s
-    ("hostage", "morning_rush", 1),  # floor 0 at 196 s: 96 s
-    ("always_lobby", "evening_rush", 1),  # floor 1 at 110 s: 92 s
-]
+# REGRESSIONS). None left at the time of writing.
+KNOWN_FAILURES: list[tuple[str, str, int]] = []
 
 
 def _episode(policy, pattern, seed):

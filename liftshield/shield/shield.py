@@ -239,7 +239,15 @@ class Shield(DecisionModule):
                     continue
                 free = [i for i in range(n) if i not in busy]
                 if not free:
-                    break
+                    # The wait comes before the interval: a car held for a floor's stop (rule 5)
+                    # is taken for the call (the floor is committed again if still at risk).
+                    held_for = {k.car: g for g, k in self.floors.items()}
+                    free = [i for i in held_for if i not in out]
+                    if not free:
+                        break
+                    e, best = min((self._eta(state, i, f, d), i) for i in free)
+                    del self.floors[held_for[best]]
+                    free = [best]
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, d) is not None]
                 pool = sent or free
                 if at_call and not sent:  # a car that would carry its riders away comes last
