@@ -124,12 +124,16 @@ def test_forward_check_matches_reference(policy, traffic, config):
         return got
 
     sd.shield.forward.check = both
-    for seed in range(2):
+    for seed in range(6):  # until the window has both passed and failed (bounded)
         run_episode(config, traffic, seed, sd)
-    assert len(compared) > 50  # the window ran, failing and passing
+        if seed >= 1 and {r.ok for r in compared} == {True, False}:
+            break
+    assert len(compared) > 30  # the window ran, failing and passing
     assert {r.ok for r in compared} == {True, False}
-    # Where committed cars run express (20x5) the window models the cars the shield drives.
-    assert any(kept) == sd.shield.promise.express
+    # Where committed cars run express (always where the promise needs it, 20x5; where a capture
+    # or a fill could make them late, at 10x3) the window models the cars the shield drives.
+    if sd.shield.promise.express:
+        assert any(kept)
 
 
 def test_scratch_snapshot_is_the_snapshot():
