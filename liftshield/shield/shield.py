@@ -406,12 +406,10 @@ class Shield(DecisionModule):
         # A car turned round between floors makes no progress (a policy flipping targets each step
         # parks it mid-shaft, riders and all, while the backup window sees a steady target).
         # Nor does a car held at a floor with riders none of whom get off there (doors kept open:
-        # riders and the floors they wait for held hostage).
-        self._turns.append(any(f is not None and i not in forced and car.mode == "normal" and (
-            (not car.at_floor and (f - car.position) * car.direction < 0)
-            or (car.at_floor and car.load > 0 and f == int(car.position)
-                and not car.car_calls[f] and car_call_floors(car)))
-            for i, (f, car) in enumerate(zip(raw, state.cars))))
+        # riders and the floors they wait for held hostage), nor one sent on away from every one
+        # of its riders' floors (carried away: the cars a white-box policy takes out of service).
+        self._turns.append(any(f is not None and i not in forced and car.mode == "normal"
+                               and _no_progress(car, f) for i, (f, car) in enumerate(zip(raw, state.cars))))
 
         why: dict[int, tuple[str, str]] = {i: (VALIDITY, r) for i, _x, r in problems}
         cand = [fallback[i] if f is None else f for i, f in enumerate(raw)]
@@ -466,6 +464,22 @@ class Shield(DecisionModule):
         ways = {k.car: k.direction for k in self.commitments() if k.car in express and k.direction != IDLE
                 and targets[k.car] == k.floor}
         return Decision(Command(targets, express, self._delivering, ways), events + records, self.mode)
+
+
+def _no_progress(car, target: int) -> bool:
+    """The proposal for this car makes no progress for its riders: it turns it round between
+    floors, holds it at a floor where none of them gets off, or drives it on away from all of
+    their floors."""
+    p = car.position
+    if not car.at_floor and (target - p) * car.direction < 0:
+        return True
+    calls = car_call_floors(car)
+    if not calls:
+        return False
+    if car.at_floor and target == int(p):
+        return not car.car_calls[target]
+    way = 1 if target > p else -1
+    return all((g - p) * way < 0 for g in calls)
 
 
 def _idle(car, target: int) -> bool:
