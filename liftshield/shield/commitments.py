@@ -171,10 +171,9 @@ def needs_express(state: BuildingState, config: BuildingConfig, c: Commitment, t
     tpf, dw = config.ticks_per_floor, config.dwell_steps
     if m != c.direction:
         # Against the call's way: riders boarded on the way (or at the floor, the car arriving
-        # that way) could ride on past the floor first: a capture. Plain stops only where no
-        # call of the car's way is lit before or at the floor.
-        lit = state.hall_up if m > 0 else state.hall_down
-        return any(lit[g] for g in range(state.n_floors) if (g - p) * m > 0 and (c.floor - g) * m >= 0)
+        # that way) would ride on past the floor first: a capture. Always express (a call lit
+        # ahead during the step would stop a plain car before the next decision).
+        return True
     lit = state.hall_up if m > 0 else state.hall_down
     on_way = [g for g in range(state.n_floors) if lit[g] and (g - p) * m > 0 and (c.floor - g) * m > 0]
     dropped = sum(1 for g in car_call_floors(car) if (g - p) * m > 0 and (c.floor - g) * m > 0)
