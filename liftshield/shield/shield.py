@@ -284,6 +284,14 @@ class Shield(DecisionModule):
                 # Only a car that can stop with room without turning its riders away.
                 free = [i for i in range(n) if i not in busy and _passes(state.cars[i], f, state.capacity)]
                 if not free:
+                    # No free car: a committed car whose drive passes the floor stops there on
+                    # its way, if that keeps both in time (several stops on one sweep).
+                    j = self._along(state, f, gap)
+                    if j is not None:
+                        k = next(k for k in self.commitments() if k.car == j)
+                        self.floors[f] = Commitment(
+                            f, IDLE, j, state.step, state.time_s,
+                            f"floor {f} without a stop for {gap:.0f} s, car {j} stops there on its way to floor {k.floor}")
                     continue
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, IDLE) is not None]
                 e, best = min((eta_steps(state, c, i, f, IDLE, self.promise.express), i) for i in (sent or free))
@@ -300,6 +308,34 @@ class Shield(DecisionModule):
                         f, IDLE, best, state.step, state.time_s,
                         f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s")
                     busy.add(best)
+
+    def _along(self, state: BuildingState, f: int, gap: float) -> int | None:
+        """A car holding commitments whose next drive (to the nearest of them) passes floor f, or
+        goes on to it the same way after that stop, able to stop there with room, in time for
+        f's interval, with every one of its commitments still in time after the extra stop;
+        the soonest, or None."""
+        s, c, step_s = self.settings, self.config, state.step_s
+        best = None
+        for j in {k.car for k in self.commitments()}:
+            car = state.cars[j]
+            if car.mode != "normal":
+                continue
+            mine = [k for k in self.commitments() if k.car == j]
+            first = min(mine, key=lambda k: abs(car.position - k.floor))
+            to = drive_target(state, first)
+            way = (to > car.position) - (to < car.position)
+            if way == 0 or (f - car.position) * way <= 0 or f == to or not _passes(car, f, state.capacity):
+                continue
+            before = (to - f) * way > 0  # on the way to `to`, else beyond it (served after it)
+            e = eta_steps(state, c, j, f, IDLE, True) + (0 if before else c.dwell_steps + 1)
+            if gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
+                continue
+            extra = (c.dwell_steps + 1) * step_s if before else 0.0
+            if all(self._eta(state, j, k.floor, k.direction) * step_s + extra + s.guard_margin_s
+                   <= self._budget(state, k) for k in mine):
+                if best is None or e < best[0]:
+                    best = (e, j)
+        return None if best is None else best[1]
 
     def _budget(self, state: BuildingState, k: Commitment) -> float:
         """Seconds left before commitment k's bound (the promised wait, or the service interval)."""
@@ -350,7 +386,9 @@ class Shield(DecisionModule):
                     t, f = min(ages)
                     if now - t >= self.settings.ride_guard_s:
                         out[i] = (f, RIDE, f"rider for floor {f} aboard for {now - t:.0f} s", False)
-        for k in self.commitments():
+        # A car holding several commitments (stops on one sweep: `_along`) is driven to the
+        # nearest first.
+        for k in sorted(self.commitments(), key=lambda k: abs(state.cars[k.car].position - k.floor)):
             if k.car in out:
                 continue
             if base is not None:
