@@ -37,10 +37,11 @@ from .validity import check_proposal
 
 
 RATE_WINDOW_STEPS = 60  # the arrival rates the backup window assumes: the last two minutes
-# Rule 5 commits a floor once this few cars can still stop there in time (3 cars at the default
-# building: one step of boarding riders bound away can take two of them; measured: at 1 the
-# falsifier found 92 s gaps, at 3 (every floor past the guard) ETD's evening wait rose 4%).
-LAST_ABLE_CARS = 2
+# Rule 5 commits a floor once this few cars can still stop there in time. Measured at 10 x 3
+# (ETD, evening, seeds 3020..3059): 2 cost +3.1% of ETD's wait against +1.2% at 1, and every kept
+# 10x3 case holds at 1 since the no-progress monitor and the stops on a committed car's sweep;
+# every floor past the guard (3) cost +4%.
+LAST_ABLE_CARS = 1
 
 
 class Shield(DecisionModule):
@@ -295,10 +296,10 @@ class Shield(DecisionModule):
                     continue
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, IDLE) is not None]
                 e, best = min((eta_steps(state, c, i, f, IDLE, self.promise.express), i) for i in (sent or free))
-                # A floor down to its last LAST_ABLE_CARS cars that can still stop there in time
+                # A floor down to its last LAST_ABLE_CARS car(s) that can still stop there in time
                 # is committed now (held in reserve: `_reserve`): an estimate that is fine can be
-                # made late by the very next proposals (those cars boarding riders bound away, all
-                # in one step), and then no car is left. Not on tall buildings, whose interval
+                # made late by the very next proposals (that car boarding riders bound away), and
+                # then no car is left. Not on tall buildings, whose interval
                 # leaves no static guard (every floor with demand would be committed at once).
                 able = sum(1 for i in free if gap + s.guard_margin_s + eta_steps(
                     state, c, i, f, IDLE, self.promise.express) * step_s < self.service_interval_s)
