@@ -228,9 +228,12 @@ class Shield(DecisionModule):
                     continue
                 way = "up" if d == UP else "down"
                 held = self.floors.get(f)
-                if held is not None and can_board(state.cars[held.car], f, d, state.capacity):
+                alone = held is not None and sum(k.car == held.car for k in self.commitments()) == 1
+                if alone and can_board(state.cars[held.car], f, d, state.capacity):
                     # The car already committed to stop at the floor takes the call too: a second
-                    # car sent to the same floor is one fewer for the others.
+                    # car sent to the same floor is one fewer for the others. Not a car stopping
+                    # there on its way to another commitment (`_along`): boarding this call's
+                    # way could turn it from that one.
                     e = self._eta(state, held.car, f, d)
                     del self.floors[f]
                     self.calls[(f, d)] = Commitment(
@@ -286,8 +289,10 @@ class Shield(DecisionModule):
                 free = [i for i in range(n) if i not in busy and _passes(state.cars[i], f, state.capacity)]
                 if not free:
                     # No free car: a committed car whose drive passes the floor stops there on
-                    # its way, if that keeps both in time (several stops on one sweep).
-                    j = self._along(state, f, gap)
+                    # its way, if that keeps both in time (several stops on one sweep). Not on
+                    # tall buildings (every call committed on arrival): measured there, it left
+                    # more cars turned from their calls than it saved floors.
+                    j = None if self.promise.commit_at_call else self._along(state, f, gap)
                     if j is not None:
                         k = next(k for k in self.commitments() if k.car == j)
                         self.floors[f] = Commitment(
