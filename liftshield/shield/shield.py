@@ -2,11 +2,15 @@
 
 Rules, in priority order (docs/shield.md):
 1. validity        - a bad or missing target becomes the nearest-car target for that car;
-2. fallback mode   - the whole building runs nearest-car (entered on red flags or when the backup
-                     window fails, left after a minimum dwell once healthy again);
+2. fallback mode   - the whole building runs nearest-car (entered on red flags, among them
+                     proposals that make no progress for a car's riders, or when the backup
+                     window fails; left after a minimum dwell once healthy again);
 3. ride bound      - a car whose oldest car call is ride_guard_s old is sent to it;
-4. max wait        - calls committed to a car early enough to board by the promised wait;
-5. service interval- floors with demand get a stop with room within the promised interval;
+4. max wait        - calls committed to a car early enough to board by the promised wait (and by
+                     their floor's interval), the car driven express where a capture could make
+                     it late;
+5. service interval- floors with demand get a stop with room within the promised interval (a
+                     floor down to its last able car committed to it early, held in reserve);
 6. otherwise the proposal passes unchanged.
 Rules 3-5 hold in both modes (in fallback mode nearest-car works around the cars they drive).
 The bounds are the building's promise (`self.promise`, shield/promise.py), not the settings'
