@@ -153,7 +153,7 @@ def drive_target(state: BuildingState, c: Commitment) -> int:
 
 
 def needs_express(state: BuildingState, config: BuildingConfig, c: Commitment, target: int,
-                  slack_s: float) -> bool:
+                  slack_s: float, strict: bool = True) -> bool:
     """Whether the committed car, driven to `target` this step, must run express (hall-call bypass)
     to keep its commitment: always when it goes elsewhere first (its riders); against the call's
     direction (riders boarded on the way would bar the call's direction: capture) once a capture's
@@ -171,9 +171,15 @@ def needs_express(state: BuildingState, config: BuildingConfig, c: Commitment, t
     tpf, dw = config.ticks_per_floor, config.dwell_steps
     if m != c.direction:
         # Against the call's way: riders boarded on the way (or at the floor, the car arriving
-        # that way) would ride on past the floor first: a capture. Always express (a call lit
-        # ahead during the step would stop a plain car before the next decision).
-        return True
+        # that way) would ride on past the floor first: a capture. Always express where `strict`
+        # (a call lit ahead during the step would stop a plain car before the next decision);
+        # elsewhere plain stops while even that detour (on to the end of the shaft, back to the
+        # floor, a stop at every floor) fits in the slack.
+        if strict:
+            return True
+        end = state.n_floors - 1 if m > 0 else 0
+        floors = abs(end - p) + abs(end - c.floor)
+        return (floors * tpf + (floors + 1) * dw + 1) * state.step_s > slack_s
     lit = state.hall_up if m > 0 else state.hall_down
     on_way = [g for g in range(state.n_floors) if lit[g] and (g - p) * m > 0 and (c.floor - g) * m > 0]
     dropped = sum(1 for g in car_call_floors(car) if (g - p) * m > 0 and (c.floor - g) * m > 0)

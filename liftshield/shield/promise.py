@@ -61,8 +61,8 @@ NOT_HELD: dict[tuple[int, int], str] = {
 # Shapes in scope where the falsifier still found counterexamples on fresh seeds: the promise is
 # stated with them, never as if it were proven (docs/shield.md, "Falsifier").
 FALSIFIED: dict[tuple[int, int], str] = {
-    (10, 3): "falsified on fresh seeds: the white-box adversary got 28 of 5,608 falsifier episodes over"
-             " 120 s (worst 148 s), and 405 of 5,608 missed the 90 s service interval (worst gap 126 s)",
+    (10, 3): "falsified on fresh seeds: 1 of 5,000 falsifier episodes had a wait over 120 s (122 s,"
+             " turn_at_floors), and 3 of 5,000 missed the 90 s service interval (92 s)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 

@@ -68,6 +68,13 @@ class Shield(DecisionModule):
         self.service_guard_s = max(0.0, self.promise.service_guard_s)
         # The rolling-wait red flag scales with the bound where the requested one cannot hold.
         self.red_flag_wait_s = s.red_flag_wait_s * self.max_wait_s / s.max_wait_s
+        # Where the promise leaves a static guard (calls are not committed on arrival: the default
+        # building) the stricter commitment rules of session 5 apply: routes that cannot fill,
+        # floors held in reserve, express cars delivering without boarding and serving their
+        # call's way, no-progress proposals as a red flag. Where every call is committed on
+        # arrival (20 x 5) they were measured worse and the earlier rules stand (docs/shield.md,
+        # "Session 5").
+        self.strict = not self.promise.commit_at_call
         self.reset()
 
     # -- memory -------------------------------------------------------------------------------
@@ -232,7 +239,8 @@ class Shield(DecisionModule):
                     continue
                 way = "up" if d == UP else "down"
                 held = self.floors.get(f)
-                alone = held is not None and sum(k.car == held.car for k in self.commitments()) == 1
+                alone = (self.strict and held is not None
+                         and sum(k.car == held.car for k in self.commitments()) == 1)
                 if alone and can_board(state.cars[held.car], f, d, state.capacity):
                     # The car already committed to stop at the floor takes the call too: a second
                     # car sent to the same floor is one fewer for the others. Not a car stopping
@@ -246,6 +254,8 @@ class Shield(DecisionModule):
                         f" in ~{w + e * step_s:.0f} s")
                     continue
                 free = [i for i in range(n) if i not in busy]
+                if not free and not self.strict:
+                    break
                 if not free:
                     # The wait comes before the interval: a car held for a floor's stop (rule 5)
                     # is taken for the call (the floor is committed again if still at risk).
@@ -360,6 +370,11 @@ class Shield(DecisionModule):
         both = self.settings.enable_service_interval and not self.promise.commit_at_call
         return min(wait, interval) if both else wait
 
+    def _route_kept(self, state: BuildingState, k: Commitment, i: int, target: int) -> bool:
+        """Whether car i's route to `target`, which serves k in time, may be kept: nothing boarded
+        on the way can fill it, or k is young enough to be rescued (`strict` buildings only)."""
+        return not self.strict or self._rescuable(state, k) or route_holds(state, i, target, k.floor)
+
     def _rescuable(self, state: BuildingState, k: Commitment) -> bool:
         """A call young enough that a drive from anywhere, seen a step late, still boards it in
         time (its wait short of the static guard): a route that might fill on the way is kept,
@@ -398,7 +413,10 @@ class Shield(DecisionModule):
                         out[i] = (f, RIDE, f"rider for floor {f} aboard for {now - t:.0f} s", False)
         # A car holding several commitments (stops on one sweep: `_along`) is driven to the
         # nearest first.
-        for k in sorted(self.commitments(), key=lambda k: abs(state.cars[k.car].position - k.floor)):
+        ks = self.commitments()
+        if self.strict:
+            ks.sort(key=lambda k: abs(state.cars[k.car].position - k.floor))
+        for k in ks:
             if k.car in out:
                 continue
             if base is not None:
@@ -407,10 +425,10 @@ class Shield(DecisionModule):
                 # The controller's route is kept only where nothing boarded on the way can fill
                 # the car or carry it past the floor: else the commitment could be lost on the way.
                 if (e is not None and e * state.step_s + s.guard_margin_s <= budget
-                        and (self._rescuable(state, k) or route_holds(state, k.car, base[k.car], k.floor))):
+                        and self._route_kept(state, k, k.car, base[k.car])):
                     out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
                     continue
-                if k.direction == IDLE and self._reserve(state, k, budget):
+                if self.strict and k.direction == IDLE and self._reserve(state, k, budget):
                     continue  # held in reserve: the controller keeps the car while there is slack
                 if True:
                     # When another car's own target already serves the call in time (and nothing
@@ -421,7 +439,7 @@ class Shield(DecisionModule):
                               and state.cars[j].mode == "normal" and (
                         (ej := route_eta(state, self.config, j, base[j], k.floor, k.direction)) is not None
                         and ej * state.step_s + s.guard_margin_s <= budget
-                        and (self._rescuable(state, k) or route_holds(state, j, base[j], k.floor)))), None)
+                        and self._route_kept(state, k, j, base[j]))), None)
                     if j is not None:
                         k.car = j
                         out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
@@ -430,9 +448,9 @@ class Shield(DecisionModule):
             # Where the promise needs express runs, every drive the shield makes is one; elsewhere
             # only the drives that plain stops could make late or fill (needs_express).
             express = (self.promise.express and base is None) or needs_express(
-                state, self.config, k, to, self._budget(state, k) - s.guard_margin_s)
+                state, self.config, k, to, self._budget(state, k) - s.guard_margin_s, self.strict)
             out[k.car] = (to, MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, express)
-            if express and to != k.floor:
+            if express and to != k.floor and self.strict:
                 self._delivering.add(k.car)
         return out
 
@@ -457,7 +475,7 @@ class Shield(DecisionModule):
         # riders and the floors they wait for held hostage), nor one sent on away from every one
         # of its riders' floors (carried away: the cars a white-box policy takes out of service).
         self._turns.append(any(f is not None and i not in forced and car.mode == "normal"
-                               and _no_progress(car, f) for i, (f, car) in enumerate(zip(raw, state.cars))))
+                               and _no_progress(car, f, self.strict) for i, (f, car) in enumerate(zip(raw, state.cars))))
 
         why: dict[int, tuple[str, str]] = {i: (VALIDITY, r) for i, _x, r in problems}
         cand = [fallback[i] if f is None else f for i, f in enumerate(raw)]
@@ -509,20 +527,20 @@ class Shield(DecisionModule):
             events = self._promise_records + events
             self._promise_records = []
         express = [i for i, (f, _r, _w, x) in forced.items() if x and targets[i] == f]
-        ways = {k.car: k.direction for k in self.commitments() if k.car in express and k.direction != IDLE
+        ways = {k.car: k.direction for k in self.commitments() if self.strict and k.car in express and k.direction != IDLE
                 and targets[k.car] == k.floor}
         return Decision(Command(targets, express, self._delivering, ways), events + records, self.mode)
 
 
-def _no_progress(car, target: int) -> bool:
+def _no_progress(car, target: int, strict: bool = True) -> bool:
     """The proposal for this car makes no progress for its riders: it turns it round between
-    floors, holds it at a floor where none of them gets off, or drives it on away from all of
-    their floors."""
+    floors, or (`strict`) holds it at a floor where none of them gets off, or drives it on away
+    from all of their floors."""
     p = car.position
     if not car.at_floor and (target - p) * car.direction < 0:
         return True
     calls = car_call_floors(car)
-    if not calls:
+    if not calls or not strict:
         return False
     if car.at_floor and target == int(p):
         return not car.car_calls[target]
