@@ -264,7 +264,11 @@ class Shield(DecisionModule):
                     if not free:
                         break
                     e, best = min((self._eta(state, i, f, d), i) for i in free)
-                    del self.floors[held_for[best]]
+                    # Every floor it held goes (committed again if still at risk): a nearer floor
+                    # stop would make it serve that floor's way first (seen: it boarded a down
+                    # rider at floor 7 while committed to an up call at floor 8).
+                    for g in [g for g, x in self.floors.items() if x.car == best]:
+                        del self.floors[g]
                     free = [best]
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, d) is not None]
                 pool = sent or free
@@ -411,11 +415,14 @@ class Shield(DecisionModule):
                     t, f = min(ages)
                     if now - t >= self.settings.ride_guard_s:
                         out[i] = (f, RIDE, f"rider for floor {f} aboard for {now - t:.0f} s", False)
-        # A car holding several commitments (stops on one sweep: `_along`) is driven to the
-        # nearest first.
+        # A car holding several commitments (stops on one sweep: `_along`) is driven to its
+        # call first, else to the nearest floor.
         ks = self.commitments()
         if self.strict:
-            ks.sort(key=lambda k: abs(state.cars[k.car].position - k.floor))
+            # A car's call before its floor stops (a nearer floor stop as its target would make
+            # it serve that floor's way first: seen boarding a down rider at floor 7 while
+            # committed to an up call at floor 8), then the nearest.
+            ks.sort(key=lambda k: (k.direction == IDLE, abs(state.cars[k.car].position - k.floor)))
         for k in ks:
             if k.car in out:
                 continue
