@@ -54,15 +54,15 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, adversaries reach 164 s > 120 s on"
-             " holdout seeds 12000..12019, 18 of 640 episodes; the falsifier 166 s, 64 of 5,000"
-             " episodes (docs/shield.md)",
+    (20, 5): "measured at the default rates: not held, the falsifier 164 s, 120 of 4,608 fresh"
+             " episodes over 120 s (seeds 570,000,000..); adversaries 154 s, 11 of 640 episodes on"
+             " holdout seeds 13000..13019 (docs/shield.md)",
 }
 # Shapes in scope where the falsifier still found counterexamples on fresh seeds: the promise is
 # stated with them, never as if it were proven (docs/shield.md, "Falsifier").
 FALSIFIED: dict[tuple[int, int], str] = {
     (10, 3): "falsified on fresh seeds: 1 of 5,000 falsifier episodes had a wait over 120 s (122 s,"
-             " turn_at_floors), and 3 of 5,000 missed the 90 s service interval (92 s)",
+             " white_box), and 2 of 5,000 missed the 90 s service interval (worst gap 102 s)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
