@@ -4,6 +4,7 @@ and turns user errors into one line on stderr and exit code 2 (no traceback)."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from .errors import USER_ERRORS
@@ -47,6 +48,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # The reader went away (`liftshield promise | head -1`): nothing more to say, no traceback;
+        # stdout is pointed at devnull so the interpreter's final flush does not raise again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":
