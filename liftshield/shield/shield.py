@@ -310,7 +310,7 @@ class Shield(DecisionModule):
                     # its way, if that keeps both in time (several stops on one sweep). Not on
                     # tall buildings (every call committed on arrival): measured there, it left
                     # more cars turned from their calls than it saved floors.
-                    j = None if self.promise.commit_at_call else self._along(state, f, gap)
+                    j = self._along(state, f, gap) if self.strict else None
                     if j is not None:
                         k = next(k for k in self.commitments() if k.car == j)
                         self.floors[f] = Commitment(
@@ -326,7 +326,7 @@ class Shield(DecisionModule):
                 # leaves no static guard (every floor with demand would be committed at once).
                 able = sum(1 for i in free if gap + s.guard_margin_s + eta_steps(
                     state, c, i, f, IDLE, self.promise.express) * step_s < self.service_interval_s)
-                last = able <= LAST_ABLE_CARS and not self.promise.commit_at_call
+                last = able <= LAST_ABLE_CARS and self.strict
                 if last or gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
                     self.floors[f] = Commitment(
                         f, IDLE, best, state.step, state.time_s,
@@ -371,7 +371,7 @@ class Shield(DecisionModule):
         # rule 4): the call is late once either bound is at risk. Not where every call is
         # committed on arrival (tall buildings): there the interval is the drive bound plus the
         # margin, and each call would be driven at once (measured: +20% on ETD's evening wait).
-        both = self.settings.enable_service_interval and not self.promise.commit_at_call
+        both = self.settings.enable_service_interval and self.strict
         return min(wait, interval) if both else wait
 
     def _route_kept(self, state: BuildingState, k: Commitment, i: int, target: int) -> bool:
@@ -430,27 +430,26 @@ class Shield(DecisionModule):
                 e = route_eta(state, self.config, k.car, base[k.car], k.floor, k.direction)
                 budget = self._budget(state, k)
                 # The controller's route is kept only where nothing boarded on the way can fill
-                # the car or carry it past the floor: else the commitment could be lost on the way.
+                # the car (`_route_kept`): else the commitment could be lost on the way.
                 if (e is not None and e * state.step_s + s.guard_margin_s <= budget
                         and self._route_kept(state, k, k.car, base[k.car])):
                     out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
                     continue
                 if self.strict and k.direction == IDLE and self._reserve(state, k, budget):
                     continue  # held in reserve: the controller keeps the car while there is slack
-                if True:
-                    # When another car's own target already serves the call in time (and nothing
-                    # on its way can fill it), the promise moves to that car (the shield adds a
-                    # promise, not a new plan).
-                    held = {x.car for x in self.commitments()} | set(out)
-                    j = next((j for j in range(len(state.cars)) if j not in held
-                              and state.cars[j].mode == "normal" and (
-                        (ej := route_eta(state, self.config, j, base[j], k.floor, k.direction)) is not None
-                        and ej * state.step_s + s.guard_margin_s <= budget
-                        and self._route_kept(state, k, j, base[j]))), None)
-                    if j is not None:
-                        k.car = j
-                        out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
-                        continue
+                # When another car's own target already serves the call in time (and nothing
+                # on its way can fill it), the promise moves to that car (the shield adds a
+                # promise, not a new plan).
+                held = {x.car for x in self.commitments()} | set(out)
+                j = next((j for j in range(len(state.cars)) if j not in held
+                          and state.cars[j].mode == "normal" and (
+                    (ej := route_eta(state, self.config, j, base[j], k.floor, k.direction)) is not None
+                    and ej * state.step_s + s.guard_margin_s <= budget
+                    and self._route_kept(state, k, j, base[j]))), None)
+                if j is not None:
+                    k.car = j
+                    out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
+                    continue
             to = drive_target(state, k)
             # Where the promise needs express runs, every drive the shield makes is one; elsewhere
             # only the drives that plain stops could make late or fill (needs_express).
