@@ -301,10 +301,16 @@ class Shield(DecisionModule):
             gaps = sorted(((self._floor_gap(state, f), f) for f in range(state.n_floors)
                            if f not in covered and state.waiting[f] > 0), reverse=True)
             for gap, f in gaps:
-                if gap < self.service_guard_s:
-                    break  # no capable car is further than the drive bound: not yet at risk
                 # Only a car that can stop with room without turning its riders away.
                 free = [i for i in range(n) if i not in busy and _passes(state.cars[i], f, state.capacity)]
+                if gap < self.service_guard_s:
+                    # No capable car is further than the drive bound: not yet at risk, while a
+                    # capable car stays one. Where the last ones are about to board riders bound
+                    # away (`_stays_able`: every car at once, seen at a rush's turn), the floor
+                    # is committed now to one of them, which is still able (`strict` buildings).
+                    if not (self.strict and free and not any(
+                            _stays_able(state, i, base[i], f) for i in free)):
+                        continue
                 if not free:
                     # No free car: a committed car whose drive passes the floor stops there on
                     # its way, if that keeps both in time (several stops on one sweep). Not on
@@ -388,12 +394,13 @@ class Shield(DecisionModule):
         w = (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
         return w + state.step_s <= self.guard_s
 
-    def _reserve(self, state: BuildingState, k: Commitment, budget_s: float) -> bool:
-        """A floor commitment's car may follow the controller while driving it there from where
-        it will be next step, with a stop on the way, still fits: it can stop there with room
-        (no rider bound away) and its drive, a floor further and a dwell later, ends in time."""
+    def _reserve(self, state: BuildingState, k: Commitment, budget_s: float, target: int) -> bool:
+        """A floor commitment's car may follow the controller (to `target`) while driving it
+        there from where it will be next step, with a stop on the way, still fits: it can stop
+        there with room (no rider bound away), the controller's target keeps it so, and its
+        drive, a floor further and a dwell later, ends in time."""
         car, c = state.cars[k.car], self.config
-        if not _passes(car, k.floor, state.capacity):
+        if not (_passes(car, k.floor, state.capacity) and _stays_able(state, k.car, target, k.floor)):
             return False
         e = eta_steps(state, c, k.car, k.floor, IDLE, self.promise.express) + c.ticks_per_floor + c.dwell_steps + 1
         return e * state.step_s + self.settings.guard_margin_s < budget_s
@@ -406,6 +413,7 @@ class Shield(DecisionModule):
         out: dict[int, tuple[int, str, str]] = {}
         now, s = state.time_s, self.settings
         self._delivering = set()  # express cars sent to their riders' floors first: they board nobody
+        self._ways: dict[int, int] = {}  # express cars stopping on a sweep: the way they serve there
         if self.settings.enable_ride_guard:
             for i, since in enumerate(self._call_since):
                 if state.cars[i].mode != "normal":
@@ -418,11 +426,15 @@ class Shield(DecisionModule):
         # A car holding several commitments (stops on one sweep: `_along`) is driven to its
         # call first, else to the nearest floor.
         ks = self.commitments()
+        stops: dict[int, list[Commitment]] = {}
         if self.strict:
-            # A car's call before its floor stops (a nearer floor stop as its target would make
-            # it serve that floor's way first: seen boarding a down rider at floor 7 while
-            # committed to an up call at floor 8), then the nearest.
-            ks.sort(key=lambda k: (k.direction == IDLE, abs(state.cars[k.car].position - k.floor)))
+            # The nearest stop on a car's sweep first (`_along` put its floor stops on the way to
+            # its call): a floor stop is served the way the car goes on (Command.ways), so it boards
+            # nobody bound away from the next commitment (seen, when it served the floor's own way:
+            # a down rider boarded at floor 7 while committed to an up call at floor 8).
+            ks.sort(key=lambda k: abs(state.cars[k.car].position - k.floor))
+            for k in ks:
+                stops.setdefault(k.car, []).append(k)
         for k in ks:
             if k.car in out:
                 continue
@@ -435,8 +447,11 @@ class Shield(DecisionModule):
                         and self._route_kept(state, k, k.car, base[k.car])):
                     out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
                     continue
-                if self.strict and k.direction == IDLE and self._reserve(state, k, budget):
-                    continue  # held in reserve: the controller keeps the car while there is slack
+                if (self.strict and k.direction == IDLE and len(stops[k.car]) == 1
+                        and self._reserve(state, k, budget, base[k.car])):
+                    # Held in reserve: the controller keeps the car while there is slack. Not a
+                    # car with more stops: its next commitment's drive would pass this one by.
+                    continue
                 # When another car's own target already serves the call in time (and nothing
                 # on its way can fill it), the promise moves to that car (the shield adds a
                 # promise, not a new plan).
@@ -458,6 +473,10 @@ class Shield(DecisionModule):
             out[k.car] = (to, MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, express)
             if express and to != k.floor and self.strict:
                 self._delivering.add(k.car)
+            elif express and k.direction == IDLE and self.strict:
+                nxt = next((x for x in stops[k.car] if x.floor != k.floor), None)
+                if nxt is not None:
+                    self._ways[k.car] = 1 if nxt.floor > k.floor else -1
         return out
 
     # -- the filter ---------------------------------------------------------------------------
@@ -535,6 +554,7 @@ class Shield(DecisionModule):
         express = [i for i, (f, _r, _w, x) in forced.items() if x and targets[i] == f]
         ways = {k.car: k.direction for k in self.commitments() if self.strict and k.car in express and k.direction != IDLE
                 and targets[k.car] == k.floor}
+        ways.update({i: w for i, w in self._ways.items() if i in express and i not in ways})
         return Decision(Command(targets, express, self._delivering, ways), events + records, self.mode)
 
 
@@ -563,6 +583,27 @@ def _carries_away(car, floor: int) -> bool:
     """Driving the car to `floor` takes some rider away from their floor first."""
     lo, hi = sorted((car.position, floor))
     return any(not lo <= g <= hi for g in car_call_floors(car))
+
+
+def _stays_able(state: BuildingState, i: int, target: int, floor: int) -> bool:
+    """Car i, able to stop at `floor` with room (`_passes`), stays so when driven to `target`
+    this step: it boards nobody bound away from the floor on the way or at the target (by the
+    lit calls of that way: a car that serves them is then carried away)."""
+    car = state.cars[i]
+    p = car.position
+    if target == floor:
+        return True
+    toward = 1 if floor > p else -1
+    away_lit = state.hall_down if toward > 0 else state.hall_up
+    m = (target > p) - (target < p)
+    if m == toward and (target - floor) * toward >= 0:
+        return True  # a straight run through the floor (riders bound toward it: it stops there)
+    if m == -toward:
+        # Away from the floor: a lit call of its travel way on the run captures it.
+        lo, hi = sorted((p, target))
+        if any(away_lit[g] for g in range(state.n_floors) if lo <= g <= hi and g != p):
+            return False
+    return not away_lit[target]
 
 
 def _passes(car, floor: int, capacity: int) -> bool:

@@ -364,8 +364,10 @@ class Building:
         if tf != f:
             return UP if tf > f else DOWN
         q = self.queues[f]
-        if car.express and car.way and q[car.way]:
-            return car.way  # sent for that call (Command.ways)
+        if car.express and car.way:
+            # Sent for that call, or stopping on its sweep (Command.ways): that way only, so it
+            # boards nobody who would take it away from where it goes next.
+            return car.way if q[car.way] else IDLE
         if car.direction != IDLE and q[car.direction]:
             return car.direction
         if q[UP] and q[DOWN]:
