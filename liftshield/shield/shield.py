@@ -254,6 +254,18 @@ class Shield(DecisionModule):
                         f" in ~{w + e * step_s:.0f} s")
                     continue
                 free = [i for i in range(n) if i not in busy]
+                if self.strict:
+                    # No free car in time: a committed car that can take the call too, on the way
+                    # to its commitments or (the other way at the same floor) just before it.
+                    new = Commitment(f, d, -1, self._oldest_arrival(state, f, d), state.time_s, "")
+                    budget = self._budget(state, new) - s.guard_margin_s
+                    if not free or min(self._eta(state, i, f, d) for i in free) * step_s > budget:
+                        j = self._shares(state, new, budget)
+                        if j is not None:
+                            new.car = j
+                            new.reason = f"call {f} {way} waited {w:.0f} s, car {j} boards it on its way"
+                            self.calls[(f, d)] = new
+                            continue
                 if not free and not self.strict:
                     break
                 if not free:
@@ -367,6 +379,60 @@ class Shield(DecisionModule):
                     best = (e, j)
         return None if best is None else best[1]
 
+    @staticmethod
+    def _onward(k: Commitment, stops) -> int:
+        """The way a car stopping for floor commitment k goes on to its next commitment (the
+        car's `stops`, nearest first), or 0 (k a call, or no other floor)."""
+        if k.direction != IDLE:
+            return 0
+        nxt = next((x for x in stops if x.floor != k.floor), None)
+        return 0 if nxt is None else 1 if nxt.floor > k.floor else -1
+
+    def _shares(self, state: BuildingState, new: Commitment, budget_s: float) -> int | None:
+        """A car holding commitments that can board call `new` in `budget_s` and still keep them
+        all: its drive to the nearest passes the call's floor in the call's way, and the riders
+        it boards there cannot bar the others (each is the same way, a floor stop, or at the end
+        of the shaft that way); or it holds only the other way's call at the same floor and
+        serves this one first (its riders out to the end of the shaft and back still in time).
+        The soonest such car, or None."""
+        s, c, step_s = self.settings, self.config, state.step_s
+        f, d = new.floor, new.direction
+        end = state.n_floors - 1 if d == UP else 0
+        best = None
+        for j in {k.car for k in self.commitments()}:
+            car = state.cars[j]
+            if car.mode != "normal" or not can_board(car, f, d, state.capacity):
+                continue
+            mine = [k for k in self.commitments() if k.car == j]
+            e = eta_steps(state, c, j, f, d, True)
+            if e * step_s > budget_s:
+                continue
+            if len(mine) == 1 and mine[0].floor == f and mine[0].direction == -d:
+                if abs(f - end) > abs(f - (state.n_floors - 1 - end)):
+                    continue  # the other way's detour is the shorter: it goes first
+                back = 2 * abs(f - end) * c.ticks_per_floor + (abs(f - end) + 1) * c.dwell_steps + 2
+                extra = (e + back) * step_s
+                if extra + s.guard_margin_s > self._budget(state, mine[0]):
+                    continue
+            else:
+                first = min(mine, key=lambda k: abs(car.position - k.floor))
+                to = drive_target(state, first)
+                if (f - car.position) * d <= 0 or (to - f) * d <= 0:
+                    continue  # not on the way there in the call's way
+                if not all((k.floor - f) * d > 0 and (k.direction in (d, IDLE) or k.floor == end)
+                           for k in mine):
+                    continue
+                dropped = sum(1 for g in car_call_floors(car) if (g - car.position) * d > 0 and (f - g) * d >= 0)
+                if car.load - dropped + state.waiting[f] >= state.capacity:
+                    continue
+                extra = (c.dwell_steps + 1) * step_s
+                if not all(self._eta(state, j, k.floor, k.direction) * step_s + extra + s.guard_margin_s
+                           <= self._budget(state, k) for k in mine):
+                    continue
+            if best is None or e < best[0]:
+                best = (e, j)
+        return None if best is None else best[1]
+
     def _budget(self, state: BuildingState, k: Commitment) -> float:
         """Seconds left before commitment k's bound (the promised wait, or the service interval)."""
         interval = self.service_interval_s - self._floor_gap(state, k.floor)
@@ -432,7 +498,9 @@ class Shield(DecisionModule):
             # its call): a floor stop is served the way the car goes on (Command.ways), so it boards
             # nobody bound away from the next commitment (seen, when it served the floor's own way:
             # a down rider boarded at floor 7 while committed to an up call at floor 8).
-            ks.sort(key=lambda k: abs(state.cars[k.car].position - k.floor))
+            # At one floor, the way with the shorter run to the end of the shaft first (`_shares`).
+            ks.sort(key=lambda k: (abs(state.cars[k.car].position - k.floor), 0 if k.direction == IDLE
+                                   else k.floor if k.direction == -1 else state.n_floors - 1 - k.floor))
             for k in ks:
                 stops.setdefault(k.car, []).append(k)
         for k in ks:
@@ -445,7 +513,11 @@ class Shield(DecisionModule):
                 # the car (`_route_kept`): else the commitment could be lost on the way.
                 if (e is not None and e * state.step_s + s.guard_margin_s <= budget
                         and self._route_kept(state, k, k.car, base[k.car])):
-                    out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
+                    way = self._onward(k, stops.get(k.car, ()))
+                    if way and base[k.car] == k.floor:
+                        # A stop on the sweep to its other commitments: served the way it goes on.
+                        self._ways[k.car] = way
+                    out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, bool(way))
                     continue
                 if (self.strict and k.direction == IDLE and len(stops[k.car]) == 1
                         and self._reserve(state, k, budget, base[k.car])):
@@ -473,10 +545,8 @@ class Shield(DecisionModule):
             out[k.car] = (to, MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, express)
             if express and to != k.floor and self.strict:
                 self._delivering.add(k.car)
-            elif express and k.direction == IDLE and self.strict:
-                nxt = next((x for x in stops[k.car] if x.floor != k.floor), None)
-                if nxt is not None:
-                    self._ways[k.car] = 1 if nxt.floor > k.floor else -1
+            elif express and self._onward(k, stops.get(k.car, ())):
+                self._ways[k.car] = self._onward(k, stops[k.car])
         return out
 
     # -- the filter ---------------------------------------------------------------------------
