@@ -3,7 +3,9 @@ with the rule disabled, an opponent breaks the guarantee the rule carries, and, 
 the guarantee holds; and every ledger check of the shield harness can fail.
 
 The cases are falsifier case files (tests/cases/teeth/<switch>.json), found by
-`liftshield falsify --n-floors 10 --n-elevators 3 --set <switch>=false ...`; they are judged twice:
+`liftshield falsify --n-floors 10 --n-elevators 3 --set <switch>=false ...` (with
+`--set enable_fallback=false` too where the other rules alone keep the guarantee) and picked by
+tests/pick_teeth.py (each file's note has the command); they are judged twice:
 by the falsifier's judge (drained episode, liftshield/falsify/judge.py) and by the harness the
 shield suite uses (tests/shield_harness.py), both from the passenger ledger alone.
 """
