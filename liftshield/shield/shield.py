@@ -315,14 +315,16 @@ class Shield(DecisionModule):
             for gap, f in gaps:
                 # Only a car that can stop with room without turning its riders away.
                 free = [i for i in range(n) if i not in busy and _passes(state.cars[i], f, state.capacity)]
-                if gap < self.service_guard_s:
-                    # No capable car is further than the drive bound: not yet at risk, while a
-                    # capable car stays one. Where the last ones are about to board riders bound
-                    # away (`_stays_able`: every car at once, seen at a rush's turn), the floor
-                    # is committed now to one of them, which is still able (`strict` buildings).
-                    if not (self.strict and free and not any(
-                            _stays_able(state, i, base[i], f) for i in free)):
-                        continue
+                # No capable car is further than the drive bound: not yet at risk under the guard,
+                # while a capable car stays one. Where the last ones are about to board riders
+                # bound away (`_stays_able`: every car at once, seen at a rush's turn), the floor
+                # is looked at now, under the guard, and committed if down to its last able car
+                # (`strict` buildings). Measured on ETD's evening wait (3020..3059): +1.9%; every
+                # such floor committed +4.8%; only those no car could be back at in time once
+                # carried away (out to the end of the shaft and back) +3.1%.
+                losing = self.strict and bool(free) and not any(_stays_able(state, i, base[i], f) for i in free)
+                if gap < self.service_guard_s and not losing:
+                    continue
                 if not free:
                     # No free car: a committed car whose drive passes the floor stops there on
                     # its way, if that keeps both in time (several stops on one sweep). Not on
@@ -345,10 +347,13 @@ class Shield(DecisionModule):
                 able = sum(1 for i in free if gap + s.guard_margin_s + eta_steps(
                     state, c, i, f, IDLE, self.promise.express) * step_s < self.service_interval_s)
                 last = able <= LAST_ABLE_CARS and self.strict
-                if last or gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
+                late = gap + e * step_s + s.guard_margin_s >= self.service_interval_s
+                if last or late:
+                    why = "" if late else "; the last car able to stop there in time" + (
+                        ", every able car about to board riders bound away" if losing else "")
                     self.floors[f] = Commitment(
                         f, IDLE, best, state.step, state.time_s,
-                        f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s")
+                        f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s{why}")
                     busy.add(best)
 
     def _along(self, state: BuildingState, f: int, gap: float) -> int | None:
