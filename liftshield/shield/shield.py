@@ -239,8 +239,11 @@ class Shield(DecisionModule):
                     continue
                 way = "up" if d == UP else "down"
                 held = self.floors.get(f)
-                alone = (self.strict and held is not None
-                         and sum(k.car == held.car for k in self.commitments()) == 1)
+                # Its other commitments, if any, floor stops on its way there (the call's floor the
+                # farthest of its sweep).
+                alone = (self.strict and held is not None and all(
+                    k.direction == IDLE and _on_way(state.cars[held.car], k.floor, f)
+                    for k in self.commitments() if k.car == held.car and k is not held))
                 if alone and can_board(state.cars[held.car], f, d, state.capacity):
                     # The car already committed to stop at the floor takes the call too: a second
                     # car sent to the same floor is one fewer for the others. Not a car stopping
@@ -314,7 +317,7 @@ class Shield(DecisionModule):
                            if f not in covered and state.waiting[f] > 0), reverse=True)
             for gap, f in gaps:
                 # Only a car that can stop with room without turning its riders away.
-                free = [i for i in range(n) if i not in busy and _passes(state.cars[i], f, state.capacity)]
+                free = [i for i in range(n) if i not in busy and self._able(state, i, f)]
                 # No capable car is further than the drive bound: not yet at risk under the guard,
                 # while a capable car stays one. Where the last ones are about to board riders
                 # bound away (`_stays_able`: every car at once, seen at a rush's turn), the floor
@@ -465,13 +468,29 @@ class Shield(DecisionModule):
         w = (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
         return w + state.step_s <= self.guard_s
 
+    def _able(self, state: BuildingState, i: int, f: int) -> bool:
+        """Car i can stop at floor f with room for rule 5: on a straight run keeping its riders'
+        way (`_passes`), or (`strict` buildings) at an end of the shaft, on a detour its riders'
+        ride bound allows: everyone waiting there goes the one way the car must go on, so it
+        serves them whatever its riders' way (seen: three cars carried down riders up past the top
+        floor's queue and none counted as able to stop there)."""
+        car = state.cars[i]
+        if _passes(car, f, state.capacity):
+            return True
+        if not self.strict or f not in (0, state.n_floors - 1) or car.load >= state.capacity:
+            return False
+        ages = [t for t in self._call_since[i] if t is not None]
+        detour = 2 * abs(f - car.position) * self.config.ticks_per_floor * state.step_s
+        return not ages or (state.time_s - min(ages) + detour + self.settings.guard_margin_s
+                            < self.settings.ride_guard_s)
+
     def _reserve(self, state: BuildingState, k: Commitment, budget_s: float, target: int) -> bool:
         """A floor commitment's car may follow the controller (to `target`) while driving it
         there from where it will be next step, with a stop on the way, still fits: it can stop
         there with room (no rider bound away), the controller's target keeps it so, and its
         drive, a floor further and a dwell later, ends in time."""
         car, c = state.cars[k.car], self.config
-        if not (_passes(car, k.floor, state.capacity) and _stays_able(state, k.car, target, k.floor)):
+        if not (self._able(state, k.car, k.floor) and _stays_able(state, k.car, target, k.floor)):
             return False
         e = eta_steps(state, c, k.car, k.floor, IDLE, self.promise.express) + c.ticks_per_floor + c.dwell_steps + 1
         return e * state.step_s + self.settings.guard_margin_s < budget_s
@@ -679,6 +698,11 @@ def _stays_able(state: BuildingState, i: int, target: int, floor: int) -> bool:
         if any(away_lit[g] for g in range(state.n_floors) if lo <= g <= hi and g != p):
             return False
     return not away_lit[target]
+
+
+def _on_way(car, g: int, f: int) -> bool:
+    """Floor g lies on the car's straight run to floor f, short of it."""
+    return (g - car.position) * (f - g) > 0
 
 
 def _passes(car, floor: int, capacity: int) -> bool:
