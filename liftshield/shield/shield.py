@@ -75,6 +75,7 @@ class Shield(DecisionModule):
         # arrival (20 x 5) they were measured worse and the earlier rules stand (docs/shield.md,
         # "Session 5").
         self.strict = not self.promise.commit_at_call
+        self.shares = self.strict  # calls shared by committed cars (`_shares`), stops nearest first
         self.reset()
 
     # -- memory -------------------------------------------------------------------------------
@@ -257,12 +258,15 @@ class Shield(DecisionModule):
                         f" in ~{w + e * step_s:.0f} s")
                     continue
                 free = [i for i in range(n) if i not in busy]
-                if self.strict:
-                    # No free car in time: a committed car that can take the call too, on the way
-                    # to its commitments or (the other way at the same floor) just before it.
+                if self.shares:
+                    # No car the controller sends there in time: a committed car that can take the
+                    # call too, on the way to its commitments or (the other way at the same floor)
+                    # just before it, before a free car sent there by the shield.
                     new = Commitment(f, d, -1, self._oldest_arrival(state, f, d), state.time_s, "")
                     budget = self._budget(state, new) - s.guard_margin_s
-                    if not free or min(self._eta(state, i, f, d) for i in free) * step_s > budget:
+                    sent = [i for i in free if route_eta(state, c, i, base[i], f, d) is not None
+                            and self._eta(state, i, f, d) * step_s <= budget]
+                    if not sent:
                         j = self._shares(state, new, budget)
                         if j is not None:
                             new.car = j
@@ -287,6 +291,8 @@ class Shield(DecisionModule):
                     free = [best]
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, d) is not None]
                 pool = sent or free
+                if self.shares:  # a car sent there late comes after a free car in time
+                    pool = [i for i in pool if self._eta(state, i, f, d) * step_s <= budget] or free
                 if at_call and not sent:  # a car that would carry its riders away comes last
                     pool = [i for i in free if not _carries_away(state.cars[i], f)] or free
                 e, best = min((self._eta(state, i, f, d), i) for i in pool)
@@ -425,18 +431,39 @@ class Shield(DecisionModule):
             else:
                 first = min(mine, key=lambda k: abs(car.position - k.floor))
                 to = drive_target(state, first)
-                if (f - car.position) * d <= 0 or (to - f) * d <= 0:
-                    continue  # not on the way there in the call's way
-                if not all((k.floor - f) * d > 0 and (k.direction in (d, IDLE) or k.floor == end)
-                           for k in mine):
+                # Its sweep to the call's floor (the call's way, or against it to an end of the
+                # shaft, where nobody can be bound beyond).
+                p = car.position
+                m = 1 if f > p else -1
+                last = state.n_floors - 1 if m > 0 else 0
+                if f == p or not (d == m or f == last):
                     continue
-                dropped = sum(1 for g in car_call_floors(car) if (g - car.position) * d > 0 and (f - g) * d >= 0)
-                if car.load - dropped + state.waiting[f] >= state.capacity:
-                    continue
-                extra = (c.dwell_steps + 1) * step_s
-                if not all(self._eta(state, j, k.floor, k.direction) * step_s + extra + s.guard_margin_s
-                           <= self._budget(state, k) for k in mine):
-                    continue
+                dropped = sum(1 for g in car_call_floors(car) if (g - p) * m > 0 and (f - g) * m >= 0)
+                if (to - f) * m > 0:
+                    # On its way to the first, every commitment beyond the call's floor.
+                    if not all((k.floor - f) * m > 0 and (k.direction in (m, IDLE) or k.floor == last)
+                               for k in mine):
+                        continue
+                    if car.load - dropped + state.waiting[f] >= state.capacity:
+                        continue
+                    extra = (c.dwell_steps + 1) * step_s
+                    if not all(self._eta(state, j, k.floor, k.direction) * step_s + extra + s.guard_margin_s
+                               <= self._budget(state, k) for k in mine):
+                        continue
+                elif all((k.floor - p) * m > 0 and (f - k.floor) * m > 0 and k.direction in (m, IDLE)
+                         for k in mine):
+                    # Beyond all its commitments, on the same sweep: it goes on to the call after
+                    # them: it serves the sweep's way at them, so only a lit call of that way
+                    # boards (its whole floor's queue, at worst).
+                    lit = state.hall_up if m > 0 else state.hall_down
+                    queued = sum(state.waiting[k.floor] for k in mine if lit[k.floor])
+                    if car.load - dropped + queued + state.waiting[f] >= state.capacity:
+                        continue
+                    e += len(mine) * (c.dwell_steps + 1)
+                    if e * step_s > budget_s:
+                        continue
+                else:
+                    continue  # not on its way in the call's way
             if best is None or e < best[0]:
                 best = (e, j)
         return None if best is None else best[1]
@@ -517,7 +544,7 @@ class Shield(DecisionModule):
         # call first, else to the nearest floor.
         ks = self.commitments()
         stops: dict[int, list[Commitment]] = {}
-        if self.strict:
+        if self.shares:
             # The nearest stop on a car's sweep first (`_along` put its floor stops on the way to
             # its call): a floor stop is served the way the car goes on (Command.ways), so it boards
             # nobody bound away from the next commitment (seen, when it served the floor's own way:
