@@ -317,6 +317,22 @@ class Shield(DecisionModule):
                     f"call {f} {way} waited {w:.0f} s with car {best} idle, it boards it in ~{w + e * step_s:.0f} s")
                 busy.add(best)
                 idle.remove(best)
+            if self.shares:
+                # A car committed to one way at a floor where the other way waits too takes both,
+                # the way with the shorter run to the end of the shaft first, where both stay in
+                # time: else it serves its way and leaves the other to wait for a car to free up
+                # (seen: every car then left with riders the other way, a 122 s wait).
+                for (f, d), k in list(self.calls.items()):
+                    lit = state.hall_up if d == -1 else state.hall_down
+                    if not lit[f] or (f, -d) in self.calls or any(
+                            x.car == k.car and x.floor != f for x in self.commitments()):
+                        continue
+                    other = Commitment(f, -d, k.car, self._oldest_arrival(state, f, -d), state.time_s, "")
+                    if self._pair(state, k.car, k, other):
+                        way = "up" if -d == UP else "down"
+                        other.reason = f"call {f} {way} waited {(state.wait_up if -d == UP else state.wait_down)[f]:.0f} s," \
+                                       f" car {k.car} (committed there the other way) boards it too"
+                        self.calls[(f, -d)] = other
         if s.enable_service_interval:
             covered = {f for f, _d in self.calls} | set(self.floors)
             gaps = sorted(((self._floor_gap(state, f), f) for f in range(state.n_floors)
@@ -393,6 +409,21 @@ class Shield(DecisionModule):
                     best = (e, j)
         return None if best is None else best[1]
 
+    def _pair(self, state: BuildingState, j: int, a: Commitment, b: Commitment) -> bool:
+        """Car j boards both ways at one floor in time (a and b: its calls there): the way with
+        the shorter run to the end of the shaft first, then, its riders out to that end (a stop
+        at every floor) and back, the other."""
+        c, step_s, margin = self.config, state.step_s, self.settings.guard_margin_s
+        run = lambda k: k.floor if k.direction == -1 else state.n_floors - 1 - k.floor  # noqa: E731
+        first, second = sorted((a, b), key=run)
+        car = state.cars[j]
+        if car.mode != "normal" or not can_board(car, first.floor, first.direction, state.capacity):
+            return False
+        e = eta_steps(state, c, j, first.floor, first.direction, True)
+        back = 2 * run(first) * c.ticks_per_floor + (run(first) + 1) * c.dwell_steps + 2
+        return (e * step_s + margin <= self._budget(state, first)
+                and (e + back) * step_s + margin <= self._budget(state, second))
+
     @staticmethod
     def _onward(k: Commitment, stops) -> int:
         """The way a car stopping for floor commitment k goes on to its next commitment (the
@@ -404,14 +435,12 @@ class Shield(DecisionModule):
 
     def _shares(self, state: BuildingState, new: Commitment, budget_s: float) -> int | None:
         """A car holding commitments that can board call `new` in `budget_s` and still keep them
-        all: its drive to the nearest passes the call's floor in the call's way, and the riders
-        it boards there cannot bar the others (each is the same way, a floor stop, or at the end
-        of the shaft that way); or it holds only the other way's call at the same floor and
-        serves this one first (its riders out to the end of the shaft and back still in time).
-        The soonest such car, or None."""
+        all: its sweep passes the call's floor before its first commitment, the riders it
+        boards there unable to bar the others (each the same way, a floor stop, or at the end of
+        the shaft that way), or goes on to it beyond all of them; or it holds only the other
+        way's call at the same floor and both stay in time (`_pair`). The soonest, or None."""
         s, c, step_s = self.settings, self.config, state.step_s
         f, d = new.floor, new.direction
-        end = state.n_floors - 1 if d == UP else 0
         best = None
         for j in {k.car for k in self.commitments()}:
             car = state.cars[j]
@@ -422,11 +451,7 @@ class Shield(DecisionModule):
             if e * step_s > budget_s:
                 continue
             if len(mine) == 1 and mine[0].floor == f and mine[0].direction == -d:
-                if abs(f - end) > abs(f - (state.n_floors - 1 - end)):
-                    continue  # the other way's detour is the shorter: it goes first
-                back = 2 * abs(f - end) * c.ticks_per_floor + (abs(f - end) + 1) * c.dwell_steps + 2
-                extra = (e + back) * step_s
-                if extra + s.guard_margin_s > self._budget(state, mine[0]):
+                if not self._pair(state, j, mine[0], new):
                     continue
             else:
                 first = min(mine, key=lambda k: abs(car.position - k.floor))
