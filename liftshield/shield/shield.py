@@ -278,7 +278,9 @@ class Shield(DecisionModule):
                 if not free:
                     # The wait comes before the interval: a car held for a floor's stop (rule 5)
                     # is taken for the call (the floor is committed again if still at risk).
-                    held_for = {k.car: g for g, k in self.floors.items()}
+                    # Not a car holding a call too: its floors' stops lie on its way to that call.
+                    calls = {k.car for k in self.calls.values()}
+                    held_for = {k.car: g for g, k in self.floors.items() if k.car not in calls}
                     free = [i for i in held_for if i not in out]
                     if not free:
                         break
