@@ -40,8 +40,9 @@ class Command(list):
     call this way (docs/shield.md). `deliver`: express cars that board nobody this step, not even at
     their target (a committed car delivering its riders before it heads for its call: a rider boarded
     there could take it further away). `ways`: car -> direction (+1 up, -1 down) an express car
-    serves at its target (the committed call's; without it a car arriving upward boards the up
-    queue first). A plain list is a command with no express car."""
+    serves at its target, and only that one (the committed call's, or the way it goes on from a
+    stop on its sweep; without it a car arriving upward boards the up queue first). A plain list
+    is a command with no express car."""
 
     __slots__ = ("express", "deliver", "ways")
 
