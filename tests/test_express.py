@@ -93,6 +93,21 @@ def test_an_express_car_serves_the_way_it_was_sent_for():
     assert sent.passengers[0].board >= 0 and sent.passengers[1].board < 0
 
 
+def test_an_express_car_given_a_way_boards_nobody_the_other_way():
+    """Command.ways is that way only: a car stopping on its sweep (sent on up) boards nobody who
+    waits to go down there, else it would turn from where it goes next."""
+    waiting = [(5, 4, DOWN, 0)]
+    plain = _building(TALL, waiting)
+    for _ in range(12):
+        plain.step(Command([4], express=[0]))
+    assert plain.passengers[0].board >= 0
+
+    sent = _building(TALL, waiting)
+    for _ in range(12):
+        sent.step(Command([4], express=[0], ways={0: UP}))
+    assert sent.passengers[0].board < 0 and sent.cars[0].doors  # stopped there, doors open
+
+
 def test_an_express_car_delivering_first_boards_nobody_at_its_target():
     """Command.deliver: a committed car taking its riders to their floor before its call boards
     nobody there, so no new rider can take it further away."""
