@@ -622,7 +622,17 @@ class Shield(DecisionModule):
                 state, self.config, k, to, self._budget(state, k) - s.guard_margin_s, self.strict)
             out[k.car] = (to, MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, express)
             if express and to != k.floor and self.strict:
-                self._delivering.add(k.car)
+                # Delivering first, it boards nobody (a rider boarded could take it further),
+                # unless its riders already take it to the end of the shaft and the call of its
+                # way at this stop is past the static guard: whoever boards then gets off on that
+                # sweep (seen: a car stopped with room at floor 2 where a down call had waited
+                # 58 s, its own rider bound for the lobby, and left it; boarding at every such
+                # stop filled delivering cars at a rush and cost a floor its interval).
+                car = state.cars[k.car]
+                down = to < car.position
+                wait = (state.wait_down if down else state.wait_up)[to]
+                if not (car.car_calls[0 if down else state.n_floors - 1] and wait >= self.guard_s):
+                    self._delivering.add(k.car)
             elif express and self._onward(k, stops.get(k.car, ())):
                 self._ways[k.car] = self._onward(k, stops[k.car])
         return out
