@@ -46,10 +46,6 @@ RATE_WINDOW_STEPS = 60  # the arrival rates the backup window assumes: the last 
 # 10x3 case holds at 1 since the no-progress monitor and the stops on a committed car's sweep;
 # every floor past the guard (3) cost +4%.
 LAST_ABLE_CARS = 1
-# A car heading away from an end of the shaft, its riders bound the other way, still counts as
-# able to stop there (`Shield._able`) this few floors off: sent 6 floors back up with its riders,
-# it left a queue at floor 4 waiting 100 s (the session-6 traces).
-DETOUR_FLOORS = 2
 
 
 class Shield(DecisionModule):
@@ -535,10 +531,8 @@ class Shield(DecisionModule):
         car = state.cars[i]
         if _passes(car, f, state.capacity):
             return True
-        toward = 1 if f > car.position else -1
-        if (not self.strict or f not in (0, state.n_floors - 1) or car.load >= state.capacity
-                or (car.direction == -toward and abs(f - car.position) > DETOUR_FLOORS)):
-            return False  # not a car heading away, its riders' floors that way, unless close
+        if not self.strict or f not in (0, state.n_floors - 1) or car.load >= state.capacity:
+            return False
         ages = [t for t in self._call_since[i] if t is not None]
         detour = 2 * abs(f - car.position) * self.config.ticks_per_floor * state.step_s
         return not ages or (state.time_s - min(ages) + detour + self.settings.guard_margin_s
