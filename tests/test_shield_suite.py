@@ -197,6 +197,12 @@ REGRESSIONS = [
     ("hostage", "morning_rush", 2),
     ("hostage", "morning_rush", 1),
     ("always_lobby", "evening_rush", 1),
+    # The session-6 shield's misses on the sweep 16000..16039 (132 s, 124 s, 122 s): a car committed
+    # both ways at floor 1 boarded the 6 s up call first and left the 100 s down queue; cars
+    # heading away from an end of the shaft counted as able to stop there (DETOUR_FLOORS).
+    ("always_lobby", "evening_rush", 16025),
+    ("random", "evening_rush", 16021),
+    ("oscillating", "evening_rush", 16021),
 ]
 
 

@@ -46,6 +46,12 @@ RATE_WINDOW_STEPS = 60  # the arrival rates the backup window assumes: the last 
 # 10x3 case holds at 1 since the no-progress monitor and the stops on a committed car's sweep;
 # every floor past the guard (3) cost +4%.
 LAST_ABLE_CARS = 1
+# A car heading away from an end of the shaft, its riders bound the other way, still counts as
+# able to stop there (`Shield._able`) this few floors off: sent 6 floors back up with its riders,
+# it left a queue at floor 4 waiting 100 s. Measured on the tuning sweep 16000..16039 and ETD on
+# 3020..3059: unbounded 2 of 1280 over 120 s (ETD evening +1.80%); 2: 0 (+3.11%); 3: 0 (+1.70%);
+# 4: 0 (+1.69%, worst 114 s against 108 s).
+DETOUR_FLOORS = 3
 
 
 class Shield(DecisionModule):
@@ -531,8 +537,10 @@ class Shield(DecisionModule):
         car = state.cars[i]
         if _passes(car, f, state.capacity):
             return True
-        if not self.strict or f not in (0, state.n_floors - 1) or car.load >= state.capacity:
-            return False
+        toward = 1 if f > car.position else -1
+        if (not self.strict or f not in (0, state.n_floors - 1) or car.load >= state.capacity
+                or (car.direction == -toward and abs(f - car.position) > DETOUR_FLOORS)):
+            return False  # not a car heading away, its riders' floors that way, unless close
         ages = [t for t in self._call_since[i] if t is not None]
         detour = 2 * abs(f - car.position) * self.config.ticks_per_floor * state.step_s
         return not ages or (state.time_s - min(ages) + detour + self.settings.guard_margin_s
@@ -710,8 +718,12 @@ class Shield(DecisionModule):
             events = self._promise_records + events
             self._promise_records = []
         express = [i for i, (f, _r, _w, x) in forced.items() if x and targets[i] == f]
-        ways = {k.car: k.direction for k in self.commitments() if self.strict and k.car in express and k.direction != IDLE
-                and targets[k.car] == k.floor}
+        # A car committed both ways at its target serves first the way with the shorter run to
+        # the end of the shaft, as `_pair` planned it (seen: the order of the commitments chose,
+        # and a car from the lobby boarded a 6 s up call and left a 100 s down queue at floor 1).
+        run = lambda k: k.floor if k.direction == -1 else state.n_floors - 1 - k.floor  # noqa: E731
+        ways = {k.car: k.direction for k in sorted(self.commitments(), key=run, reverse=True)
+                if self.strict and k.car in express and k.direction != IDLE and targets[k.car] == k.floor}
         ways.update({i: w for i, w in self._ways.items() if i in express and i not in ways})
         return Decision(Command(targets, express, self._delivering, ways), events + records, self.mode)
 
