@@ -25,6 +25,9 @@ class Commitment:
     arrival_step: int  # the oldest passenger's arrival when committed (calls only)
     since_s: float
     reason: str
+    # Made before its guard, whatever the policy proposed (a floor's last able car): the shield's
+    # own plan, so its repairs are no sign against the policy (the intervention-rate red flag).
+    early: bool = False
 
 
 def _between(g: float, a: float, b: float) -> bool:

@@ -386,7 +386,8 @@ class Shield(DecisionModule):
                         ", every able car about to board riders bound away" if losing else "")
                     self.floors[f] = Commitment(
                         f, IDLE, best, state.step, state.time_s,
-                        f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s{why}")
+                        f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s{why}",
+                        early=not late and gap < self.service_guard_s)
                     busy.add(best)
 
     def _along(self, state: BuildingState, f: int, gap: float) -> int | None:
@@ -708,9 +709,14 @@ class Shield(DecisionModule):
             # shield's own plan, not a sign of a policy needing repair: they would trip the
             # intervention-rate flag on any good policy (ETD at 20x5 sat 83% of evening steps in
             # fallback). The backup window still judges those states.
+            # Likewise a floor committed before its guard (`Commitment.early`, the last car able
+            # to stop there): ETD sat 6.3% of evening steps in fallback on fresh seeds 17000..17049,
+            # tripped by those repairs alone.
             own_plan = self.promise.commit_at_call
+            early = {k.car for k in self.floors.values() if k.early}
             self._repairs.append(any(targets[i] != raw[i] for i in why
-                                     if not (own_plan and why[i][0] == MAX_WAIT)))
+                                     if not (own_plan and why[i][0] == MAX_WAIT)
+                                     and not (i in early and why[i][0] == SERVICE)))
 
         records = [Intervention(rule, i, _proposed(proposed, i), targets[i], reason, state.time_s)
                    for i, (rule, reason) in sorted(why.items()) if targets[i] != raw[i]]
