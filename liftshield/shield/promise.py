@@ -61,8 +61,8 @@ NOT_HELD: dict[tuple[int, int], str] = {
 # Shapes in scope where the falsifier still found counterexamples on fresh seeds: the promise is
 # stated with them, never as if it were proven (docs/shield.md, "Falsifier").
 FALSIFIED: dict[tuple[int, int], str] = {
-    (10, 3): "falsified on fresh seeds: 1 of 5,000 falsifier episodes had a wait over 120 s (122 s,"
-             " white_box), and 2 of 5,000 missed the 90 s service interval (worst gap 102 s)",
+    (10, 3): "falsified on fresh seeds: no wait over 120 s in 5,000 falsifier episodes (worst 112 s),"
+             " but 2 of 5,000 missed the 90 s service interval (gaps of 92 s)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
