@@ -12,9 +12,10 @@ import zenoh
 from liftshield.controller import protocol as P
 from liftshield.controller.building_node import BuildingNode, BuildingOptions
 from liftshield.controller.controller_node import ControllerNode
+from liftshield.controller.demo import deployed_in_process
 from liftshield.controller.policy_source import PolicySource, default_model
 from liftshield.controller.session import free_port, open_session, zenoh_config
-from liftshield.evaluation import RECORD_META, run_eval
+from liftshield.evaluation import RECORD_META
 from liftshield.sim.building import Building
 from liftshield.sim.config import BuildingConfig
 
@@ -262,7 +263,11 @@ def test_one_controller_serves_several_buildings_each_with_its_own_memory(sessio
     for bid, seed in seeds.items():
         b, records = results[bid]
         assert b.applied == CONFIG.episode_steps and not b.fallback, (bid, b.summary())
-        expected = run_eval(CONFIG, ["etd"], ["lunch_time"], [seed], [True], drain=False)[0]
+        # What the building applies is the controller's shield, then the gateway's: the same
+        # composition in process. (Not one shield: the gateway sees the repaired targets, not
+        # ETD's, and a rule that reads the proposal, such as the last able car's floor
+        # commitment, can then leave a car plain where the controller ran it express.)
+        expected = deployed_in_process(CONFIG, "etd", ["lunch_time"], [seed])[0]
         got = records[0]
         for k, v in expected.items():
             if k not in ("policy", *RECORD_META):
