@@ -338,6 +338,9 @@ def test_an_observer_subscribing_to_states_is_no_controller(sessions):
     started = time.monotonic()
     records = node.run()
     elapsed = time.monotonic() - started
+    # The states are in flight when run() returns (seen on a loaded CI machine: none had arrived
+    # when the subscriber was undeclared at once): wait for them, bounded.
+    wait_until(lambda: heard)
     sub.undeclare()
     assert dict(node.fallback) == {"no_controller": 5}, node.fallback  # no step waited it out
     assert elapsed < 3.0 + 1.5, elapsed  # the 3 s wait for a controller, no more
