@@ -15,6 +15,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 
 from liftshield.policies import make_policy
+from liftshield.falsify.scenarios import scaled
 from liftshield.shield import ShieldConfig, ShieldedDispatcher
 from liftshield.shield.adversaries import ADVERSARIES
 from liftshield.sim.building import Building
@@ -44,9 +45,16 @@ def drained_episode(config: BuildingConfig, pattern: str, seed: int, dispatcher,
     return list(passenger_waits(b)), b
 
 
-def one(job: tuple) -> tuple[str, str, int, int, float]:
-    name, pattern, seed, overrides, shape, drain = job
+def shape_config(shape: tuple[int, int], rate_scale: float = 1.0) -> BuildingConfig:
+    """The shape at the default building's per-step rates, times `rate_scale` (the envelope
+    search: at which load does the promise hold)."""
     config = BuildingConfig().with_shape(*shape)
+    return config if rate_scale == 1.0 else scaled(config, rate_scale)
+
+
+def one(job: tuple) -> tuple[str, str, int, int, float]:
+    name, pattern, seed, overrides, shape, drain, rate_scale = job
+    config = shape_config(shape, rate_scale)
     dispatcher = ShieldedDispatcher(_factory(name, config)(), config, ShieldConfig(**overrides))
     if not drain:
         m, _b = run_episode(config, pattern, seed, dispatcher)
@@ -59,8 +67,8 @@ def one(job: tuple) -> tuple[str, str, int, int, float]:
 def compare(job: tuple) -> tuple:
     """One episode of a policy unshielded and shielded: the censored eval metrics (avg wait,
     served) and the drained worst wait of each, plus the shield's interventions and fallback steps."""
-    name, pattern, seed, overrides, shape, drain = job
-    config = BuildingConfig().with_shape(*shape)
+    name, pattern, seed, overrides, shape, drain, rate_scale = job
+    config = shape_config(shape, rate_scale)
     make = _factory(name, config)
     off, _b = run_episode(config, pattern, seed, make())
     shielded = ShieldedDispatcher(make(), config, ShieldConfig(**overrides))
@@ -74,11 +82,11 @@ def compare(job: tuple) -> tuple:
 
 def main_compare(a, overrides, patterns) -> int:
     shape = (a.n_floors, a.n_elevators)
-    jobs = [(a.compare, t, s, overrides, shape, a.drain or 300) for t in patterns
+    jobs = [(a.compare, t, s, overrides, shape, a.drain or 300, a.rate_scale) for t in patterns
             for s in range(a.seed, a.seed + a.seeds)]
     with ProcessPoolExecutor(a.jobs) as pool:
         results = list(pool.map(compare, jobs, chunksize=4))
-    print(f"{a.compare} unshielded -> shielded, {shape[0]}x{shape[1]}, seeds {a.seed}..{a.seed + a.seeds - 1}"
+    print(f"{a.compare} unshielded -> shielded, {shape[0]}x{shape[1]} at {a.rate_scale:g} x the rates, seeds {a.seed}..{a.seed + a.seeds - 1}"
           f" (avg wait and served as liftshield eval; worst wait and >120 s drained)")
     for t in patterns:
         rows = [r for r in results if r[0] == t]
@@ -110,7 +118,11 @@ def main(argv=None) -> int:
     p.add_argument("--drain", type=int, default=0, metavar="STEPS",
                    help="follow each episode up to STEPS more steps with no arrivals until its "
                         "passengers have boarded (uncensored waits; violations against the promise)")
+    p.add_argument("--rate-scale", type=float, default=1.0, metavar="X",
+                   help="every pattern's arrival rate times X (default 1: the default building's rates)")
     a = p.parse_args(argv)
+    if not 0 < a.rate_scale <= 4:
+        p.error(f"--rate-scale: must lie in (0, 4], got {a.rate_scale:g}")
     policies, patterns = a.policy.split(","), a.traffic.split(",")
     fields = ShieldConfig.model_fields
     overrides = {}
@@ -124,9 +136,9 @@ def main(argv=None) -> int:
     if a.compare:
         return main_compare(a, overrides, patterns)
     shape = (a.n_floors, a.n_elevators)
-    promise = ShieldedDispatcher(None, BuildingConfig().with_shape(*shape), ShieldConfig(**overrides)).shield.promise
-    print(promise.summary() + (f"  [drain {a.drain} steps]" if a.drain else "  [no drain: censored at the end]"))
-    jobs = [(n, t, s, overrides, shape, a.drain) for t in patterns for n in policies for s in range(a.seed, a.seed + a.seeds)]
+    promise = ShieldedDispatcher(None, shape_config(shape, a.rate_scale), ShieldConfig(**overrides)).shield.promise
+    print(promise.summary() + f"  [rates x {a.rate_scale:g}]" + (f"  [drain {a.drain} steps]" if a.drain else "  [no drain: censored at the end]"))
+    jobs = [(n, t, s, overrides, shape, a.drain, a.rate_scale) for t in patterns for n in policies for s in range(a.seed, a.seed + a.seeds)]
     t0 = time.time()
     with ProcessPoolExecutor(a.jobs) as pool:
         results = list(pool.map(one, jobs, chunksize=4))

@@ -207,6 +207,35 @@ def test_case_file_errors_are_one_line(tmp_path):
     assert load_case(write_case(good, tmp_path)) == good
 
 
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_a_rate_scale_thins_every_scenario_and_replays_exactly(scenario, tmp_path):
+    config = standard_config(20, 5)
+    params = decode(SCENARIOS[scenario], np.full(len(SCENARIOS[scenario]), 0.7))
+
+    def arrivals(rate_scale):
+        cfg, pattern, log = build(scenario, params, config, 10_000_004, rate_scale)
+        if log is not None:
+            return sum(map(len, log.values()))
+        b = Building(cfg, pattern, None)
+        b.reset(10_000_004)
+        for _ in range(cfg.episode_steps):
+            b.step([0] * cfg.n_elevators)
+        return len(b.passengers)
+
+    full, half = arrivals(1.0), arrivals(0.5)
+    assert 0.3 * full < half < 0.7 * full
+    case = Case("fixed", {"name": "hostage"}, scenario, params, 10_000_004, (20, 5), rate_scale=0.5)
+    again = load_case(write_case(case, tmp_path))
+    assert again == case and again.rate_scale == 0.5
+    assert run_case(again).figures() == run_case(case).figures()
+    # Cases at the standard rates keep the form they were written in (no rate_scale field).
+    assert "rate_scale" not in replace(case, rate_scale=1.0).to_json()
+    bad = tmp_path / "bad.json"
+    bad.write_text(case.to_json().replace('"rate_scale": 0.5', '"rate_scale": true'))
+    with pytest.raises(UsageError, match="rate_scale"):
+        load_case(bad)
+
+
 def _cli(*args):
     return subprocess.run([sys.executable, "-m", "liftshield.cli", "falsify", *args],
                           capture_output=True, text=True, timeout=120)
@@ -225,6 +254,8 @@ def test_cli_runs_and_reports(tmp_path):
     (["--seed-base", "1000"], "--seed-base"),
     (["--set", "no_such=1"], "--set"),
     (["--set", "hold_steps=x"], "--set hold_steps"),
+    (["--rate-scale", "0"], "--rate-scale"),
+    (["--rate-scale", "5"], "--rate-scale"),
 ])
 def test_cli_usage_errors(args, msg):
     r = _cli(*args)

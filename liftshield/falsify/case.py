@@ -3,7 +3,8 @@
     {"family": "carry_away", "params": {...}, "scenario": "bursts", "scenario_params": {...},
      "seed": 10000042, "shape": [10, 3], "shield": {...ShieldConfig overrides...},
      "found": {...the figures when it was found...}, "status": "open" | "fixed", "note": "...",
-     "faults": {"events": [...]}}   (optional: a fault scenario, sim/faults.py; {} for none)
+     "faults": {"events": [...]},   (optional: a fault scenario, sim/faults.py; {} for none)
+     "rate_scale": 0.6}             (optional: the shape's standard rates times this; 1 if absent)
 
 `found` and `status` describe the case, they are not inputs: replaying reads the rest only.
 """
@@ -26,6 +27,13 @@ BASELINES = ("etd", "nearest", "random")  # good or blind policies, as a family 
 CANDIDATE = "candidate"
 
 
+MAX_RATE_SCALE = 4.0  # beyond 4 x the standard rates no shape of ours clears its queues
+
+
+def check_rate_scale(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x <= MAX_RATE_SCALE
+
+
 REQUIRED = {"family", "params", "scenario", "scenario_params", "seed"}
 
 
@@ -42,6 +50,7 @@ class Case:
     status: str = "open"
     note: str = ""
     faults: dict = field(default_factory=dict)  # a FaultSchedule as JSON; {}: no faults
+    rate_scale: float = 1.0  # the shape's standard rates times this (an envelope below them)
 
     def fault_schedule(self) -> FaultSchedule | None:
         return FaultSchedule.model_validate(self.faults) if self.faults else None
@@ -52,6 +61,8 @@ class Case:
     def to_json(self) -> str:
         d = asdict(self)
         d["shape"] = list(self.shape)
+        if self.rate_scale == 1.0:
+            del d["rate_scale"]  # files found at the standard rates stay as they were written
         return json.dumps(d, indent=1, sort_keys=True) + "\n"
 
     @classmethod
@@ -83,6 +94,8 @@ def check(case: Case) -> None:
                          f"(known: {', '.join([*FAMILIES, FIXED, 'baseline', CANDIDATE])})")
     if case.scenario not in SCENARIOS:
         raise UsageError(f"case: unknown scenario {case.scenario!r} (known: {', '.join(SCENARIOS)})")
+    if not check_rate_scale(case.rate_scale):
+        raise UsageError(f"case: rate_scale must be a number in (0, {MAX_RATE_SCALE:g}], got {case.rate_scale!r}")
     if not (isinstance(case.seed, int) and case.seed >= 0):
         raise UsageError(f"case: seed must be an integer >= 0, got {case.seed!r}")
     if case.faults:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..shield import ShieldConfig
-from .case import write_case
+from .case import MAX_RATE_SCALE, check_rate_scale, write_case
 from .search import OBJECTIVES, SEED_BASE, ShapeReport, search
 
 DEFAULT_SHAPES = [(10, 3), (20, 5)]
@@ -37,6 +37,9 @@ def register(sub) -> None:
                         "families are left out; the promotion gate's falsifier check")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a ShieldConfig override for every episode (repeatable), e.g. --set hold_steps=6")
+    p.add_argument("--rate-scale", type=float, default=1.0, metavar="X",
+                   help="search at the shapes' standard rates times X (default 1; the scenarios "
+                        "scale within 0.7..1 of that): how an envelope below them is judged")
     p.set_defaults(run=run)
 
 
@@ -77,6 +80,8 @@ def run(args) -> int:
         raise UsageError("--jobs must lie in 1..64 and --population in 1..1000")
     if args.seed_base < 1_000_000:
         raise UsageError("--seed-base must be >= 1,000,000 (below are evaluation and tuning seeds)")
+    if not check_rate_scale(args.rate_scale):
+        raise UsageError(f"--rate-scale must lie in (0, {MAX_RATE_SCALE:g}], got {args.rate_scale:g}")
     shield = shield_overrides(args.set)
     if args.policy is not None:
         from ..policies import make_policy
@@ -95,16 +100,19 @@ def run(args) -> int:
 
     reports = search(shapes, args.budget_episodes, args.budget_s, args.seed_base, args.jobs,
                      args.population, shield, on_counterexample=keep, progress=progress,
-                     objective=args.objective, faults=args.faults, policy=args.policy)
-    print(report_text(reports, shield, args.policy))
+                     objective=args.objective, faults=args.faults, policy=args.policy,
+                     rate_scale=args.rate_scale)
+    print(report_text(reports, shield, args.policy, args.rate_scale))
     if written:
         print(f"{len(written)} case file(s) in {out}/")
     return 0
 
 
-def report_text(reports: list[ShapeReport], shield: dict, policy: str | None = None) -> str:
+def report_text(reports: list[ShapeReport], shield: dict, policy: str | None = None,
+                rate_scale: float = 1.0) -> str:
     lines = [f"falsifier: shield {'defaults' if not shield else shield}"
-             + (f"; policy {policy} (the only one run)" if policy else "; the adversary families")]
+             + (f"; policy {policy} (the only one run)" if policy else "; the adversary families")
+             + ("" if rate_scale == 1.0 else f"; the standard rates x {rate_scale:g}")]
     for r in reports:
         f, m = r.shape
         wait, case, outcome = r.worst

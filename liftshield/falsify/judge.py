@@ -94,9 +94,11 @@ def make_opponent(case: Case, config, settings: ShieldConfig):
 
 
 def building_for(case: Case):
-    """(config, Building) of the case: its shape at the standard rates, then its scenario."""
+    """(config, Building) of the case: its shape at the standard rates (times its rate_scale),
+    then its scenario."""
     base = scenarios.standard_config(*case.shape)
-    config, pattern, log = scenarios.build(case.scenario, case.scenario_params, base, case.seed)
+    config, pattern, log = scenarios.build(case.scenario, case.scenario_params, base, case.seed,
+                                           case.rate_scale)
     return config, Building(config, pattern, log, case.fault_schedule())
 
 

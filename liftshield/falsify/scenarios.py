@@ -50,8 +50,13 @@ def scaled(config: BuildingConfig, scale: float) -> BuildingConfig:
     return make_config(data)
 
 
-def build(name: str, params: dict, config: BuildingConfig, seed: int) -> tuple[BuildingConfig, str, Log | None]:
-    """(building config with the scenario's rates, traffic pattern name, arrival log or None)."""
+def build(name: str, params: dict, config: BuildingConfig, seed: int,
+          rate_scale: float = 1.0) -> tuple[BuildingConfig, str, Log | None]:
+    """(building config with the scenario's rates, traffic pattern name, arrival log or None).
+    `rate_scale` multiplies the rates of `config` first (the replayed log is thinned instead:
+    each arrival kept with that probability, the same ones for a seed)."""
+    if rate_scale != 1.0:
+        config = scaled(config, rate_scale)
     if name not in SCENARIOS:
         raise ConfigError(f"scenario: unknown {name!r} (known: {', '.join(SCENARIOS)})")
     spec = SCENARIOS[name]
@@ -64,7 +69,11 @@ def build(name: str, params: dict, config: BuildingConfig, seed: int) -> tuple[B
     if name == "day":
         return scaled(config, params["scale"]), "day", None
     if name == "replay":
-        return config, "quiet", replay_log(config, params["offset"])
+        log = replay_log(config, params["offset"])
+        if rate_scale < 1.0:
+            log = {t: kept for t, arr in log.items()
+                   if (kept := [a for a, u in zip(arr, rng.random(len(arr))) if u < rate_scale])}
+        return config, "quiet", log
     if name == "interfloor":  # uniform pairs at the rush rate
         rate = config.traffic.rate("morning_rush") * params["scale"]
         return config, "quiet", _log(rng, np.full(steps, rate), lambda n: _uniform(rng, n, nf))

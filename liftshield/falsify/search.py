@@ -109,7 +109,8 @@ class Member:
     v: np.ndarray
     w: np.ndarray | None = None  # the drawn fault (FAULT_SPACE), when faults are searched
 
-    def case(self, seed: int, shape: tuple[int, int], shield: dict, candidate: dict | None = None) -> Case:
+    def case(self, seed: int, shape: tuple[int, int], shield: dict, candidate: dict | None = None,
+             rate_scale: float = 1.0) -> Case:
         params = decode(SPACE[self.family], self.u)
         if self.family in NAMED:
             params = {"name": NAMED[self.family][params["name"]]}
@@ -117,7 +118,7 @@ class Member:
             params = dict(candidate)
         faults = fault_events(self.w, shape[1]) if self.w is not None else {}
         return Case(self.family, params, self.scenario, decode(SCENARIOS[self.scenario], self.v),
-                    seed, shape, dict(shield), faults=faults)
+                    seed, shape, dict(shield), faults=faults, rate_scale=rate_scale)
 
 
 class CrossEntropy:
@@ -192,11 +193,13 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
            seed_base: int = SEED_BASE, jobs: int = 1, population: int = 24, shield: dict | None = None,
            on_counterexample: Callable[[Case, Outcome], None] | None = None,
            progress: Callable[[str], None] | None = None, objective: str = "wait",
-           faults: bool = False, policy: str | None = None) -> list[ShapeReport]:
+           faults: bool = False, policy: str | None = None, rate_scale: float = 1.0) -> list[ShapeReport]:
     """Search each shape in turn with an equal share of the budget (episodes and seconds),
     climbing `objective` (Outcome.objective); every broken guarantee is a counterexample.
     With `policy` (a policy name or an ONNX path) that policy is the only one run, shielded, and
-    the search is over the arrival scenarios (and faults): the promotion gate's question."""
+    the search is over the arrival scenarios (and faults): the promotion gate's question.
+    `rate_scale` multiplies the shapes' standard rates (the scenarios' own scales apply on top):
+    how an envelope below the standard rates is searched."""
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     shield = shield or {}
@@ -219,7 +222,7 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
             t0 = time.monotonic()
             while rep.episodes < ep_budget and time.monotonic() - t0 < s_budget:
                 members = cem.draw(min(population, ep_budget - rep.episodes))
-                cases = [m.case(next_seed + i, shape, shield, candidate) for i, m in enumerate(members)]
+                cases = [m.case(next_seed + i, shape, shield, candidate, rate_scale) for i, m in enumerate(members)]
                 next_seed += len(cases)
                 results = list(pool.map(_run, cases)) if pool else [_run(c) for c in cases]
                 for case, out, ref in results:
