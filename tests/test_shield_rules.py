@@ -303,7 +303,10 @@ def test_promise_per_shape_is_derived_and_never_clamped():
     # the express drive (the shaft and at most 8 riders' stops: 96 s) leaves a 16 s guard.
     assert p20.express and p20.commit_at_call and p20.max_wait_s == 120 and p20.guard_s == 120 - 96 - 8
     assert p20.drive_bound_s == 96 and "express drive bound" in "\n".join(p20.derivation)
-    assert p20.service_interval_s == 96 + 8  # 90 s cannot be derived even express: stated
+    # 90 s cannot be derived even express (96 + 8 > 90): no guard for the interval, so what is
+    # kept is the wait bound (the oldest passenger's boarding is a stop with room), stated.
+    assert p20.service_interval_s == p20.max_wait_s == 120
+    assert "the interval kept is the wait bound" in "\n".join(p20.derivation)
     p15 = Shield(CONFIG.with_shape(15, 4)).promise  # 86 + 8 > 90 s with a stop everywhere
     assert p15.express and p15.service_interval_s == 90 and not p15.commit_at_call
     p50 = Shield(CONFIG.with_shape(50, 10)).promise

@@ -142,6 +142,14 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
     # guard, and it leaves the controller's plan alone where a car of its own serves in time).
     at_call = stops_s + margin > s.max_wait_s
     service = _bound(s.service_interval_s, drive_s, margin)
+    # Where even the drive bound leaves the interval no guard, keeping `drive + margin` would need
+    # every floor with demand committed at its first second: a car per floor, where the shield
+    # holds one commitment per car and commits calls on arrival against the wait bound. What is
+    # kept there is the wait bound itself: a floor's oldest passenger boards by then, and that
+    # boarding is a stop with room (G2 implies G3 at the wait bound).
+    no_service_guard = service != s.service_interval_s
+    if no_service_guard:
+        service = max(service, wait)
     guard = wait - drive_s - margin
     service_guard = service - drive_s - margin
     lines = [
@@ -170,9 +178,12 @@ def derive_promise(config: BuildingConfig, settings: ShieldConfig | None = None)
                      f" = {s.max_wait_s - drive_s - margin:.0f} s < 0: the requested {s.max_wait_s:.0f} s"
                      f" cannot be derived; every call is committed when it appears, to the car with"
                      f" the best ETA, and the bound is drive bound + margin = {wait:.0f} s")
-    if service != s.service_interval_s:
-        lines.append(f"service interval: drive bound + margin > requested {s.service_interval_s:.0f} s:"
-                     f" the bound is drive bound + margin = {service:.0f} s")
+    if no_service_guard:
+        lines.append(f"service interval: drive bound + margin = {drive_s + margin:.0f} s > requested"
+                     f" {s.service_interval_s:.0f} s, no guard: only a floor committed at its first"
+                     f" second of demand would keep it (a car per floor with demand); the interval kept"
+                     f" is the wait bound, {service:.0f} s: a floor's oldest passenger boards by then,"
+                     f" a stop with room")
     ride = ride_bound_s(c, s)
     lines.append(f"ride bound = ride_guard {s.ride_guard_s:.0f} + 2 * drive bound = {ride:.0f} s")
     rates = {p: c.traffic.rate(p) for p in PATTERNS}
