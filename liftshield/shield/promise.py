@@ -62,8 +62,8 @@ NOT_HELD: dict[tuple[int, int], str] = {
 # Shapes in scope where the falsifier still found counterexamples on fresh seeds: the promise is
 # stated with them, never as if it were proven (docs/shield.md, "Falsifier").
 FALSIFIED: dict[tuple[int, int], str] = {
-    (10, 3): "falsified on fresh seeds: no wait over 120 s in 10,000 falsifier episodes (worst 120 s),"
-             " but 3 of 10,000 missed the 90 s service interval (gaps of 92-98 s)",
+    (10, 3): "falsified on fresh seeds: no wait over 120 s in 14,488 falsifier episodes (worst 120 s),"
+             " but 5 of them missed the 90 s service interval (gaps of 92-102 s)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
