@@ -14,8 +14,9 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 
-from liftshield.policies import make_policy
+from liftshield.falsify.case import MAX_RATE_SCALE, check_rate_scale
 from liftshield.falsify.scenarios import scaled
+from liftshield.policies import make_policy
 from liftshield.shield import ShieldConfig, ShieldedDispatcher
 from liftshield.shield.adversaries import ADVERSARIES
 from liftshield.sim.building import Building
@@ -121,8 +122,8 @@ def main(argv=None) -> int:
     p.add_argument("--rate-scale", type=float, default=1.0, metavar="X",
                    help="every pattern's arrival rate times X (default 1: the default building's rates)")
     a = p.parse_args(argv)
-    if not 0 < a.rate_scale <= 4:
-        p.error(f"--rate-scale: must lie in (0, 4], got {a.rate_scale:g}")
+    if not check_rate_scale(a.rate_scale):
+        p.error(f"--rate-scale: must lie in (0, {MAX_RATE_SCALE:g}], got {a.rate_scale:g}")
     policies, patterns = a.policy.split(","), a.traffic.split(",")
     fields = ShieldConfig.model_fields
     overrides = {}

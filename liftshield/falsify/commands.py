@@ -39,7 +39,8 @@ def register(sub) -> None:
                    help="a ShieldConfig override for every episode (repeatable), e.g. --set hold_steps=6")
     p.add_argument("--rate-scale", type=float, default=1.0, metavar="X",
                    help="search at the shapes' standard rates times X (default 1; the scenarios "
-                        "scale within 0.7..1 of that): how an envelope below them is judged")
+                        "scale within 0.7..1 of that; the replayed log is thinned below 1 and "
+                        "replayed as it is above): how an envelope below them is judged")
     p.set_defaults(run=run)
 
 

@@ -54,7 +54,8 @@ def build(name: str, params: dict, config: BuildingConfig, seed: int,
           rate_scale: float = 1.0) -> tuple[BuildingConfig, str, Log | None]:
     """(building config with the scenario's rates, traffic pattern name, arrival log or None).
     `rate_scale` multiplies the rates of `config` first (the replayed log is thinned instead:
-    each arrival kept with that probability, the same ones for a seed)."""
+    each arrival kept with that probability, the same ones for a seed; a log cannot be
+    thickened, so above 1 it is replayed as it is)."""
     if rate_scale != 1.0:
         config = scaled(config, rate_scale)
     if name not in SCENARIOS:
