@@ -101,10 +101,12 @@ def _sweep(car: CarState, calls: list[int]) -> list[int]:
 
 
 def route_eta(state: BuildingState, config: BuildingConfig, i: int, target: int, floor: int,
-              direction: int) -> float | None:
+              direction: int, worst: bool = False) -> float | None:
     """Steps until car i, driven to `target` as it is now, boards at `floor` going `direction` on
     the way (passing it in that direction, or turning at `target` beyond it and coming back);
-    None when that route does not serve the call. How the shield leaves a policy's sweep alone."""
+    None when that route does not serve the call. How the shield leaves a policy's sweep alone.
+    `worst`: a turning route turns at the end of the shaft, as it does when anyone boarding on
+    the way out rides there."""
     car = state.cars[i]
     tpf, dw = config.ticks_per_floor, config.dwell_steps
     p = car.position
@@ -123,6 +125,8 @@ def route_eta(state: BuildingState, config: BuildingConfig, i: int, target: int,
         if not all(_between(g, p, target) for g in calls) or car.load >= state.capacity + len(calls):
             return None
         stops = len(calls)
+        if worst:
+            target = state.n_floors - 1 if m > 0 else 0
         return (abs(target - p) + abs(target - floor)) * tpf + stops * dw
     return None
 
@@ -185,8 +189,11 @@ def needs_express(state: BuildingState, config: BuildingConfig, c: Commitment, t
         return (floors * tpf + (floors + 1) * dw + 1) * state.step_s > slack_s
     lit = state.hall_up if m > 0 else state.hall_down
     on_way = [g for g in range(state.n_floors) if lit[g] and (g - p) * m > 0 and (c.floor - g) * m > 0]
+    # A car standing at a floor boards its queue of the way it leaves (`strict`: seen, a car sent
+    # up from the lobby to a call at floor 2 filled with the lobby's queue and passed the call).
+    here = [int(p)] if strict and car.at_floor and lit[int(p)] else []
     dropped = sum(1 for g in car_call_floors(car) if (g - p) * m > 0 and (c.floor - g) * m > 0)
-    if car.load - dropped + sum(state.waiting[g] for g in on_way) >= state.capacity:
+    if car.load - dropped + sum(state.waiting[g] for g in on_way + here) >= state.capacity:
         return True
     calls = set(car_call_floors(car)) | set(on_way)
     stops = sum(1 for g in calls if (g - p) * m > 0 and (c.floor - g) * m > 0)

@@ -248,8 +248,12 @@ class Shield(DecisionModule):
                 held = self.floors.get(f)
                 # Its other commitments, if any, floor stops on its way there (the call's floor the
                 # farthest of its sweep).
+                # Stops on its way serve the way it goes on (`Command.ways`): only toward a call
+                # of that way (seen: its stop at floor 3 on the way up boarded a rider for 8, and
+                # the down call at 5 it took waited for the trip to 8 and back).
                 alone = (self.strict and held is not None and all(
                     k.direction == IDLE and _on_way(state.cars[held.car], k.floor, f)
+                    and (f - state.cars[held.car].position) * d > 0
                     for k in self.commitments() if k.car == held.car and k is not held))
                 if alone and can_board(state.cars[held.car], f, d, state.capacity):
                     # The car already committed to stop at the floor takes the call too: a second
@@ -408,11 +412,32 @@ class Shield(DecisionModule):
             if way == 0 or (f - car.position) * way <= 0 or f == to or not _passes(car, f, state.capacity):
                 continue
             before = (to - f) * way > 0  # on the way to `to`, else beyond it (served after it)
+            if not (state.hall_up if way > 0 else state.hall_down)[f]:
+                # It serves the way it goes on there (`Command.ways`): a stop for a floor whose
+                # queue goes the other way boards nobody (seen: floor 7's down queue passed by a
+                # car stopping there on its way up, the stop taken for its service; 126 s).
+                continue
+            if not before and (to != first.floor or first.direction == -way):
+                # Beyond a rider's floor, or a call it boards the other way: it turns back there
+                # (seen: floors 6 and 7 given to a car going up to a rider's floor at 4 on its
+                # way down to a call at 2; it headed up while the call waited on).
+                continue
+            # Each stop on the sweep boards its queue: every later one must still find room (seen:
+            # a car holding stops at floors 3, 2 and 1 filled at 3 and passed the others full).
+            if not _room_along(state, car, [k.floor for k in mine] + [f], way):
+                continue
             e = eta_steps(state, c, j, f, IDLE, True) + (0 if before else c.dwell_steps + 1)
             if gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
                 continue
             extra = (c.dwell_steps + 1) * step_s if before else 0.0
-            if all(self._eta(state, j, k.floor, k.direction) * step_s + extra + s.guard_margin_s
+            end = state.n_floors - 1 if way > 0 else 0
+            # Riders boarded at f (its way: `Command.ways`) may ride to the end of the shaft: a
+            # call the other way is boarded only after they are out (seen: a car committed to a
+            # down call at floor 7 stopped at 6, boarded a rider for 9 and came back 18 s late).
+            turn = lambda k: (2 * abs(end - k.floor) * c.ticks_per_floor  # noqa: E731
+                              + abs(end - k.floor) * (c.dwell_steps + 1)) * step_s \
+                if before and k.direction == -way else 0.0
+            if all(self._eta(state, j, k.floor, k.direction) * step_s + extra + turn(k) + s.guard_margin_s
                    <= self._budget(state, k) for k in mine):
                 if best is None or e < best[0]:
                     best = (e, j)
@@ -478,8 +503,9 @@ class Shield(DecisionModule):
                     if not all((k.floor - f) * m > 0 and (k.direction in (m, IDLE) or k.floor == last)
                                for k in mine):
                         continue
-                    if car.load - dropped + state.waiting[f] >= state.capacity:
-                        continue
+                    if (car.load - dropped + state.waiting[f] >= state.capacity
+                            or not _room_along(state, car, [k.floor for k in mine] + [f], m)):
+                        continue  # its stops beyond need room after the call's queue boards
                     extra = (c.dwell_steps + 1) * step_s
                     if not all(self._eta(state, j, k.floor, k.direction) * step_s + extra + s.guard_margin_s
                                <= self._budget(state, k) for k in mine):
@@ -527,6 +553,9 @@ class Shield(DecisionModule):
         if k.direction == IDLE:
             return False
         w = (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
+        if self.settings.enable_service_interval and self.strict:
+            # The call is held to its floor's interval too (`_budget`): young against that one.
+            w = max(w, self._floor_gap(state, k.floor) + self.guard_s - self.service_guard_s)
         return w + state.step_s <= self.guard_s
 
     def _able(self, state: BuildingState, i: int, f: int) -> bool:
@@ -585,8 +614,13 @@ class Shield(DecisionModule):
             # its call): a floor stop is served the way the car goes on (Command.ways), so it boards
             # nobody bound away from the next commitment (seen, when it served the floor's own way:
             # a down rider boarded at floor 7 while committed to an up call at floor 8).
-            # At one floor, the way with the shorter run to the end of the shaft first (`_shares`).
-            ks.sort(key=lambda k: (abs(state.cars[k.car].position - k.floor), 0 if k.direction == IDLE
+            # At one floor, the way with the shorter run to the end of the shaft first (`_shares`),
+            # unless the car can no longer board that way: then the way it can (seen: a car
+            # committed both ways at floor 6 boarded a rider for the lobby above it and, driven
+            # for the up call, delivered him first, passing the down call at 60 s).
+            ks.sort(key=lambda k: (abs(state.cars[k.car].position - k.floor),
+                                   not can_board(state.cars[k.car], k.floor, k.direction, state.capacity),
+                                   0 if k.direction == IDLE
                                    else k.floor if k.direction == -1 else state.n_floors - 1 - k.floor))
             for k in ks:
                 stops.setdefault(k.car, []).append(k)
@@ -594,8 +628,12 @@ class Shield(DecisionModule):
             if k.car in out:
                 continue
             if base is not None:
-                e = route_eta(state, self.config, k.car, base[k.car], k.floor, k.direction)
                 budget = self._budget(state, k)
+                # A route that turns beyond the call is judged turning at the end of the shaft
+                # unless the call is young (`_rescuable`): a rider boarded on the way out takes it
+                # there (seen: sent up to 8 past a down call at 4, it boarded a rider for 9 at 3).
+                worst = self.strict and not self._rescuable(state, k)
+                e = route_eta(state, self.config, k.car, base[k.car], k.floor, k.direction, worst)
                 # The controller's route is kept only where nothing boarded on the way can fill
                 # the car (`_route_kept`): else the commitment could be lost on the way.
                 if (e is not None and e * state.step_s + s.guard_margin_s <= budget
@@ -617,7 +655,7 @@ class Shield(DecisionModule):
                 held = {x.car for x in self.commitments()} | set(out)
                 j = next((j for j in range(len(state.cars)) if j not in held
                           and state.cars[j].mode == "normal" and (
-                    (ej := route_eta(state, self.config, j, base[j], k.floor, k.direction)) is not None
+                    (ej := route_eta(state, self.config, j, base[j], k.floor, k.direction, worst)) is not None
                     and ej * state.step_s + s.guard_margin_s <= budget
                     and self._route_kept(state, k, j, base[j]))), None)
                 if j is not None:
@@ -748,6 +786,22 @@ def _no_progress(car, target: int, strict: bool = True) -> bool:
         return not car.car_calls[target]
     way = 1 if target > p else -1
     return all((g - p) * way < 0 for g in calls)
+
+
+def _room_along(state: BuildingState, car, floors: list[int], way: int) -> bool:
+    """A car sweeping `way` through its stops at `floors` (those behind it do not count) has
+    room at each, whoever waits at the earlier ones boarding and only its riders for floors up
+    to there getting off."""
+    p = car.position
+    calls = car_call_floors(car)
+    ahead = sorted({g for g in floors if (g - p) * way > 0}, key=lambda g: (g - p) * way)
+    boarded = 0
+    for g in ahead:
+        dropped = sum(1 for h in calls if (h - p) * way > 0 and (g - h) * way >= 0)
+        if car.load - dropped + boarded >= state.capacity:
+            return False
+        boarded += state.waiting[g]
+    return True
 
 
 def _idle(car, target: int) -> bool:
