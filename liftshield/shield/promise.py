@@ -62,8 +62,9 @@ NOT_HELD: dict[tuple[int, int], str] = {
 # Shapes in scope where the falsifier still found counterexamples on fresh seeds: the promise is
 # stated with them, never as if it were proven (docs/shield.md, "Falsifier").
 FALSIFIED: dict[tuple[int, int], str] = {
-    (10, 3): "falsified on fresh seeds: no wait over 120 s in 14,488 falsifier episodes (worst 120 s),"
-             " but 5 of them missed the 90 s service interval (gaps of 92-102 s)",
+    (10, 3): "falsified on fresh seeds: a wait of 128 s and a 102 s service gap on fresh arrivals"
+             " (597,000,000..: found by the search against the previous shield, replayed against this"
+             " one); its own 10,000 fresh episodes: no wait over 120 s, 3 gaps of 94-100 s over the 90 s interval",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
