@@ -5,8 +5,7 @@ queue's way, a kept route that turns beyond a call is judged turning at the end 
 from __future__ import annotations
 
 from liftshield.shield import Shield
-from liftshield.shield.commitments import Commitment, route_eta
-from liftshield.shield.shield import _room_along
+from liftshield.shield.commitments import Commitment, room_along, route_eta
 from liftshield.sim.building import Building
 from liftshield.sim.config import BuildingConfig
 from liftshield.sim.state import DOWN, IDLE, UP
@@ -40,9 +39,9 @@ def test_stops_on_one_sweep_need_room_at_each():
     waiting = [(90, 6, DOWN, 0)] * 4 + [(91, 4, DOWN, 0), (92, 2, DOWN, 0)]
     state = _state([(8, DOWN, [0] * 5), (0, IDLE, []), (0, IDLE, [])], waiting)
     car = state.cars[0]
-    assert _room_along(state, car, [4, 2], DOWN)  # 5 + 1 at floor 4: room at 2
-    assert not _room_along(state, car, [6, 4, 2], DOWN)  # 5 + 4 at floor 6: full at 4
-    assert _room_along(state, car, [9, 6], DOWN)  # floor 9 is behind it: not a stop of this sweep
+    assert room_along(state, car, [4, 2], DOWN)  # 5 + 1 at floor 4: room at 2
+    assert not room_along(state, car, [6, 4, 2], DOWN)  # 5 + 4 at floor 6: full at 4
+    assert room_along(state, car, [9, 6], DOWN)  # floor 9 is behind it: not a stop of this sweep
 
 
 def test_a_stop_on_the_way_is_only_given_for_a_queue_of_the_way_it_goes_on():

@@ -149,6 +149,22 @@ def route_holds(state: BuildingState, i: int, target: int, floor: int) -> bool:
     return car.load - dropped + sum(state.waiting[g] for g in on_way) < state.capacity
 
 
+def room_along(state: BuildingState, car: CarState, floors: list[int], way: int) -> bool:
+    """A car sweeping `way` through its stops at `floors` (those behind it do not count) has
+    room at each, whoever waits at the earlier ones boarding and only its riders for floors up
+    to there getting off."""
+    p = car.position
+    calls = car_call_floors(car)
+    ahead = sorted({g for g in floors if (g - p) * way > 0}, key=lambda g: (g - p) * way)
+    boarded = 0
+    for g in ahead:
+        dropped = sum(1 for h in calls if (h - p) * way > 0 and (g - h) * way >= 0)
+        if car.load - dropped + boarded >= state.capacity:
+            return False
+        boarded += state.waiting[g]
+    return True
+
+
 def drive_target(state: BuildingState, c: Commitment) -> int:
     """Where the committed car is sent this step: the floor, or, while riders bound the other way
     are aboard, their next floor (delivered first, never held hostage)."""

@@ -30,7 +30,7 @@ from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import IDLE, UP, BuildingState
 from ..sim.targets import Command
 from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps,
-                          needs_express, route_eta, route_holds)
+                          needs_express, room_along, route_eta, route_holds)
 from .config import ShieldConfig
 from .forward import ForwardModel
 from .mode import DecisionModule
@@ -247,10 +247,9 @@ class Shield(DecisionModule):
                 way = "up" if d == UP else "down"
                 held = self.floors.get(f)
                 # Its other commitments, if any, floor stops on its way there (the call's floor the
-                # farthest of its sweep).
-                # Stops on its way serve the way it goes on (`Command.ways`): only toward a call
-                # of that way (seen: its stop at floor 3 on the way up boarded a rider for 8, and
-                # the down call at 5 it took waited for the trip to 8 and back).
+                # farthest of its sweep), and only toward a call of that way: those stops serve the
+                # way it goes on (`Command.ways`; seen: its stop at floor 3 on the way up boarded
+                # a rider for 8, and the down call at 5 it took waited for the trip to 8 and back).
                 alone = (self.strict and held is not None and all(
                     k.direction == IDLE and _on_way(state.cars[held.car], k.floor, f)
                     and (f - state.cars[held.car].position) * d > 0
@@ -424,21 +423,21 @@ class Shield(DecisionModule):
                 continue
             # Each stop on the sweep boards its queue: every later one must still find room (seen:
             # a car holding stops at floors 3, 2 and 1 filled at 3 and passed the others full).
-            if not _room_along(state, car, [k.floor for k in mine] + [f], way):
+            if not room_along(state, car, [k.floor for k in mine] + [f], way):
                 continue
             e = eta_steps(state, c, j, f, IDLE, True) + (0 if before else c.dwell_steps + 1)
             if gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
                 continue
             extra = (c.dwell_steps + 1) * step_s if before else 0.0
-            end = state.n_floors - 1 if way > 0 else 0
             # Riders boarded at f (its way: `Command.ways`) may ride to the end of the shaft: a
-            # call the other way is boarded only after they are out (seen: a car committed to a
-            # down call at floor 7 stopped at 6, boarded a rider for 9 and came back 18 s late).
-            turn = lambda k: (2 * abs(end - k.floor) * c.ticks_per_floor  # noqa: E731
-                              + abs(end - k.floor) * (c.dwell_steps + 1)) * step_s \
-                if before and k.direction == -way else 0.0
-            if all(self._eta(state, j, k.floor, k.direction) * step_s + extra + turn(k) + s.guard_margin_s
-                   <= self._budget(state, k) for k in mine):
+            # call the other way is boarded only after they are out, a stop at every floor out
+            # and the run back (seen: a car committed to a down call at floor 7 stopped at 6,
+            # boarded a rider for 9 and came back 18 s late).
+            end = state.n_floors - 1 if way > 0 else 0
+            turn = {id(k): abs(end - k.floor) * (2 * c.ticks_per_floor + c.dwell_steps + 1) * step_s
+                    for k in mine if before and k.direction == -way}
+            if all(self._eta(state, j, k.floor, k.direction) * step_s + extra + turn.get(id(k), 0.0)
+                   + s.guard_margin_s <= self._budget(state, k) for k in mine):
                 if best is None or e < best[0]:
                     best = (e, j)
         return None if best is None else best[1]
@@ -504,7 +503,7 @@ class Shield(DecisionModule):
                                for k in mine):
                         continue
                     if (car.load - dropped + state.waiting[f] >= state.capacity
-                            or not _room_along(state, car, [k.floor for k in mine] + [f], m)):
+                            or not room_along(state, car, [k.floor for k in mine] + [f], m)):
                         continue  # its stops beyond need room after the call's queue boards
                     extra = (c.dwell_steps + 1) * step_s
                     if not all(self._eta(state, j, k.floor, k.direction) * step_s + extra + s.guard_margin_s
@@ -534,12 +533,15 @@ class Shield(DecisionModule):
         if k.direction == IDLE:
             return interval
         wait = self.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
-        # A call's stop is also its floor's stop (rule 5 leaves a floor with a committed call to
-        # rule 4): the call is late once either bound is at risk. Not where every call is
-        # committed on arrival (tall buildings): there the interval is the drive bound plus the
-        # margin, and each call would be driven at once (measured: +20% on ETD's evening wait).
-        both = self.settings.enable_service_interval and self.strict
-        return min(wait, interval) if both else wait
+        return min(wait, interval) if self._calls_keep_interval else wait
+
+    @property
+    def _calls_keep_interval(self) -> bool:
+        """A call's stop is also its floor's stop (rule 5 leaves a floor with a committed call to
+        rule 4): the call is late once either bound is at risk. Not where every call is
+        committed on arrival (tall buildings): there the interval is the drive bound plus the
+        margin, and each call would be driven at once (measured: +20% on ETD's evening wait)."""
+        return self.settings.enable_service_interval and self.strict
 
     def _route_kept(self, state: BuildingState, k: Commitment, i: int, target: int) -> bool:
         """Whether car i's route to `target`, which serves k in time, may be kept: nothing boarded
@@ -553,10 +555,10 @@ class Shield(DecisionModule):
         if k.direction == IDLE:
             return False
         w = (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
-        if self.settings.enable_service_interval and self.strict:
-            # The call is held to its floor's interval too (`_budget`): young against that one.
-            w = max(w, self._floor_gap(state, k.floor) + self.guard_s - self.service_guard_s)
-        return w + state.step_s <= self.guard_s
+        # Held to its floor's interval too (`_budget`), it must be young against that one as well.
+        return w + state.step_s <= self.guard_s and not (
+            self._calls_keep_interval
+            and self._floor_gap(state, k.floor) + state.step_s > self.service_guard_s)
 
     def _able(self, state: BuildingState, i: int, f: int) -> bool:
         """Car i can stop at floor f with room for rule 5: on a straight run keeping its riders'
@@ -786,22 +788,6 @@ def _no_progress(car, target: int, strict: bool = True) -> bool:
         return not car.car_calls[target]
     way = 1 if target > p else -1
     return all((g - p) * way < 0 for g in calls)
-
-
-def _room_along(state: BuildingState, car, floors: list[int], way: int) -> bool:
-    """A car sweeping `way` through its stops at `floors` (those behind it do not count) has
-    room at each, whoever waits at the earlier ones boarding and only its riders for floors up
-    to there getting off."""
-    p = car.position
-    calls = car_call_floors(car)
-    ahead = sorted({g for g in floors if (g - p) * way > 0}, key=lambda g: (g - p) * way)
-    boarded = 0
-    for g in ahead:
-        dropped = sum(1 for h in calls if (h - p) * way > 0 and (g - h) * way >= 0)
-        if car.load - dropped + boarded >= state.capacity:
-            return False
-        boarded += state.waiting[g]
-    return True
 
 
 def _idle(car, target: int) -> bool:
