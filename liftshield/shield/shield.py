@@ -290,10 +290,17 @@ class Shield(DecisionModule):
                     # Not a car holding a call too: its floors' stops lie on its way to that call.
                     calls = {k.car for k in self.calls.values()}
                     held_for = {k.car: g for g, k in self.floors.items() if k.car not in calls}
+                    held_floors = lambda i: [g for g, k in self.floors.items() if k.car == i]  # noqa: E731
                     free = [i for i in held_for if i not in out]
                     if not free:
                         break
-                    e, best = min((self._eta(state, i, f, d), i) for i in free)
+                    # In time first, then the car giving up the fewest other floors' stops: a
+                    # stop held at the call's own floor is served by the call (seen: the car held
+                    # for floor 8 taken for an up call at 2 whose floor's stop another car held,
+                    # and floor 8 then went 94 s without one).
+                    lost = lambda i: sum(1 for g in held_floors(i) if g != f)  # noqa: E731
+                    _l, _n, e, best = min((self._eta(state, i, f, d) * step_s > budget, lost(i),
+                                           self._eta(state, i, f, d), i) for i in free)
                     # Every floor it held goes (committed again if still at risk): a nearer floor
                     # stop would make it serve that floor's way first (seen: it boarded a down
                     # rider at floor 7 while committed to an up call at floor 8).
@@ -307,6 +314,19 @@ class Shield(DecisionModule):
                 if at_call and not sent:  # a car that would carry its riders away comes last
                     pool = [i for i in free if not _carries_away(state.cars[i], f)] or free
                 e, best = min((self._eta(state, i, f, d), i) for i in pool)
+                if self.strict and e * step_s > budget:
+                    # Late on the car left: a car holding one commitment that boards this call in
+                    # time hands that commitment to it, where that one stays in time (seen: every
+                    # car committed, an up call at 8 given to a car delivering a rider to the lobby,
+                    # 128 s, while the car passing 8 on its way up held a down call at 6 that the
+                    # other reached first).
+                    j = self._exchange(state, f, d, best, budget)
+                    if j is not None:
+                        k = next(k for k in self.commitments() if k.car == j)
+                        k.car = best
+                        k.reason = f"moved from car {j} to car {best} (it takes call {f} {way}); " \
+                                   + k.reason.split("; ")[-1]
+                        best, e = j, self._eta(state, j, f, d)
                 self.calls[(f, d)] = Commitment(
                     f, d, best, self._oldest_arrival(state, f, d), state.time_s,
                     f"call {f} {way} waited {w:.0f} s, car {best} boards it in ~{w + e * step_s:.0f} s")
@@ -440,6 +460,26 @@ class Shield(DecisionModule):
                    + s.guard_margin_s <= self._budget(state, k) for k in mine):
                 if best is None or e < best[0]:
                     best = (e, j)
+        return None if best is None else best[1]
+
+    def _exchange(self, state: BuildingState, f: int, d: int, i: int, budget_s: float) -> int | None:
+        """A car j holding a single commitment that car i (free, late for call (f, d)) keeps in
+        time, while j boards the call within `budget_s`: the soonest such j, or None."""
+        s, c, step_s = self.settings, self.config, state.step_s
+        best = None
+        for j in {k.car for k in self.commitments()}:
+            mine = [k for k in self.commitments() if k.car == j]
+            if j == i or len(mine) != 1 or state.cars[j].mode != "normal":
+                continue
+            k = mine[0]
+            ej = self._eta(state, j, f, d)
+            if k.direction == IDLE:
+                ei = eta_steps(state, c, i, k.floor, IDLE, self.promise.express)
+            else:
+                ei = self._eta(state, i, k.floor, k.direction)
+            if (ej * step_s <= budget_s and ei * step_s + s.guard_margin_s <= self._budget(state, k)
+                    and (best is None or ej < best[0])):
+                best = (ej, j)
         return None if best is None else best[1]
 
     def _pair(self, state: BuildingState, j: int, a: Commitment, b: Commitment) -> bool:

@@ -1,0 +1,71 @@
+"""Session 11's commitment rules at 10 x 3 (docs/shield.md, "Session 11"), each on a snapshot
+built for it: a call the free car would reach late is exchanged with a committed car that boards
+it in time, and a car taken from its floor stops for a call is the one that gives up fewest."""
+
+from __future__ import annotations
+
+from liftshield.shield import Shield
+from liftshield.shield.commitments import Commitment
+from liftshield.sim.building import Building
+from liftshield.sim.config import BuildingConfig
+from liftshield.sim.state import DOWN, IDLE, UP
+
+CONFIG = BuildingConfig()  # 10 floors, 3 cars, capacity 8
+T = 100  # the snapshot's step: 2 s a step, so a passenger arrived at step T - 29 has waited 58 s
+
+
+def _shield(cars, waiting):
+    """cars: (floor, direction, rider destinations) for each of the 3 cars; waiting:
+    (arrival step, floor, direction, destination). The shield has observed the snapshot."""
+    tpf = CONFIG.ticks_per_floor
+    state = Building.from_snapshot(CONFIG, T, [(f * tpf, d, 0, False, list(r)) for f, d, r in cars],
+                                   waiting).state()
+    shield = Shield(CONFIG)
+    assert shield.strict
+    shield.observe(state)
+    return shield, state
+
+
+def test_a_late_call_is_exchanged_with_a_committed_car_that_boards_it_in_time():
+    """The trace of the 128 s case: an up call at 8 past the guard, the only free car (0) at the
+    top delivering a rider to the lobby first (late), car 1 passing 8 on its way up and committed
+    to a down call at 6 that car 0 passes on its way down. Car 1 takes the up call, car 0 the
+    down call, both in time."""
+    waiting = [(T - 29, 8, UP, 9), (T - 25, 6, DOWN, 0), (T - 20, 1, DOWN, 0)]
+    shield, state = _shield([(9, DOWN, [0]), (7, UP, [9]), (3, DOWN, [0] * 8)], waiting)
+    shield.calls[(6, DOWN)] = Commitment(6, DOWN, 1, T - 25, state.time_s, "test")
+    shield.calls[(1, DOWN)] = Commitment(1, DOWN, 2, T - 20, state.time_s, "test")
+    assert shield._eta(state, 0, 8, UP) * state.step_s > 120 - 58 - shield.settings.guard_margin_s
+    shield.plan(state, [0, 9, 0])
+    assert shield.calls[(8, UP)].car == 1
+    assert shield.calls[(6, DOWN)].car == 0
+    assert shield.calls[(1, DOWN)].car == 2  # not in time for it: left where it was
+
+
+def test_no_exchange_when_the_call_is_in_time_on_the_free_car():
+    """An up call at 2 past the guard that car 0 (floor 3, a rider to the lobby first) boards in
+    time, even against floor 2's interval: nothing is exchanged."""
+    waiting = [(T - 29, 2, UP, 9), (T - 25, 6, DOWN, 0), (T - 20, 1, DOWN, 0)]
+    shield, state = _shield([(3, DOWN, [0]), (7, UP, [9]), (3, DOWN, [0] * 8)], waiting)
+    shield.calls[(6, DOWN)] = Commitment(6, DOWN, 1, T - 25, state.time_s, "test")
+    shield.calls[(1, DOWN)] = Commitment(1, DOWN, 2, T - 20, state.time_s, "test")
+    budget = shield._budget(state, Commitment(2, UP, -1, T - 29, state.time_s, ""))
+    assert shield._eta(state, 0, 2, UP) * state.step_s <= budget - shield.settings.guard_margin_s
+    shield.plan(state, [0, 9, 0])
+    assert shield.calls[(2, UP)].car == 0
+    assert shield.calls[(6, DOWN)].car == 1
+
+
+def test_a_car_taken_from_floor_stops_is_the_one_giving_up_fewest():
+    """No free car: car 0 (floor 5, sooner) holds floor 8's stop, car 1 (floor 2, delivering a
+    rider to the lobby first) holds floor 2's, car 2 a call. An up call at 2 past the guard goes
+    to car 1, whose stop at 2 the call serves; car 0 keeps floor 8."""
+    waiting = [(T - 29, 2, UP, 9), (T - 5, 8, UP, 9), (T - 20, 7, DOWN, 0)]
+    shield, state = _shield([(5, DOWN, []), (2, DOWN, [0]), (9, DOWN, [])], waiting)
+    shield.floors[8] = Commitment(8, IDLE, 0, T, state.time_s, "test")
+    shield.floors[2] = Commitment(2, IDLE, 1, T, state.time_s, "test")
+    shield.calls[(7, DOWN)] = Commitment(7, DOWN, 2, T - 20, state.time_s, "test")
+    assert shield._eta(state, 0, 2, UP) < shield._eta(state, 1, 2, UP)  # the old choice: car 0
+    shield.plan(state, [5, 0, 7])
+    assert shield.calls[(2, UP)].car == 1
+    assert shield.floors[8].car == 0
