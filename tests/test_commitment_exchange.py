@@ -69,3 +69,16 @@ def test_a_car_taken_from_floor_stops_is_the_one_giving_up_fewest():
     shield.plan(state, [5, 0, 7])
     assert shield.calls[(2, UP)].car == 1
     assert shield.floors[8].car == 0
+
+
+def test_an_idle_car_is_not_sent_to_a_call_a_floor_stop_already_serves():
+    """Car 1 holds floor 9's stop (held in reserve: the controller sends it down for now), and
+    there everybody goes down, so that stop boards the down call at 9 (38 s old). Car 2, idle
+    at the lobby, is left there for the floors below instead of being sent up as well."""
+    waiting = [(T - 19, 9, DOWN, 0)]
+    shield, state = _shield([(5, DOWN, [0]), (4, UP, []), (0, IDLE, [])], waiting)
+    shield.floors[9] = Commitment(9, IDLE, 1, T, state.time_s, "test")
+    assert 38 >= shield.settings.idle_guard_s
+    shield.plan(state, [0, 0, 0])
+    assert (9, DOWN) not in shield.calls
+    assert shield.floors[9].car == 1

@@ -341,6 +341,13 @@ class Shield(DecisionModule):
                 if (f, d) in self.calls or any(route_eta(state, c, i, base[i], f, d) is not None
                                                for i in range(n)):
                     continue
+                held = self.floors.get(f)
+                if held is not None and can_board(state.cars[held.car], f, d, state.capacity):
+                    # The car committed to stop there boards it (seen: an idle car at the lobby
+                    # sent up to a down call at 9 that the car held for floor 9's stop was already
+                    # on its way to, while an up call at 1 then waited for a car from the top:
+                    # floor 1 went 94 s without a stop).
+                    continue
                 e, best = min((self._eta(state, i, f, d), i) for i in idle)
                 way = "up" if d == UP else "down"
                 self.calls[(f, d)] = Commitment(
