@@ -82,3 +82,19 @@ def test_an_idle_car_is_not_sent_to_a_call_a_floor_stop_already_serves():
     shield.plan(state, [0, 0, 0])
     assert (9, DOWN) not in shield.calls
     assert shield.floors[9].car == 1
+
+
+def test_among_late_cars_taken_from_floor_stops_the_soonest():
+    """No free car, and neither floor-held car boards the up call at 2 in time: car 1 (at the top,
+    a rider to the lobby first) holds floor 2's own stop, car 0 (at 7, the same) floor 8's. The
+    sooner one, car 0, is taken, not the one giving up fewer stops (car 2, full, holds a call)."""
+    waiting = [(T - 29, 2, UP, 9), (T - 5, 8, UP, 9), (T - 20, 5, DOWN, 0)]
+    shield, state = _shield([(7, DOWN, [0]), (9, DOWN, [0]), (4, UP, [9] * 8)], waiting)
+    shield.floors[8] = Commitment(8, IDLE, 0, T, state.time_s, "test")
+    shield.floors[2] = Commitment(2, IDLE, 1, T, state.time_s, "test")
+    shield.calls[(5, DOWN)] = Commitment(5, DOWN, 2, T - 20, state.time_s, "test")
+    budget = shield._budget(state, Commitment(2, UP, -1, T - 29, state.time_s, "")) - shield.settings.guard_margin_s
+    assert shield._eta(state, 0, 2, UP) < shield._eta(state, 1, 2, UP)
+    assert shield._eta(state, 0, 2, UP) * state.step_s > budget
+    shield.plan(state, [0, 0, 5])
+    assert shield.calls[(2, UP)].car == 0

@@ -294,12 +294,15 @@ class Shield(DecisionModule):
                     free = [i for i in held_for if i not in out]
                     if not free:
                         break
-                    # In time first, then the car giving up the fewest other floors' stops: a
-                    # stop held at the call's own floor is served by the call (seen: the car held
-                    # for floor 8 taken for an up call at 2 whose floor's stop another car held,
-                    # and floor 8 then went 94 s without one).
+                    # In time first, and among those the car giving up the fewest other floors'
+                    # stops: a stop held at the call's own floor is served by the call (seen: the
+                    # car held for floor 8 taken for an up call at 2 whose floor's stop another
+                    # car held, and floor 8 then went 94 s without one). Among late ones the
+                    # soonest (seen: a car at the top delivering riders to 2 kept for floor 8's
+                    # up call, its own stop there, ETA 130 s, over one due sooner: 126 s).
                     lost = lambda i: sum(1 for g in held_floors(i) if g != f)  # noqa: E731
-                    _l, _n, e, best = min((self._eta(state, i, f, d) * step_s > budget, lost(i),
+                    late = lambda i: self._eta(state, i, f, d) * step_s > budget  # noqa: E731
+                    _l, _n, e, best = min((late(i), 0 if late(i) else lost(i),
                                            self._eta(state, i, f, d), i) for i in free)
                     # Every floor it held goes (committed again if still at risk): a nearer floor
                     # stop would make it serve that floor's way first (seen: it boarded a down
