@@ -62,9 +62,9 @@ NOT_HELD: dict[tuple[int, int], str] = {
 # Shapes in scope where the falsifier still found counterexamples on fresh seeds: the promise is
 # stated with them, never as if it were proven (docs/shield.md, "Falsifier").
 FALSIFIED: dict[tuple[int, int], str] = {
-    (10, 3): "falsified on fresh seeds: a wait of 128 s and a 102 s service gap on fresh arrivals"
-             " (597,000,000..: found by the search against the previous shield, replayed against this"
-             " one); its own 10,000 fresh episodes: no wait over 120 s, 3 gaps of 94-100 s over the 90 s interval",
+    (10, 3): "falsified on fresh seeds: a wait of 126 s and floors 92-94 s without a stop with room"
+             " (limit 90 s) on fresh arrivals in session 11's searches (the wait repaired since, 4 gap cases"
+             " still open); the last 10,000 fresh falsifier episodes against this shield: no counterexample, worst wait 116 s",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
