@@ -3,7 +3,9 @@
 A commitment names one car and holds until served: a call commitment until the passenger who was
 oldest when it was made has boarded (the call goes dark or its oldest wait restarts), a floor
 commitment until a car stands at the floor with doors open and room. It moves to another car only
-when the held car could no longer make it in time and another is clearly sooner (no thrash).
+when the held car could no longer make it in time and another is clearly sooner (no thrash), or,
+at 10 x 3, in an exchange: a call past its guard that the car left would board late takes the
+car holding this one, which moves to the car left where it stays in time (`Shield._exchange`).
 """
 
 from __future__ import annotations
