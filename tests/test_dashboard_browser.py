@@ -188,11 +188,13 @@ def test_the_building_view_moves_matches_the_published_metrics_and_shows_interve
     figures = page.locator("#figures")
 
     def shown():
-        step = int(figures.get_attribute("data-metrics-step") or -1)
-        ep = int(figures.get_attribute("data-metrics-episode") or -1)
-        vals = {k: figures.locator(f'dd[data-key="{k}"]').get_attribute("data-value")
-                for k in ("avg_wait_s", "p95_wait_s", "max_wait_s", "violations", "spawned")}
-        return (ep, step), vals
+        # One read of the whole block (one script, between two renders): attribute by attribute,
+        # a render in between paired one step's key with the next step's figures.
+        got = figures.evaluate("""dl => ({step: dl.dataset.metricsStep, ep: dl.dataset.metricsEpisode,
+            vals: Object.fromEntries([...dl.querySelectorAll('dd[data-key]')].map(
+                d => [d.dataset.key, d.getAttribute('data-value')]))})""")
+        vals = {k: got["vals"].get(k) for k in ("avg_wait_s", "p95_wait_s", "max_wait_s", "violations", "spawned")}
+        return (int(got["ep"] or -1), int(got["step"] or -1)), vals
 
     first = _until(lambda: shown()[0][1] > 0 and shown(), what="published figures")
     later = _until(lambda: shown()[0] != first[0] and shown(), timeout=15, what="figures to update")
