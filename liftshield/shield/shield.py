@@ -159,6 +159,13 @@ class Shield(DecisionModule):
     def commitments(self) -> list[Commitment]:
         return [*self.calls.values(), *self.floors.values()]
 
+    def _by_car(self) -> dict[int, list[Commitment]]:
+        """Each car holding commitments (in car order) -> its commitments, calls first."""
+        held: dict[int, list[Commitment]] = {}
+        for k in self.commitments():
+            held.setdefault(k.car, []).append(k)
+        return dict(sorted(held.items()))
+
     # -- rules 4 and 5: commitments ----------------------------------------------------------
     @staticmethod
     def _oldest_arrival(state: BuildingState, f: int, d: int) -> int:
@@ -290,7 +297,6 @@ class Shield(DecisionModule):
                     # Not a car holding a call too: its floors' stops lie on its way to that call.
                     calls = {k.car for k in self.calls.values()}
                     held_for = {k.car: g for g, k in self.floors.items() if k.car not in calls}
-                    held_floors = lambda i: [g for g, k in self.floors.items() if k.car == i]  # noqa: E731
                     free = [i for i in held_for if i not in out]
                     if not free:
                         break
@@ -300,10 +306,12 @@ class Shield(DecisionModule):
                     # car held, and floor 8 then went 94 s without one). Among late ones the
                     # soonest (seen: a car at the top delivering riders to 2 kept for floor 8's
                     # up call, its own stop there, ETA 130 s, over one due sooner: 126 s).
-                    lost = lambda i: sum(1 for g in held_floors(i) if g != f)  # noqa: E731
-                    late = lambda i: self._eta(state, i, f, d) * step_s > budget  # noqa: E731
-                    _l, _n, e, best = min((late(i), 0 if late(i) else lost(i),
-                                           self._eta(state, i, f, d), i) for i in free)
+                    def rank(i):
+                        e = self._eta(state, i, f, d)
+                        late = e * step_s > budget
+                        lost = 0 if late else sum(1 for g, k in self.floors.items() if k.car == i and g != f)
+                        return late, lost, e, i
+                    _late, _lost, e, best = min(rank(i) for i in free)
                     # Every floor it held goes (committed again if still at risk): a nearer floor
                     # stop would make it serve that floor's way first (seen: it boarded a down
                     # rider at floor 7 while committed to an up call at floor 8).
@@ -323,10 +331,9 @@ class Shield(DecisionModule):
                     # car committed, an up call at 8 given to a car delivering a rider to the lobby,
                     # 128 s, while the car passing 8 on its way up held a down call at 6 that the
                     # other reached first).
-                    j = self._exchange(state, f, d, best, budget)
-                    if j is not None:
-                        k = next(k for k in self.commitments() if k.car == j)
-                        k.car = best
+                    k = self._exchange(state, f, d, best, budget)
+                    if k is not None:
+                        j, k.car = k.car, best
                         k.reason = f"moved from car {j} to car {best} (it takes call {f} {way}); " \
                                    + k.reason.split("; ")[-1]
                         best, e = j, self._eta(state, j, f, d)
@@ -430,11 +437,10 @@ class Shield(DecisionModule):
         the soonest, or None."""
         s, c, step_s = self.settings, self.config, state.step_s
         best = None
-        for j in {k.car for k in self.commitments()}:
+        for j, mine in self._by_car().items():
             car = state.cars[j]
             if car.mode != "normal":
                 continue
-            mine = [k for k in self.commitments() if k.car == j]
             first = min(mine, key=lambda k: abs(car.position - k.floor))
             to = drive_target(state, first)
             way = (to > car.position) - (to < car.position)
@@ -472,13 +478,12 @@ class Shield(DecisionModule):
                     best = (e, j)
         return None if best is None else best[1]
 
-    def _exchange(self, state: BuildingState, f: int, d: int, i: int, budget_s: float) -> int | None:
-        """A car j holding a single commitment that car i (free, late for call (f, d)) keeps in
-        time, while j boards the call within `budget_s`: the soonest such j, or None."""
+    def _exchange(self, state: BuildingState, f: int, d: int, i: int, budget_s: float) -> Commitment | None:
+        """The single commitment of a car j that car i (free, late for call (f, d)) keeps in
+        time, while j boards the call within `budget_s`: that of the soonest such j, or None."""
         s, c, step_s = self.settings, self.config, state.step_s
         best = None
-        for j in {k.car for k in self.commitments()}:
-            mine = [k for k in self.commitments() if k.car == j]
+        for j, mine in self._by_car().items():
             if j == i or len(mine) != 1 or state.cars[j].mode != "normal":
                 continue
             k = mine[0]
@@ -489,7 +494,7 @@ class Shield(DecisionModule):
                 ei = self._eta(state, i, k.floor, k.direction)
             if (ej * step_s <= budget_s and ei * step_s + s.guard_margin_s <= self._budget(state, k)
                     and (best is None or ej < best[0])):
-                best = (ej, j)
+                best = (ej, k)
         return None if best is None else best[1]
 
     def _pair(self, state: BuildingState, j: int, a: Commitment, b: Commitment) -> bool:
@@ -525,11 +530,10 @@ class Shield(DecisionModule):
         s, c, step_s = self.settings, self.config, state.step_s
         f, d = new.floor, new.direction
         best = None
-        for j in {k.car for k in self.commitments()}:
+        for j, mine in self._by_car().items():
             car = state.cars[j]
             if car.mode != "normal" or not can_board(car, f, d, state.capacity):
                 continue
-            mine = [k for k in self.commitments() if k.car == j]
             e = eta_steps(state, c, j, f, d, True)
             if e * step_s > budget_s:
                 continue
