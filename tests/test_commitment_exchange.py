@@ -1,11 +1,14 @@
-"""Session 11's commitment rules at 10 x 3 (docs/shield.md, "Session 11"), each on a snapshot
-built for it: a call the free car would reach late is exchanged with a committed car that boards
-it in time, and a car taken from its floor stops for a call is the one that gives up fewest."""
+"""Sessions 11 and 12's commitment rules at 10 x 3 (docs/shield.md, "Session 11", "Session 12"),
+each on a snapshot built for it. Session 11: a call the free car would reach late is exchanged with
+a committed car that boards it in time, and a car taken from its floor stops for a call is the one
+that gives up fewest. Session 12: such a car keeps the stop at the call's own floor where it
+passes it first, a floor's stop goes to a car the controller sends there only if that car is in
+time, and a floor whose able cars all flee its end-of-shaft detour is committed past its guard."""
 
 from __future__ import annotations
 
 from liftshield.shield import Shield
-from liftshield.shield.commitments import Commitment
+from liftshield.shield.commitments import Commitment, eta_steps
 from liftshield.sim.building import Building
 from liftshield.sim.config import BuildingConfig
 from liftshield.sim.state import DOWN, IDLE, UP
@@ -98,3 +101,49 @@ def test_among_late_cars_taken_from_floor_stops_the_soonest():
     assert shield._eta(state, 0, 2, UP) * state.step_s > budget
     shield.plan(state, [0, 0, 5])
     assert shield.calls[(2, UP)].car == 0
+
+
+def test_a_car_taken_for_its_floors_call_keeps_the_stop_it_passes_first():
+    """The trace of 590001782: car 2 holds floor 4's stop and carries a rider up past it to 8;
+    floor 4's down call passes the guard with cars 0 and 1 full and committed. Car 2 takes the
+    call (via floor 8 and back) and keeps the stop, which it makes first, on its way up."""
+    waiting = [(T - 29, 4, DOWN, 0), (T - 20, 7, DOWN, 0), (T - 20, 9, DOWN, 0)]
+    shield, state = _shield([(6, DOWN, [0] * 8), (3, UP, [9] * 8), (1, UP, [8])], waiting)
+    shield.calls[(7, DOWN)] = Commitment(7, DOWN, 0, T - 20, state.time_s, "test")
+    shield.calls[(9, DOWN)] = Commitment(9, DOWN, 1, T - 20, state.time_s, "test")
+    shield.floors[4] = Commitment(4, IDLE, 2, T, state.time_s, "test")
+    base = [0, 9, 8]
+    shield.plan(state, base)
+    assert shield.calls[(4, DOWN)].car == 2
+    assert shield.floors[4].car == 2
+    assert shield.forced(state, base)[2][0] == 4  # the stop first: it boards nobody bound down
+
+
+def test_a_car_sent_to_a_floor_late_does_not_take_its_stop():
+    """The trace of 599003442: floor 9 has waited 50 s without a stop; the controller sends car 0,
+    boarding six riders at the lobby, there (late: a stop for each rider), while car 1, empty at
+    floor 5, is in time. The floor's stop goes to car 1."""
+    waiting = [(T - 25, 9, DOWN, 0)]
+    shield, state = _shield([(0, UP, [1, 2, 3, 4, 5, 6]), (5, IDLE, []), (0, IDLE, [])], waiting)
+    gap, margin, interval = 50.0, shield.settings.guard_margin_s, shield.service_interval_s
+
+    def eta(i):
+        return eta_steps(state, CONFIG, i, 9, IDLE, shield.promise.express) * state.step_s
+
+    assert shield._floor_gap(state, 9) == gap and gap >= shield.service_guard_s
+    assert gap + eta(0) + margin >= interval > gap + eta(1) + margin
+    shield.plan(state, [9, 5, 0])
+    assert shield.floors[9].car == 1
+
+
+def test_a_floor_whose_able_cars_all_flee_is_committed_past_its_guard():
+    """The trace of 590001070: floor 9 has waited 40 s; cars 0 and 1, turned down at floors 7 and
+    8 with riders for the lobby, can stop there only by the end-of-shaft detour, and the
+    controller drives both away; car 2 is too far below. Two cars in time, but both leave the
+    detour's reach together: the floor is committed now."""
+    waiting = [(T - 20, 9, DOWN, 0)]
+    shield, state = _shield([(7, DOWN, [0]), (8, DOWN, [0, 3]), (2, DOWN, [0])], waiting)
+    base = [0, 0, 0]
+    assert [shield._able(state, i, 9) for i in range(3)] == [True, True, False]
+    shield.plan(state, base)
+    assert shield.floors[9].car in (0, 1)

@@ -315,7 +315,14 @@ class Shield(DecisionModule):
                     # Every floor it held goes (committed again if still at risk): a nearer floor
                     # stop would make it serve that floor's way first (seen: it boarded a down
                     # rider at floor 7 while committed to an up call at floor 8).
-                    for g in [g for g, x in self.floors.items() if x.car == best]:
+                    # Not a stop at the call's own floor that it passes first, unable to board
+                    # the call's way yet (its riders go the other way): the stop serves the floor
+                    # before the call does (seen: a car held for floor 4's stop, carrying a rider
+                    # up past it, taken for floor 4's down call via floor 8, and floor 4 went 92 s
+                    # without a stop).
+                    keep = (not can_board(state.cars[best], f, d, state.capacity)
+                            and self._able(state, best, f))
+                    for g in [g for g, x in self.floors.items() if x.car == best and not (keep and g == f)]:
                         del self.floors[g]
                     free = [best]
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, d) is not None]
@@ -411,19 +418,36 @@ class Shield(DecisionModule):
                             f"floor {f} without a stop for {gap:.0f} s, car {j} stops there on its way to floor {k.floor}")
                     continue
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, IDLE) is not None]
-                e, best = min((eta_steps(state, c, i, f, IDLE, self.promise.express), i) for i in (sent or free))
+                eta = {i: eta_steps(state, c, i, f, IDLE, self.promise.express) for i in free}
+                if self.strict:
+                    # A car sent there late comes after a free car in time, as for calls (seen: a
+                    # car boarding six riders at the lobby, sent to floor 9 at 48 s, judged the
+                    # floor late and took it while two empty cars beside it were 20 s away).
+                    sent = [i for i in sent if gap + eta[i] * step_s + s.guard_margin_s < self.service_interval_s]
+                e, best = min((eta[i], i) for i in (sent or free))
                 # A floor down to its last LAST_ABLE_CARS car(s) that can still stop there in time
                 # is committed now (held in reserve: `_reserve`): an estimate that is fine can be
                 # made late by the very next proposals (that car boarding riders bound away), and
                 # then no car is left. Not on tall buildings, whose interval
                 # leaves no static guard (every floor with demand would be committed at once).
-                able = sum(1 for i in free if gap + s.guard_margin_s + eta_steps(
-                    state, c, i, f, IDLE, self.promise.express) * step_s < self.service_interval_s)
-                last = able <= LAST_ABLE_CARS and self.strict
+                able = sum(1 for i in free if gap + s.guard_margin_s + eta[i] * step_s < self.service_interval_s)
+                # Every able car able only by the end-of-shaft detour (`_able`) and driven away
+                # from the floor: past the guard it is committed now, before they are all out of
+                # the detour's reach at once (seen: two cars turned down from floors 7 and 8 with
+                # riders, floor 9 left to a car from the lobby: 92 s).
+                fleeing = gap >= self.service_guard_s and bool(free) and all(
+                    not _passes(state.cars[i], f, state.capacity)
+                    and (base[i] - state.cars[i].position) * (f - state.cars[i].position) < 0 for i in free)
+                last = (able <= LAST_ABLE_CARS or fleeing) and self.strict
                 late = gap + e * step_s + s.guard_margin_s >= self.service_interval_s
                 if last or late:
-                    why = "" if late else "; the last car able to stop there in time" + (
-                        ", every able car about to board riders bound away" if losing else "")
+                    if late:
+                        why = ""
+                    elif able > LAST_ABLE_CARS:
+                        why = "; every able car leaving its detour's reach"
+                    else:
+                        why = "; the last car able to stop there in time" + (
+                            ", every able car about to board riders bound away" if losing else "")
                     self.floors[f] = Commitment(
                         f, IDLE, best, state.step, state.time_s,
                         f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s{why}",
