@@ -328,3 +328,18 @@ def test_a_candidate_policy_is_the_only_one_run_and_its_cases_replay(tmp_path):
     bad = search([(10, 3)], budget_episodes=6, budget_s=600, population=6, policy="adversarial:always_top",
                  shield={"enable_max_wait": False, "enable_fallback": False})
     assert bad[0].counterexamples and all(c.family == "candidate" for c, _o in bad[0].counterexamples)
+
+
+def test_refresh_names_a_fixed_case_that_breaks_again_and_leaves_it(tmp_path, monkeypatch):
+    """`refresh --fixed` replays fixed cases too: one the shield breaks again is named (a
+    regression to judge), and its file is left as it was; without the flag it is not replayed."""
+    from liftshield.falsify import refresh as refresh_mod
+    src = next(p for p in KEPT if load_case(p).status == "fixed" and load_case(p).shape == (10, 3))
+    dst = tmp_path / src.name
+    dst.write_text(src.read_text())
+    broken = Outcome(130.0, 40.0, 50.0, 1, 0, False, 100, 10, True, "floor 1 up", (120.0, 212.0, 90.0))
+    monkeypatch.setattr(refresh_mod, "run_case", lambda case: broken)
+    assert refresh_mod.refresh(tmp_path, "test") == []
+    lines = refresh_mod.refresh(tmp_path, "test", fixed=True)
+    assert lines == [f"{src.name}: fixed, BROKEN again: {'; '.join(broken.broken())}"]
+    assert dst.read_text() == src.read_text()

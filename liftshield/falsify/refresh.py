@@ -1,11 +1,13 @@
 """Replay kept case files against the current shield and rewrite what they say of it.
 
-    python -m liftshield.falsify.refresh tests/cases [--label TEXT]
+    python -m liftshield.falsify.refresh tests/cases [--label TEXT] [--fixed]
 
 A case that now holds becomes `fixed` (its old figures stay in `found`, the note says since when);
 an open case that still fails gets the current figures in `found`, so that its replay test
 (tests/test_falsify.py) checks today's counterexample exactly. Run it after a shield change, read
-the diff, commit it with the change: the case files are the record of what the search found."""
+the diff, commit it with the change: the case files are the record of what the search found.
+`--fixed` replays the fixed cases too and names each that breaks again (a regression: its file
+is left as it is, for the change to be judged, not recorded)."""
 
 from __future__ import annotations
 
@@ -17,11 +19,13 @@ from .case import load_case
 from .judge import run_case
 
 
-def refresh(directory: Path, label: str) -> list[str]:
+def refresh(directory: Path, label: str, fixed: bool = False) -> list[str]:
     lines = []
     for path in sorted(directory.glob("*.json")):
         case = load_case(path)
         if case.status != "open":
+            if fixed and case.status == "fixed" and not (out := run_case(case)).ok:
+                lines.append(f"{path.name}: fixed, BROKEN again: {'; '.join(out.broken())}")
             continue
         out = run_case(case)
         if out.ok:
@@ -43,8 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("directory", type=Path)
     p.add_argument("--label", default="the current shield", help="what to call the shield in notes")
+    p.add_argument("--fixed", action="store_true", help="replay the fixed cases too, naming regressions")
     args = p.parse_args(argv)
-    for line in refresh(args.directory, args.label):
+    for line in refresh(args.directory, args.label, args.fixed):
         print(line)
     return 0
 
