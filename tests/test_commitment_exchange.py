@@ -3,7 +3,8 @@ each on a snapshot built for it. Session 11: a call the free car would reach lat
 a committed car that boards it in time, and a car taken from its floor stops for a call is the one
 that gives up fewest. Session 12: such a car keeps the stop at the call's own floor where it
 passes it first, a floor's stop goes to a car the controller sends there only if that car is in
-time, and a floor whose able cars all flee its end-of-shaft detour is committed past its guard."""
+time, a floor whose able cars all flee its end-of-shaft detour is committed past its guard, and
+a floor's able cars are counted a step ahead."""
 
 from __future__ import annotations
 
@@ -146,4 +147,18 @@ def test_a_floor_whose_able_cars_all_flee_is_committed_past_its_guard():
     base = [0, 0, 0]
     assert [shield._able(state, i, 9) for i in range(3)] == [True, True, False]
     shield.plan(state, base)
+    assert shield.floors[9].car in (0, 1)
+
+
+def test_a_floor_is_committed_before_cars_driven_away_together_go_late():
+    """The trace of 605000967: floor 9 has waited 48 s; cars 0 and 1, empty, side by side at
+    floor 1, are driven down to the lobby (car 2 is full). Both are in time now and both late a
+    step on: the floor is committed now, while one still is."""
+    waiting = [(T - 24, 9, DOWN, 0)]
+    shield, state = _shield([(1, DOWN, []), (1, DOWN, []), (2, DOWN, [0] * 8)], waiting)
+    gap, margin, interval, step = 48.0, shield.settings.guard_margin_s, shield.service_interval_s, state.step_s
+    e = eta_steps(state, CONFIG, 0, 9, IDLE, shield.promise.express)
+    assert shield._floor_gap(state, 9) == gap
+    assert gap + margin + e * step < interval <= gap + step + margin + (e + 1) * step
+    shield.plan(state, [0, 0, 0])
     assert shield.floors[9].car in (0, 1)

@@ -430,7 +430,12 @@ class Shield(DecisionModule):
                 # made late by the very next proposals (that car boarding riders bound away), and
                 # then no car is left. Not on tall buildings, whose interval
                 # leaves no static guard (every floor with demand would be committed at once).
-                able = sum(1 for i in free if gap + s.guard_margin_s + eta[i] * step_s < self.service_interval_s)
+                # Counted a step ahead, a car driven away a step further off: cars driven away
+                # side by side go late in the same step, and none is left to commit then (seen:
+                # two empty cars turned down together from floor 6, floor 9 left 94 s).
+                away = {i: (base[i] - state.cars[i].position) * (f - state.cars[i].position) < 0 for i in free}
+                able = sum(1 for i in free if gap + step_s + s.guard_margin_s
+                           + (eta[i] + away[i]) * step_s < self.service_interval_s)
                 # Every able car able only by the end-of-shaft detour (`_able`) and driven away
                 # from the floor: past the guard it is committed now, before they are all out of
                 # the detour's reach at once (seen: two cars turned down from floors 7 and 8 with
