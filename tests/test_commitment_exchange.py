@@ -3,8 +3,9 @@ each on a snapshot built for it. Session 11: a call the free car would reach lat
 a committed car that boards it in time, and a car taken from its floor stops for a call is the one
 that gives up fewest. Session 12: such a car keeps the stop at the call's own floor where it
 passes it first, a floor's stop goes to a car the controller sends there only if that car is in
-time, a floor whose able cars all flee its end-of-shaft detour is committed past its guard, and
-a floor's able cars are counted a step ahead."""
+time, a floor whose able cars all flee its end-of-shaft detour is committed past its guard, a
+floor's able cars are counted a step ahead, and a committed car the controller sends straight to
+its call runs express where the shield's own drive would."""
 
 from __future__ import annotations
 
@@ -162,3 +163,16 @@ def test_a_floor_is_committed_before_cars_driven_away_together_go_late():
     assert gap + margin + e * step < interval <= gap + step + margin + (e + 1) * step
     shield.plan(state, [0, 0, 0])
     assert shield.floors[9].car in (0, 1)
+
+
+def test_a_car_the_controller_sends_to_its_call_the_other_way_runs_express():
+    """The trace of 608001957: car 1, committed to floor 8's down call, is sent up there by the
+    controller itself, in time: the shield keeps that target, and now runs it express, as its
+    own drive against the call's way would (a call lit on the way during the step would stop a
+    plain car and board a rider bound past the floor: floor 8 went 92 s without a stop)."""
+    waiting = [(T - 20, 8, DOWN, 0)]
+    shield, state = _shield([(5, DOWN, [0]), (1, UP, []), (9, DOWN, [0] * 8)], waiting)
+    shield.calls[(8, DOWN)] = Commitment(8, DOWN, 1, T - 20, state.time_s, "test")
+    base = [0, 8, 0]
+    target, _rule, _why, express = shield.forced(state, base)[1]
+    assert target == 8 and express

@@ -727,7 +727,15 @@ class Shield(DecisionModule):
                     if way and base[k.car] == k.floor:
                         # A stop on the sweep to its other commitments: served the way it goes on.
                         self._ways[k.car] = way
-                    out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, bool(way))
+                    # Sent straight to its call, it runs express where the shield's own drive
+                    # would (`needs_express`): a call lit on the way during the step stops a plain
+                    # car before the next decision (seen: sent up to floor 8's down call with 34 s
+                    # to spare, it stopped at 2 for an up call lit meanwhile, boarded a rider for 9
+                    # and left floor 8 92 s without a stop).
+                    express = bool(way) or (self.strict and k.direction != IDLE and base[k.car] == k.floor
+                                            and needs_express(state, self.config, k, k.floor,
+                                                              budget - s.guard_margin_s, True))
+                    out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, express)
                     continue
                 if (self.strict and k.direction == IDLE and len(stops[k.car]) == 1
                         and self._reserve(state, k, budget, base[k.car])):
