@@ -62,9 +62,9 @@ NOT_HELD: dict[tuple[int, int], str] = {
 # Shapes in scope where the falsifier still found counterexamples on fresh seeds: the promise is
 # stated with them, never as if it were proven (docs/shield.md, "Falsifier").
 FALSIFIED: dict[tuple[int, int], str] = {
-    (10, 3): "falsified on fresh seeds: a wait of 126 s and floors 92-94 s without a stop with room"
-             " (limit 90 s) on fresh arrivals in session 11's searches (the wait repaired since, 4 gap cases"
-             " still open); the last 10,000 fresh falsifier episodes against this shield: no counterexample, worst wait 116 s",
+    (10, 3): "falsified on fresh seeds: floors 92 s without a stop with room (limit 90 s) in 4 of the"
+             " last 10,000 fresh falsifier episodes against this shield (session 12), 7 such gap cases open;"
+             " no wait over 120 s in session 12's 25,000 fresh episodes (worst 118 s)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
