@@ -441,8 +441,7 @@ class Shield(DecisionModule):
                 # the detour's reach at once (seen: two cars turned down from floors 7 and 8 with
                 # riders, floor 9 left to a car from the lobby: 92 s).
                 fleeing = gap >= self.service_guard_s and bool(free) and all(
-                    not _passes(state.cars[i], f, state.capacity)
-                    and (base[i] - state.cars[i].position) * (f - state.cars[i].position) < 0 for i in free)
+                    away[i] and not _passes(state.cars[i], f, state.capacity) for i in free)
                 last = (able <= LAST_ABLE_CARS or fleeing) and self.strict
                 late = gap + e * step_s + s.guard_margin_s >= self.service_interval_s
                 if last or late:
