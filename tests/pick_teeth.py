@@ -39,11 +39,12 @@ def main(argv=None) -> int:
         on = replace(off, shield={k: v for k, v in off.shield.items() if k != args.switch})
         if not run_case(on).ok:
             continue
+        seen = next(b for b in broken if b.startswith(guarantee))
         off.note = (f"teeth case for {args.switch}: found by `{args.command}`; breaks {guarantee} with"
-                    f" the rule off ({broken[0]}), holds with it on")
+                    f" the rule off ({seen}), holds with it on")
         off.status = "fixed"
         (TEETH / f"{args.switch}.json").write_text(off.to_json())
-        print(f"{args.switch}: {off.family} {off.scenario} seed {off.seed}: {broken[0]}")
+        print(f"{args.switch}: {off.family} {off.scenario} seed {off.seed}: {seen}")
         return 0
     print(f"{args.switch}: no case in {args.cases} breaks {guarantee} off and holds on", file=sys.stderr)
     return 1
