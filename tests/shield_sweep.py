@@ -67,7 +67,8 @@ def one(job: tuple) -> tuple[str, str, int, int, float]:
 
 def compare(job: tuple) -> tuple:
     """One episode of a policy unshielded and shielded: the censored eval metrics (avg wait,
-    served) and the drained worst wait of each, plus the shield's interventions and fallback steps."""
+    served) and the drained worst wait of each, plus the shield's interventions (also by rule)
+    and fallback steps."""
     name, pattern, seed, overrides, shape, drain, rate_scale = job
     config = shape_config(shape, rate_scale)
     make = _factory(name, config)
@@ -78,7 +79,7 @@ def compare(job: tuple) -> tuple:
     w_on, _b = drained_episode(config, pattern, seed, ShieldedDispatcher(make(), config, ShieldConfig(**overrides)), drain)
     return (pattern, seed, off.avg_wait_s, on.avg_wait_s, off.served, on.served, on.interventions,
             on.fallback_steps, max(w_off, default=0.0), max(w_on, default=0.0),
-            sum(w > 120 for w in w_off), sum(w > 120 for w in w_on))
+            sum(w > 120 for w in w_off), sum(w > 120 for w in w_on), dict(shielded.by_rule))
 
 
 def main_compare(a, overrides, patterns) -> int:
@@ -99,6 +100,9 @@ def main_compare(a, overrides, patterns) -> int:
               f" {sum(r[7] for r in rows) / (n * BuildingConfig().episode_steps):5.1%}  worst"
               f" {max(r[8] for r in rows):4.0f} -> {max(r[9] for r in rows):4.0f} s  >120 s"
               f" {sum(r[10] for r in rows)} -> {sum(r[11] for r in rows)}")
+        rules = sorted({k for r in rows for k in r[12]})
+        print(f"{'':13s} interv/ep by rule: " + ", ".join(
+            f"{k} {sum(r[12].get(k, 0) for r in rows) / n:.1f}" for k in rules))
     return 0
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 from ..sim.config import BuildingConfig
 from ..sim.state import BuildingState
 from ..sim.targets import Command
@@ -17,6 +19,7 @@ class ShieldedDispatcher:
         self.last_decision: Decision | None = None
         self.last_error: str = ""
         self.interventions = 0
+        self.by_rule: Counter[str] = Counter()  # the interventions, by the rule that made them
 
     def reset(self, seed: int = 0) -> None:
         self.dispatcher.reset(seed)
@@ -24,6 +27,7 @@ class ShieldedDispatcher:
         self.last_decision = None
         self.last_error = ""
         self.interventions = 0
+        self.by_rule.clear()
 
     def decide(self, state: BuildingState) -> list[int]:
         try:
@@ -37,7 +41,9 @@ class ShieldedDispatcher:
         """Filter a proposal obtained elsewhere (None when it was missing or late)."""
         decision = self.shield.filter(state, proposed)
         self.last_decision = decision
-        self.interventions += sum(1 for r in decision.interventions if r.car >= 0)
+        cars = [r.rule for r in decision.interventions if r.car >= 0]
+        self.interventions += len(cars)
+        self.by_rule.update(cars)
         t = decision.targets
         return Command(t, t.express, t.deliver, t.ways)  # a copy, express cars kept
 
