@@ -5,30 +5,16 @@ that gives up fewest. Session 12: such a car keeps the stop at the call's own fl
 passes it first, a floor's stop goes to a car the controller sends there only if that car is in
 time, a floor whose able cars all flee its end-of-shaft detour is committed past its guard, a
 floor's able cars are counted a step ahead, and a committed car the controller sends straight to
-its call runs express where the shield's own drive would."""
+its call runs express where the shield's own drive would. Session 13: where no exchange keeps
+both in time, a late call takes the car holding only the other way's call at its floor."""
 
 from __future__ import annotations
 
 from liftshield.shield import Shield
 from liftshield.shield.commitments import Commitment, eta_steps
 from liftshield.sim.building import Building
-from liftshield.sim.config import BuildingConfig
 from liftshield.sim.state import DOWN, IDLE, UP
-
-CONFIG = BuildingConfig()  # 10 floors, 3 cars, capacity 8
-T = 100  # the snapshot's step: 2 s a step, so a passenger arrived at step T - 29 has waited 58 s
-
-
-def _shield(cars, waiting):
-    """cars: (floor, direction, rider destinations) for each of the 3 cars; waiting:
-    (arrival step, floor, direction, destination). The shield has observed the snapshot."""
-    tpf = CONFIG.ticks_per_floor
-    state = Building.from_snapshot(CONFIG, T, [(f * tpf, d, 0, False, list(r)) for f, d, r in cars],
-                                   waiting).state()
-    shield = Shield(CONFIG)
-    assert shield.strict
-    shield.observe(state)
-    return shield, state
+from tests.shield_snapshots import CONFIG, T, snapshot_shield as _shield
 
 
 def test_a_late_call_is_exchanged_with_a_committed_car_that_boards_it_in_time():
@@ -176,3 +162,50 @@ def test_a_car_the_controller_sends_to_its_call_the_other_way_runs_express():
     base = [0, 8, 0]
     target, _rule, _why, express = shield.forced(state, base)[1]
     assert target == 8 and express
+
+
+def test_a_late_call_takes_the_car_holding_the_other_way_at_its_floor():
+    """The trace of 590000457 (a wait of 134 s) at 78 s: floor 6 has both ways waiting (up 68 s, down 70 s,
+    no stop yet: 20 s left of its interval). Car 2, empty, arriving up at floor 6 (5.5), holds
+    call 6 down; car 1 (6.5, going down) holds calls 4 and 5 down; call 6 up passes its guard and
+    the only free car, car 0 at the top with three riders going down (doors open), is late for it
+    by its wait (~136 s). Car 0 boards 6 down in time for that call's wait (50 s left) though not
+    for the floor's interval (20 s), so no plain exchange applies. Car 2 takes 6 up, in time, and
+    hands 6 down to car 0 (before the repair 6 up went to car 0, and waited 134 s)."""
+    tpf = CONFIG.ticks_per_floor
+    a = T - 39  # the trace's step 39 (78 s) is the snapshot's step T
+    waiting = [(a + 32, 3, DOWN, 0),
+               (a + 31, 4, UP, 5), (a + 32, 4, UP, 9), (a + 34, 4, UP, 5),
+               (a + 5, 4, DOWN, 1), (a + 30, 4, DOWN, 2), (a + 30, 4, DOWN, 3), (a + 33, 4, DOWN, 2),
+               (a + 37, 4, DOWN, 2),
+               (a + 5, 5, DOWN, 0),
+               (a + 5, 6, UP, 8), (a + 6, 6, UP, 8), (a + 7, 6, UP, 7),
+               (a + 4, 6, DOWN, 0), (a + 4, 6, DOWN, 4), (a + 7, 6, DOWN, 0), (a + 8, 6, DOWN, 1),
+               (a + 33, 7, DOWN, 0), (a + 37, 7, DOWN, 3)]
+    waiting.sort(key=lambda p: p[0])
+    # (tick, direction, dwell, doors, riders): car 0 at 9 with its doors open, car 1 at 6.5
+    # going down, car 2 at 5.5 going up (half a floor from 6).
+    cars = [(9 * tpf, DOWN, 1, True, [5, 0, 3]), (13, DOWN, 0, False, [0]), (11, UP, 0, False, [])]
+    state = Building.from_snapshot(CONFIG, T, cars, waiting).state()
+    shield = Shield(CONFIG)
+    assert shield.strict
+    shield.observe(state)
+    shield.calls[(6, DOWN)] = Commitment(6, DOWN, 2, a + 4, state.time_s, "test")
+    shield.calls[(4, DOWN)] = Commitment(4, DOWN, 1, a + 5, state.time_s, "test")
+    shield.calls[(5, DOWN)] = Commitment(5, DOWN, 1, a + 5, state.time_s, "test")
+    step, margin, max_wait = state.step_s, shield.settings.guard_margin_s, shield.max_wait_s
+    assert state.cars[2].position == 5.5 and state.cars[1].position == 6.5
+    assert state.wait_up[6] == 68 and state.wait_down[6] == 70 and state.wait_up[6] >= shield.guard_s
+    assert shield._floor_gap(state, 6) == 70  # 20 s of the interval left
+    # Call 6 up is late on car 0 (the only free car) by its own wait, not just the interval.
+    assert shield._eta(state, 0, 6, UP) * step + margin > max_wait - state.wait_up[6]
+    # Car 0 boards 6 down in time for its wait, but not for the floor's interval: no plain exchange.
+    e0 = shield._eta(state, 0, 6, DOWN) * step + margin
+    assert e0 <= max_wait - state.wait_down[6]
+    assert e0 > shield._budget(state, shield.calls[(6, DOWN)])
+    # Car 2 boards 6 up within the call's budget.
+    new = Commitment(6, UP, -1, a + 5, state.time_s, "")
+    assert shield._eta(state, 2, 6, UP) * step <= shield._budget(state, new) - margin
+    shield.plan(state, [5, 0, 6])
+    assert shield.calls[(6, UP)].car == 2
+    assert shield.calls[(6, DOWN)].car == 0

@@ -296,7 +296,14 @@ class Shield(DecisionModule):
                     # is taken for the call (the floor is committed again if still at risk).
                     # Not a car holding a call too: its floors' stops lie on its way to that call.
                     calls = {k.car for k in self.calls.values()}
-                    held_for = {k.car: g for g, k in self.floors.items() if k.car not in calls}
+                    # Nor a car whose stop, in time, is its floor's only one in time: the floor's
+                    # call committed to a car late for its interval keeps rule 5 from committing
+                    # the floor again (seen: a car with room held for floor 2's stop, a floor
+                    # away, taken for a down call at 5, and floor 2 left to the late car: 92 s).
+                    kept = {k.car for g, k in self.floors.items() if any(
+                        x.floor == g and x.car != k.car and self._late(state, x) for x in self.calls.values())
+                        and not self._late(state, k)}
+                    held_for = {k.car: g for g, k in self.floors.items() if k.car not in calls | kept}
                     free = [i for i in held_for if i not in out]
                     if not free:
                         break
@@ -442,11 +449,24 @@ class Shield(DecisionModule):
                 # riders, floor 9 left to a car from the lobby: 92 s).
                 fleeing = gap >= self.service_guard_s and bool(free) and all(
                     away[i] and not _passes(state.cars[i], f, state.capacity) for i in free)
-                last = (able <= LAST_ABLE_CARS or fleeing) and self.strict
+                # Every able car lost in the next step (`_all_lost`): committed now, past the guard.
+                doomed = gap >= self.service_guard_s and _all_lost(state, f, free, away, base, 1 / c.ticks_per_floor)
+                last = (able <= LAST_ABLE_CARS or fleeing or doomed) and self.strict
                 late = gap + e * step_s + s.guard_margin_s >= self.service_interval_s
+                # Late on every free car: a committed car the controller sends there itself.
+                j = self._sent_there(state, f, gap, base) if late and self.strict else None
+                if j is not None:
+                    self.floors[f] = Commitment(
+                        f, IDLE, j, state.step, state.time_s,
+                        f"floor {f} without a stop for {gap:.0f} s, car {j} (sent there) stops on its way")
+                    continue
+                if not late and gap < self.service_guard_s and self._wanted_past_guard(state, best, f, base, busy, covered):
+                    continue  # an early stop only: the car is the last hope of a floor past its guard
                 if last or late:
                     if late:
                         why = ""
+                    elif able > LAST_ABLE_CARS and not fleeing:
+                        why = "; every able car leaving its detour's reach or about to board riders bound away"
                     elif able > LAST_ABLE_CARS:
                         why = "; every able car leaving its detour's reach"
                     else:
@@ -457,6 +477,21 @@ class Shield(DecisionModule):
                         f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s{why}",
                         early=not late and gap < self.service_guard_s)
                     busy.add(best)
+
+    def _wanted_past_guard(self, state: BuildingState, i: int, f: int, base: list[int],
+                           busy: set[int], covered: set[int]) -> bool:
+        """Car i is sent by the controller to another floor g past its service guard, not yet
+        committed, able to stop there, and no other free car stays able for g: an early stop at
+        f (rule 5 under the guard) would leave g none (seen: an empty car a floor short of floor
+        8's up call turned back for floor 6's stop, 2 s old; floor 8's other able car boarded a
+        rider bound down at 7 and floor 8 went 94 s without a stop)."""
+        g = base[i]
+        if g == f or g in covered or g in self.floors or not self._able(state, i, g):
+            return False
+        if self._floor_gap(state, g) < self.service_guard_s:
+            return False
+        return not any(j not in busy and j != i and self._able(state, j, g)
+                       and _stays_able(state, j, base[j], g) for j in range(len(state.cars)))
 
     def _along(self, state: BuildingState, f: int, gap: float) -> int | None:
         """A car holding commitments whose next drive (to the nearest of them) passes floor f, or
@@ -472,15 +507,25 @@ class Shield(DecisionModule):
             first = min(mine, key=lambda k: abs(car.position - k.floor))
             to = drive_target(state, first)
             way = (to > car.position) - (to < car.position)
-            if way == 0 or (f - car.position) * way <= 0 or f == to or not _passes(car, f, state.capacity):
+            # At its riders' floor on the way to its first commitment it stops anyway, and serves
+            # the way it goes on from there (seen: a car delivering a rider to floor 9, on its way
+            # down to a call at 1, never held floor 9's stop; it was taken for a call at 3 half a
+            # floor short of 9, and floor 9 went 92 s without a stop).
+            at = f == to and to != first.floor
+            if way == 0 or (f - car.position) * way <= 0 or (f == to and not at) \
+                    or not _passes(car, f, state.capacity):
                 continue
             before = (to - f) * way > 0  # on the way to `to`, else beyond it (served after it)
-            if not (state.hall_up if way > 0 else state.hall_down)[f]:
+            served = (1 if first.floor > f else -1) if at else way
+            # At the end of the shaft everyone waiting goes the one way it turns to (given only
+            # at the last step it is in time: below).
+            end_q = f == (state.n_floors - 1 if served > 0 else 0)
+            if not end_q and not (state.hall_up if served > 0 else state.hall_down)[f]:
                 # It serves the way it goes on there (`Command.ways`): a stop for a floor whose
                 # queue goes the other way boards nobody (seen: floor 7's down queue passed by a
                 # car stopping there on its way up, the stop taken for its service; 126 s).
                 continue
-            if not before and (to != first.floor or first.direction == -way):
+            if not before and not at and (to != first.floor or first.direction == -way):
                 # Beyond a rider's floor, or a call it boards the other way: it turns back there
                 # (seen: floors 6 and 7 given to a car going up to a rider's floor at 4 on its
                 # way down to a call at 2; it headed up while the call waited on).
@@ -489,28 +534,60 @@ class Shield(DecisionModule):
             # a car holding stops at floors 3, 2 and 1 filled at 3 and passed the others full).
             if not room_along(state, car, [k.floor for k in mine] + [f], way):
                 continue
-            e = eta_steps(state, c, j, f, IDLE, True) + (0 if before else c.dwell_steps + 1)
+            e = eta_steps(state, c, j, f, IDLE, True) + (0 if before or at else c.dwell_steps + 1)
             if gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
+                continue
+            if end_q and gap + step_s + s.guard_margin_s + (e + 1) * step_s < self.service_interval_s:
+                # The end of the shaft on a sweep to floor stops only once the car, driven away a
+                # step, would be late: before that another car may still come (seen: floor 9 given
+                # early to a car stopping at floor 4, the car then taken for a call at 6 and floor
+                # 9 left to none: 108 s; given at last to a car stopping at floor 1 on its way up
+                # from the lobby, while every car went up to down calls: 94 s without it).
                 continue
             extra = (c.dwell_steps + 1) * step_s if before else 0.0
             # Riders boarded at f (its way: `Command.ways`) may ride to the end of the shaft: a
             # call the other way is boarded only after they are out, a stop at every floor out
             # and the run back (seen: a car committed to a down call at floor 7 stopped at 6,
             # boarded a rider for 9 and came back 18 s late).
-            end = state.n_floors - 1 if way > 0 else 0
+            end = state.n_floors - 1 if served > 0 else 0
             turn = {id(k): abs(end - k.floor) * (2 * c.ticks_per_floor + c.dwell_steps + 1) * step_s
-                    for k in mine if before and k.direction == -way}
+                    for k in mine if (before or at) and k.direction == -served}
             if all(self._eta(state, j, k.floor, k.direction) * step_s + extra + turn.get(id(k), 0.0)
                    + s.guard_margin_s <= self._budget(state, k) for k in mine):
                 if best is None or e < best[0]:
                     best = (e, j)
         return None if best is None else best[1]
 
+    def _sent_there(self, state: BuildingState, f: int, gap: float, base: list[int]) -> int | None:
+        """A committed car the controller itself sends to floor f (its kept route to its call
+        turns there), in time for f's interval, each of its commitments still in time after the
+        stop (served on the way from f: no call the other way); the first, or None. Rule 5 gives
+        it the floor's stop where every free car is late (seen: a car sent up to floor 9 on its
+        way back to floor 8's down call, the floor given to a car 46 s off; the controller then
+        turned the first back to 8, and floor 9 went 92 s without a stop)."""
+        s, c, step_s = self.settings, self.config, state.step_s
+        for j, mine in self._by_car().items():
+            if base[j] != f or state.cars[j].mode != "normal":
+                continue
+            e = route_eta(state, c, j, f, f, IDLE)
+            if e is None or gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
+                continue
+            after = e + c.dwell_steps + 1  # the stop at f, then on to each commitment
+            if all(k.floor != f and k.direction in (IDLE, (k.floor > f) - (k.floor < f))
+                   and (after + abs(k.floor - f) * c.ticks_per_floor) * step_s + s.guard_margin_s
+                   <= self._budget(state, k) for k in mine):
+                return j
+        return None
+
     def _exchange(self, state: BuildingState, f: int, d: int, i: int, budget_s: float) -> Commitment | None:
         """The single commitment of a car j that car i (free, late for call (f, d)) keeps in
-        time, while j boards the call within `budget_s`: that of the soonest such j, or None."""
+        time, while j boards the call within `budget_s`: that of the soonest such j. Failing
+        that (`strict`), where the call is late on its own wait on car i: j's call the other way
+        at f, which car i boards in time for its wait (j's stop at f holds the floor's
+        interval). Or None."""
         s, c, step_s = self.settings, self.config, state.step_s
         best = None
+        other = None  # failing that, the other way's call at f (`strict` buildings)
         for j, mine in self._by_car().items():
             if j == i or len(mine) != 1 or state.cars[j].mode != "normal":
                 continue
@@ -520,9 +597,30 @@ class Shield(DecisionModule):
                 ei = eta_steps(state, c, i, k.floor, IDLE, self.promise.express)
             else:
                 ei = self._eta(state, i, k.floor, k.direction)
-            if (ej * step_s <= budget_s and ei * step_s + s.guard_margin_s <= self._budget(state, k)
-                    and (best is None or ej < best[0])):
-                best = (ej, k)
+            if ej * step_s > budget_s:
+                continue
+            if ei * step_s + s.guard_margin_s <= self._budget(state, k):
+                if best is None or ej < best[0]:
+                    best = (ej, k)
+            elif (self.strict and k.floor == f and k.direction == -d
+                  and ei * step_s + s.guard_margin_s
+                  <= self.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[f]
+                  and (other is None or ej < other[0])):
+                # The other way at the call's own floor, in time for its wait but not for the
+                # floor's interval: j's stop there boards this call within `budget_s`, the
+                # interval's too, so that stop is the floor's (seen: a car arriving up at floor 6,
+                # committed to its down call, left the up queue to a car delivering three riders
+                # from the top, 136 s; that car boarded the down call in 14 s, with the margin 22 s
+                # against the interval's 20 s left and the wait's 50 s). Only where no exchange
+                # keeps both.
+                other = (ej, k)
+        if best is None and other is not None:
+            # ... and only for a call late on its own wait on car i: late on the interval alone,
+            # the stop j makes at f for k holds that interval for it (seen: a car arriving up at
+            # floor 2 for its up call handed it to a car bringing riders down, which took it 86 s).
+            wait = (state.wait_up if d == UP else state.wait_down)[f]
+            if self._eta(state, i, f, d) * step_s + s.guard_margin_s > self.max_wait_s - wait:
+                best = other
         return None if best is None else best[1]
 
     def _pair(self, state: BuildingState, j: int, a: Commitment, b: Commitment) -> bool:
@@ -539,6 +637,27 @@ class Shield(DecisionModule):
         back = 2 * run(first) * c.ticks_per_floor + (run(first) + 1) * c.dwell_steps + 2
         return (e * step_s + margin <= self._budget(state, first)
                 and (e + back) * step_s + margin <= self._budget(state, second))
+
+    def _sweep_room(self, state: BuildingState, k: Commitment, stops) -> bool:
+        """The car driven plain to commitment k, its nearest stop, boarding every queue of its
+        travel way on the way and at k's floor, still has room at its later stops (`stops`) up to
+        the last one past its guard (a call waited guard_s, a floor service_guard_s without a
+        stop): a younger stop beyond has time for another car (seen: a car sent to floor 5's down
+        call ran express for a down call at 1 lit 36 s, passed floor 7's down queue and left it to
+        a car that came nearly full: 126 s)."""
+        car = state.cars[k.car]
+        p = car.position
+        m = (k.floor > p) - (k.floor < p)
+        tight = [x.floor for x in stops if x is not k and (
+            self._floor_gap(state, x.floor) >= self.service_guard_s if x.direction == IDLE
+            else (state.wait_up if x.direction == UP else state.wait_down)[x.floor] >= self.guard_s)]
+        if m == 0 or not tight:
+            return True
+        last = max(tight, key=lambda g: (g - p) * m)
+        later = [x.floor for x in stops if x is not k and (last - x.floor) * m >= 0]
+        lit = state.hall_up if m > 0 else state.hall_down
+        on_way = [g for g in range(state.n_floors) if lit[g] and (g - p) * m > 0 and (k.floor - g) * m > 0]
+        return room_along(state, car, on_way + [k.floor] + later, m)
 
     @staticmethod
     def _onward(k: Commitment, stops) -> int:
@@ -609,6 +728,11 @@ class Shield(DecisionModule):
                 best = (e, j)
         return None if best is None else best[1]
 
+    def _late(self, state: BuildingState, k: Commitment) -> bool:
+        """Commitment k's car, driven there from now, misses its bound (with the margin)."""
+        e = self._eta(state, k.car, k.floor, k.direction)
+        return e * state.step_s + self.settings.guard_margin_s > self._budget(state, k)
+
     def _budget(self, state: BuildingState, k: Commitment) -> float:
         """Seconds left before commitment k's bound (the promised wait, or the service interval)."""
         interval = self.service_interval_s - self._floor_gap(state, k.floor)
@@ -665,7 +789,7 @@ class Shield(DecisionModule):
         there from where it will be next step, with a stop on the way, still fits: it can stop
         there with room (no rider bound away), the controller's target keeps it so, and its
         drive, a floor further and a dwell later, ends in time."""
-        car, c = state.cars[k.car], self.config
+        c = self.config
         if not (self._able(state, k.car, k.floor) and _stays_able(state, k.car, target, k.floor)):
             return False
         e = eta_steps(state, c, k.car, k.floor, IDLE, self.promise.express) + c.ticks_per_floor + c.dwell_steps + 1
@@ -744,11 +868,18 @@ class Shield(DecisionModule):
                 # When another car's own target already serves the call in time (and nothing
                 # on its way can fill it), the promise moves to that car (the shield adds a
                 # promise, not a new plan).
+                # Where every call is committed on arrival (not `strict`), only to a car no later
+                # than the held car driven there itself: the controller can take the new car away
+                # the next step, and the commitment must not be left worse off than it was (seen:
+                # a white-box policy sent a car 15 floors off each time the held car 3 floors off
+                # was moved to it, then turned that one away; the call waited 122-128 s).
+                mine = None if self.strict else self._eta(state, k.car, k.floor, k.direction)
                 held = {x.car for x in self.commitments()} | set(out)
                 j = next((j for j in range(len(state.cars)) if j not in held
                           and state.cars[j].mode == "normal" and (
                     (ej := route_eta(state, self.config, j, base[j], k.floor, k.direction, worst)) is not None
                     and ej * state.step_s + s.guard_margin_s <= budget
+                    and (mine is None or ej <= mine)
                     and self._route_kept(state, k, j, base[j]))), None)
                 if j is not None:
                     k.car = j
@@ -759,6 +890,11 @@ class Shield(DecisionModule):
             # only the drives that plain stops could make late or fill (needs_express).
             express = (self.promise.express and base is None) or needs_express(
                 state, self.config, k, to, self._budget(state, k) - s.guard_margin_s, self.strict)
+            if not express and self.strict and to == k.floor and not self._sweep_room(state, k, stops.get(k.car, ())):
+                # Its later stops on the sweep need room too: a plain run boards the queues on the
+                # way and at the call (seen: a car committed to down calls at 4 and 2 stopped for
+                # floor 5's queue of 4, filled at 4 and reached floor 2 full: 92 s).
+                express = True
             out[k.car] = (to, MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, express)
             if express and to != k.floor and self.strict:
                 # Delivering first, it boards nobody (a rider boarded could take it further),
@@ -910,6 +1046,21 @@ def _stays_able(state: BuildingState, i: int, target: int, floor: int) -> bool:
         if any(away_lit[g] for g in range(state.n_floors) if lo <= g <= hi and g != p):
             return False
     return not away_lit[target]
+
+
+def _all_lost(state: BuildingState, f: int, free: list[int], away: dict[int, bool],
+              base: list[int], tick: float) -> bool:
+    """Every free car able to stop at floor f is lost to it in the next step, one of them at
+    least by leaving the end-of-shaft detour's reach (`Shield._able`: driven away, its riders
+    bound away, out of reach a step on), the others so or about to board riders bound away
+    (seen: a car turned down from floor 8 with a rider left floor 9's detour as the other
+    delivered its rider at 5 and boarded one for the lobby there: 92 s without a stop).
+    `tick`: the floors a car moves in a step's tick."""
+    leaving = {i: away[i] and not state.cars[i].doors_open
+               and not _passes(state.cars[i], f, state.capacity)
+               and abs(f - state.cars[i].position) + tick > DETOUR_FLOORS for i in free}
+    return any(leaving.values()) and all(leaving[i] or not _stays_able(state, i, base[i], f)
+                                         for i in free)
 
 
 def _on_way(car, g: int, f: int) -> bool:

@@ -1,0 +1,307 @@
+"""Session 13's rules at 10 x 3 (docs/shield.md, "Session 13"), each on a snapshot taken from
+the trace it came from, each failing on the shield before it: a car held for a floor's stop that
+alone is in time keeps it, a committed car the controller sends to a late floor takes its stop, a
+car stopping at its rider's floor holds that floor, a car driven to its call runs express where its
+sweep would fill before its later stops past their guard, a floor whose able cars are all lost the next step is
+committed, an early stop does not take the car a floor past its guard needs, and the end floor of
+the shaft goes to a committed car's sweep at its last step in time."""
+
+from __future__ import annotations
+
+from liftshield.shield import Shield
+from liftshield.shield.commitments import (Commitment, drive_target, eta_steps, needs_express,
+                                           room_along, route_eta)
+from liftshield.shield.shield import DETOUR_FLOORS, LAST_ABLE_CARS, _passes, _stays_able
+from liftshield.sim.building import Building
+from liftshield.sim.state import DOWN, IDLE, UP
+from tests.shield_snapshots import CONFIG, T, snapshot_shield as _shield
+
+
+def test_a_car_held_for_a_floor_whose_call_is_late_keeps_the_stop():
+    """The trace of 610004793 at 588 s: car 1 (floor 3, riders to 1 and the lobby) holds floor
+    2's stop a floor away, in time, while floor 2's down call (72 s) is committed to car 0, late
+    from floor 8; car 2, full for the lobby at 7, holds floor 4's stop. A down call at 5 (56 s,
+    floor 5 stopped at 10 s ago) passes its guard with every car busy: car 2, in time for it,
+    takes it, not car 1, the sooner, and car 1 keeps floor 2's stop (taken, it left floor 2 to
+    the late car: 92 s without a stop)."""
+    tpf = CONFIG.ticks_per_floor
+    waiting = [(T - 36, 2, DOWN, 0), (T - 28, 5, DOWN, 0), (T - 25, 4, DOWN, 0)]
+    cars = [(8, DOWN, []), (3, DOWN, [0, 1]), (7, DOWN, [0] * 8)]
+    # Ten seconds ago car 1 stopped at floor 5 (with room): the call's bound is its own wait.
+    before = [(f * tpf, d, 0, f == 5, list(r)) for f, d, r in [cars[0], (5, DOWN, [0, 1]), cars[2]]]
+    shield = Shield(CONFIG)
+    assert shield.strict
+    shield.observe(Building.from_snapshot(CONFIG, T - 5, before, waiting).state())
+    state = Building.from_snapshot(CONFIG, T, [(f * tpf, d, 0, False, list(r)) for f, d, r in cars],
+                                   waiting).state()
+    shield.observe(state)
+    shield.calls[(2, DOWN)] = Commitment(2, DOWN, 0, T - 36, state.time_s, "test")
+    shield.floors[2] = Commitment(2, IDLE, 1, T, state.time_s, "test")
+    shield.floors[4] = Commitment(4, IDLE, 2, T, state.time_s, "test")
+    step, margin = state.step_s, shield.settings.guard_margin_s
+    # Floor 2's call is late on car 0; car 1's stop there is in time.
+    assert shield._eta(state, 0, 2, DOWN) * step + margin > shield._budget(state, shield.calls[(2, DOWN)])
+    assert shield._eta(state, 1, 2, IDLE) * step + margin <= shield._budget(state, shield.floors[2])
+    # The call at 5 is past its guard; car 2 is in time for it, car 1 sooner (the old choice).
+    assert state.wait_down[5] == 56 and state.wait_down[5] >= shield.guard_s
+    budget = shield._budget(state, Commitment(5, DOWN, -1, T - 28, state.time_s, "")) - margin
+    assert shield._eta(state, 2, 5, DOWN) * step <= budget
+    assert shield._eta(state, 1, 5, DOWN) < shield._eta(state, 2, 5, DOWN)
+    shield.plan(state, [2, 1, 0])
+    assert shield.calls[(5, DOWN)].car == 2
+    assert shield.floors[2].car == 1
+
+
+def test_a_committed_car_the_controller_sends_to_a_late_floor_takes_its_stop():
+    """The trace of 609001071 (tests/cases/10x3-white_box-bursts-609001071.json, 404 s): floor 9
+    has waited 48 s without a stop; car 0, empty, going up at 7.5 from the lobby, is committed to
+    floor 8's down call and the controller sends it to floor 9 itself (its route back to 8 turns
+    there), in time for floor 9's interval, its call at 8 still in time after the stop. The only
+    free car able to stop at 9, car 1, loading six riders at the lobby, is ~46 s off: late. The
+    floor's stop goes to car 0 (before the repair it went to car 1, and floor 9 went 92 s)."""
+    tpf = CONFIG.ticks_per_floor
+    # The snapshot's own state (positions in ticks, car 1 loading with its doors open, car 2
+    # delivering three riders at floor 1), without the queues at floors 6 and 7.
+    cars = [(15, UP, 0, False, []),                      # car 0 at 7.5, empty, going up
+            (0, UP, 1, True, [5, 3, 7, 3, 1, 9]),        # car 1 at the lobby, loading six riders
+            (1 * tpf, DOWN, 0, True, [0, 0, 0])]         # car 2 at floor 1, three riders for 0
+    waiting = [(T - 35, 8, DOWN, 0), (T - 24, 9, DOWN, 3), (T - 24, 9, DOWN, 8)]
+    state = Building.from_snapshot(CONFIG, T, cars, waiting).state()
+    shield = Shield(CONFIG)
+    assert shield.strict
+    shield.observe(state)
+    assert state.cars[0].position == 7.5
+    # As in the trace, floor 8 had a stop with room 52 s before (its down call has waited 70 s).
+    shield._last_service[8] = state.time_s - 52
+    shield.calls[(8, DOWN)] = Commitment(8, DOWN, 0, T - 35, state.time_s, "test")
+    base = [9, 1, 0]  # nearest-car's targets at that step: car 0 sent up to floor 9
+
+    gap, margin, interval, step = 48.0, shield.settings.guard_margin_s, shield.service_interval_s, state.step_s
+    assert shield._floor_gap(state, 9) == gap and gap >= shield.service_guard_s
+    assert 9 not in shield.floors and (9, DOWN) not in shield.calls
+    # The free cars: car 1 the only one able to stop at 9, and late for floor 9's interval.
+    assert [shield._able(state, i, 9) for i in (1, 2)] == [True, False]
+    e1 = eta_steps(state, CONFIG, 1, 9, IDLE, shield.promise.express)
+    assert gap + e1 * step + margin >= interval
+    # Car 0: committed to 8 down, sent to 9 by the controller (base), and in time there.
+    assert [k.car for k in shield.commitments()] == [0]
+    e0 = route_eta(state, CONFIG, 0, base[0], 9, IDLE)
+    assert base[0] == 9 and e0 is not None
+    assert gap + e0 * step + margin < interval
+    # Its call at 8, boarded on the way down from 9 after the stop, stays in time.
+    k = shield.calls[(8, DOWN)]
+    assert shield._floor_gap(state, 8) == 52.0
+    assert (e0 + CONFIG.dwell_steps + 1 + tpf) * step + margin <= shield._budget(state, k)
+
+    shield.plan(state, base)
+    assert shield.floors[9].car == 0
+    assert shield.calls[(8, DOWN)].car == 0
+
+
+def test_a_committed_car_stops_at_its_riders_floor_short_of_its_call_and_holds_that_floor():
+    """The trace of 610000929 at 112 s: every car committed (car 0, seven riders for the lobby, to
+    the calls at 4; car 2, empty, to the down call at 8; car 1 to the down call at 1), so no free
+    car for floor 9, whose down queue has waited 26 s, past its service guard. Car 1 goes up to
+    deliver a rider at 9 first: its drive target is the floor itself, short of its call, and it
+    stops there anyway. It takes floor 9's stop, served the way it goes on from there (down, to
+    its call at 1), both in time (before, refused for its target being the floor, floor 9 went
+    92 s without a stop)."""
+    waiting = [(T - 30, 4, UP, 6), (T - 9, 4, DOWN, 0), (T - 30, 8, DOWN, 2),
+               (T - 12, 1, DOWN, 0), (T - 13, 9, DOWN, 7)]
+    shield, state = _shield([(3, UP, [0] * 7), (4, UP, [9]), (5, UP, [])], waiting)
+    shield.calls[(4, UP)] = Commitment(4, UP, 0, T - 30, state.time_s, "test")
+    shield.calls[(4, DOWN)] = Commitment(4, DOWN, 0, T - 9, state.time_s, "test")
+    shield.calls[(8, DOWN)] = Commitment(8, DOWN, 2, T - 30, state.time_s, "test")
+    shield.calls[(1, DOWN)] = Commitment(1, DOWN, 1, T - 12, state.time_s, "test")
+    call = shield.calls[(1, DOWN)]
+    gap, margin, interval, step = 26.0, shield.settings.guard_margin_s, shield.service_interval_s, state.step_s
+    assert shield._floor_gap(state, 9) == gap and gap >= shield.service_guard_s
+    assert drive_target(state, call) == 9 != call.floor  # its rider's floor, short of its call
+    assert gap + eta_steps(state, CONFIG, 1, 9, IDLE, True) * step + margin < interval
+    shield.plan(state, [9, 9, 9])
+    # No free car: every car still holds a call (rule 5 falls to `_along`).
+    assert {k.car for k in shield.calls.values()} == {0, 1, 2}
+    assert shield.calls[(1, DOWN)].car == 1
+    assert 9 in shield.floors and shield.floors[9].car == 1
+    assert "on its way to floor 1" in shield.floors[9].reason
+
+
+def test_a_car_driven_to_its_call_runs_express_where_its_sweep_would_fill_before_its_later_call():
+    """The trace of 609001943 at 452 s: car 0, between floors 6 and 5 on its way down with three
+    riders for the lobby, is committed to the down calls at 4 (2 waiting) and 2 (2 waiting); floor
+    5's down queue of 4 is committed to car 1. The controller (the fallback) sends car 0 to the
+    lobby, a route not kept, so the shield drives it itself to its nearest commitment, floor 4.
+    needs_express alone says a plain run will do (3 riders + floor 5's 4 leave room at 4), but a
+    plain car stops at 5 and at 4, boarding both queues, and reaches floor 2 full (it went 92 s
+    without a stop). The car runs express to 4."""
+    waiting = [(T - 32, 2, DOWN, 0), (T - 29, 2, DOWN, 0),
+               (T - 29, 4, DOWN, 1), (T - 8, 4, DOWN, 0),
+               (T - 30, 5, DOWN, 0), (T - 19, 5, DOWN, 0), (T - 11, 5, DOWN, 2), (T - 8, 5, DOWN, 0),
+               (T - 20, 9, DOWN, 0), (T - 8, 9, DOWN, 0)]
+    tpf = CONFIG.ticks_per_floor
+    cars = [(11 * tpf // 2, DOWN, 0, False, [0, 0, 0]),  # floor 5.5, going down
+            (6 * tpf, UP, 0, False, [8]), (13 * tpf // 2, UP, 0, False, [])]
+    state = Building.from_snapshot(CONFIG, T, cars, waiting).state()
+    shield = Shield(CONFIG)
+    assert shield.strict
+    shield.observe(state)
+    shield.calls[(2, DOWN)] = Commitment(2, DOWN, 0, T - 32, state.time_s, "test")
+    call4 = shield.calls[(4, DOWN)] = Commitment(4, DOWN, 0, T - 29, state.time_s, "test")
+    shield.calls[(5, DOWN)] = Commitment(5, DOWN, 1, T - 30, state.time_s, "test")
+    shield.floors[9] = Commitment(9, IDLE, 2, T, state.time_s, "test")
+    car = state.cars[0]
+    assert 5 < car.position < 6 and car.direction == DOWN and car.load == 3
+    assert [state.waiting[f] for f in (2, 4, 5)] == [2, 2, 4]
+    base = [0, 8, 9]
+    # Preconditions: needs_express alone lets the drive to 4 run plain (room for floor 5's queue,
+    # in time with a stop there); boarding floor 5's and 4's queues leaves no room at floor 2.
+    slack = shield._budget(state, call4) - shield.settings.guard_margin_s
+    assert not needs_express(state, CONFIG, call4, 4, slack, True)
+    assert room_along(state, car, [5, 4], DOWN)
+    assert not room_along(state, car, [5, 4, 2], DOWN)
+    target, _rule, _why, express = shield.forced(state, base)[0]
+    assert target == 4  # driven by the shield to its nearest commitment, the controller's route not kept
+    assert express
+
+
+def test_a_floor_whose_able_cars_are_all_lost_next_step_is_committed_past_its_guard():
+    """The trace of 605004275 (tests/cases/10x3-abandon_before_guard-second_entrance-605004275.json,
+    464 s): floor 9's down queue has waited 34 s without a stop, past the guard. Car 2, at 6 with a
+    rider for the lobby, can stop at 9 only by the end-of-shaft detour, exactly 3 floors off, and
+    the controller drives it down, out of the detour's reach a step on. Car 0, going up at 4.5 with
+    a rider for 5, passes 9, but it is sent to 5, where a down call is lit: it is about to board
+    a rider bound away (`_stays_able` false). Car 1 (at 4, a rider for the lobby) cannot stop at 9.
+    Two cars in time a step ahead, yet both lost the next step: the floor is committed now
+    (before the repair nothing was, both were lost and floor 9 went 92 s without a stop)."""
+    tpf = CONFIG.ticks_per_floor
+    waiting = [(T - 17, 9, DOWN, 0), (T - 17, 9, DOWN, 3), (T - 17, 9, DOWN, 5), (T - 2, 5, DOWN, 0)]
+    cars = [(9, UP, 0, False, [5]),            # car 0 at 4.5, going up, its rider for 5
+            (4 * tpf, DOWN, 0, False, [0]),    # car 1 at 4, going down, its rider for the lobby
+            (6 * tpf, DOWN, 0, False, [0])]    # car 2 at 6, going down, its rider for the lobby
+    state = Building.from_snapshot(CONFIG, T, cars, waiting).state()
+    shield = Shield(CONFIG)
+    assert shield.strict
+    shield.observe(state)
+    base = [5, 0, 0]  # the controller's targets: car 0 to its rider's floor, cars 1 and 2 down
+    assert [state.cars[i].position for i in range(3)] == [4.5, 4.0, 6.0]
+    assert state.hall_down[5] and state.hall_down[9]
+
+    gap, margin, interval, step = 34.0, shield.settings.guard_margin_s, shield.service_interval_s, state.step_s
+    assert shield._floor_gap(state, 9) == gap and gap >= shield.service_guard_s
+    assert not shield.commitments()
+    # Both free cars able to stop at 9 now (car 2 only by the detour), car 1 not.
+    assert [shield._able(state, i, 9) for i in range(3)] == [True, False, True]
+    assert _passes(state.cars[0], 9, state.capacity) and not _passes(state.cars[2], 9, state.capacity)
+    # Counted a step ahead (car 2 driven away a step further off), both are still in time: two
+    # able cars, more than the last LAST_ABLE_CARS, and neither late now.
+    eta = {i: eta_steps(state, CONFIG, i, 9, IDLE, shield.promise.express) for i in (0, 2)}
+    away = {i: (base[i] - state.cars[i].position) * (9 - state.cars[i].position) < 0 for i in (0, 2)}
+    assert away == {0: False, 2: True}
+    able = [i for i in (0, 2) if gap + step + margin + (eta[i] + away[i]) * step < interval]
+    assert able == [0, 2] and len(able) > LAST_ABLE_CARS
+    assert all(gap + eta[i] * step + margin < interval for i in (0, 2))
+    # Not every able car flees (car 0 is not driven away): the earlier "fleeing" rule does not fire.
+    # Car 2 leaves the detour's reach a step on; car 0 boards the down call at 5 (bound away from 9).
+    assert abs(9 - state.cars[2].position) == DETOUR_FLOORS
+    assert abs(9 - state.cars[2].position) + 1 / tpf > DETOUR_FLOORS and not state.cars[2].doors_open
+    assert not _stays_able(state, 0, base[0], 9)
+
+    shield.plan(state, base)
+    assert 9 in shield.floors
+    assert shield.floors[9].car in (0, 2)  # car 2 (stops in ~12 s), as in the trace
+    assert "leaving its detour's reach or about to board riders bound away" in shield.floors[9].reason
+
+
+def test_an_early_stop_does_not_take_the_car_sent_to_a_floor_past_its_guard():
+    """The trace of 590000361 (tests/cases/10x3-turn_at_floors-pattern-590000361.json, 116 s,
+    fallback mode): floor 8's up call has waited 34 s (past the guard) and has two able cars: car
+    2, empty at floor 7, sent up to 8 by nearest-car, and car 0 (at 6.5 going up with two riders
+    for 7), which at 7 boards a rider bound down, so it does not stay able for 8. Floor 6's down
+    call is 2 s old (under the guard): car 2 is its only free able car, and driven to 8 it boards
+    the up call there, bound away from 6 (`losing`). Before the repair floor 6 was committed early
+    to car 2, which turned back, and floor 8 went 94 s without a stop; now floor 6 is not
+    committed to car 2, and car 2 is left free (to go on to 8)."""
+    tpf = CONFIG.ticks_per_floor
+    # The snapshot's own state (positions in ticks), without the down queues at floors 1, 2, 4.
+    cars = [(13, UP, 0, False, [7, 7]),           # car 0 at 6.5 going up, two riders for 7
+            (5 * tpf, DOWN, 1, True, [0, 0, 0]),  # car 1 at floor 5, three riders for the lobby
+            (7 * tpf, UP, 0, False, [])]          # car 2 at floor 7 going up, empty
+    waiting = [(T - 17, 8, UP, 9), (T - 2, 7, DOWN, 0), (T - 1, 6, DOWN, 2)]
+    state = Building.from_snapshot(CONFIG, T, cars, waiting).state()
+    shield = Shield(CONFIG)
+    assert shield.strict
+    shield.observe(state)
+    base = [7, 0, 8]  # nearest-car's targets at that step
+    assert state.cars[0].position == 6.5 and state.cars[2].position == 7.0
+    assert not shield.commitments()
+
+    margin, interval, step = shield.settings.guard_margin_s, shield.service_interval_s, state.step_s
+    # Floor 8 past its guard, floor 6 (2 s) under it.
+    assert shield._floor_gap(state, 8) == 34.0 >= shield.service_guard_s
+    assert shield._floor_gap(state, 6) == 2.0 < shield.service_guard_s
+    # Floor 8: car 2, sent there, able to stop there; car 0 able too but not staying so (the down
+    # call at 7 it is driven to); car 1 not able. No other car stays able for 8.
+    assert base[2] == 8 and shield._able(state, 2, 8)
+    assert shield._able(state, 0, 8) and not _stays_able(state, 0, base[0], 8)
+    assert not shield._able(state, 1, 8)
+    # Floor 6: car 2 the only able car, about to board a rider bound away (`losing`), in time:
+    # the last able car, which rule 5 used to commit early.
+    assert [i for i in range(3) if shield._able(state, i, 6)] == [2]
+    assert not _stays_able(state, 2, base[2], 6)
+    e2 = eta_steps(state, CONFIG, 2, 6, IDLE, shield.promise.express)
+    assert 2.0 + e2 * step + margin < interval
+    assert 1 <= LAST_ABLE_CARS
+
+    shield.plan(state, base)
+    assert 6 not in shield.floors or shield.floors[6].car != 2
+    assert all(k.car != 2 for k in shield.commitments())  # car 2 left free ...
+    assert 2 not in shield.forced(state, base)  # ... to the controller's target, floor 8
+
+
+def _sweep(gap_steps):
+    """The state of 590001102 at 50 s, floor 9's down queue `gap_steps` steps old: car 0 (floor 5)
+    and car 1 (floor 3), empty, going up to down calls at 6 and 5; car 2, empty at the lobby,
+    holding floor 1's stop (its down queue 46 s old). Floors 2, 3 and 8's queues are left out."""
+    waiting = [(T - 25, 6, DOWN, 0), (T - 21, 5, DOWN, 0), (T - 23, 1, DOWN, 0),
+               (T - gap_steps, 9, DOWN, 0)]
+    shield, state = _shield([(5, UP, []), (3, UP, []), (0, IDLE, [])], waiting)
+    shield.calls[(6, DOWN)] = Commitment(6, DOWN, 0, T - 25, state.time_s, "test")
+    shield.calls[(5, DOWN)] = Commitment(5, DOWN, 1, T - 21, state.time_s, "test")
+    shield.floors[1] = Commitment(1, IDLE, 2, T, state.time_s, "test")
+    return shield, state
+
+
+def test_the_top_floor_goes_to_a_sweep_up_only_at_its_last_step_in_time():
+    """The trace of 590001102 (tests/cases/10x3-fixed-pattern-590001102.json, 50 s): floor 9's down
+    call past its guard with no free car (every car committed); car 2 heading up from the lobby,
+    its only commitment floor 1's stop, floor 9 beyond it on the same sweep. Floor 9's queue goes
+    down, the other way, but at the top of the shaft everyone goes down: at the last step car 2
+    is in time (driven away a step, it would be late) floor 9's stop goes to car 2, on its way to
+    floor 1 (before the repair `_along` refused floor 9, and it went 94 s without a stop). Three
+    steps earlier, car 2 still in time a step later, it does not: another car may still come."""
+    base = [0, 0, 0]  # the policy's targets at that step
+    for gap_steps, given in ((16, False), (19, True)):
+        shield, state = _sweep(gap_steps)
+        margin, interval, step = shield.settings.guard_margin_s, shield.service_interval_s, state.step_s
+        gap = gap_steps * step
+        assert shield._floor_gap(state, 9) == gap and gap >= shield.service_guard_s
+        # No free car: every car holds a commitment; car 2's only one is floor 1's stop, its drive up.
+        assert sorted(shield._by_car()) == [0, 1, 2]
+        assert [k.floor for k in shield._by_car()[2]] == [1]
+        assert drive_target(state, shield.floors[1]) == 1 and state.cars[2].position == 0
+        # Floor 9's queue goes down only, and nobody has committed it.
+        assert state.hall_down[9] and not state.hall_up[9] and 9 not in shield.floors
+        # Car 2 stops at 9 after its stop at 1: in time now.
+        e = eta_steps(state, CONFIG, 2, 9, IDLE, True) + CONFIG.dwell_steps + 1
+        assert gap + e * step + margin < interval
+        later = gap + step + margin + (e + 1) * step  # driven away a step
+        shield.plan(state, base)
+        if given:
+            assert later >= interval  # the last step it is in time
+            assert 9 in shield.floors, "floor 9 not given at car 2's last step in time"
+            assert shield.floors[9].car == 2
+            assert "on its way to floor 1" in shield.floors[9].reason
+        else:
+            assert later < interval  # still in time a step later
+            assert 9 not in shield.floors
+        assert shield.floors[1].car == 2
