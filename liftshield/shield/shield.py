@@ -868,12 +868,15 @@ class Shield(DecisionModule):
                 # When another car's own target already serves the call in time (and nothing
                 # on its way can fill it), the promise moves to that car (the shield adds a
                 # promise, not a new plan).
-                # Where every call is committed on arrival (not `strict`), only to a car no later
-                # than the held car driven there itself: the controller can take the new car away
-                # the next step, and the commitment must not be left worse off than it was (seen:
-                # a white-box policy sent a car 15 floors off each time the held car 3 floors off
-                # was moved to it, then turned that one away; the call waited 122-128 s).
-                mine = None if self.strict else self._eta(state, k.car, k.floor, k.direction)
+                # Where every call is committed on arrival and committed cars run express (20 x 5),
+                # only to a car no later than the held car driven there itself: the controller can
+                # take the new car away the next step, and the commitment must not be left worse
+                # off than it was (seen: a white-box policy sent a car 15 floors off each time the
+                # held car 3 floors off was moved to it, then turned that one away; the call
+                # waited 122-128 s). Not at 50 x 10 (plain drives): measured there, it let a wait
+                # pass the 304 s bound on fresh seeds that the move kept (docs/shield.md).
+                own = not self.strict and self.promise.express
+                mine = self._eta(state, k.car, k.floor, k.direction) if own else None
                 held = {x.car for x in self.commitments()} | set(out)
                 j = next((j for j in range(len(state.cars)) if j not in held
                           and state.cars[j].mode == "normal" and (
