@@ -3,15 +3,19 @@ the trace it came from, each failing on the shield before it: a car held for a f
 alone is in time keeps it, a committed car the controller sends to a late floor takes its stop, a
 car stopping at its rider's floor holds that floor, a car driven to its call runs express where its
 sweep would fill before its later stops past their guard, a floor whose able cars are all lost the next step is
-committed, an early stop does not take the car a floor past its guard needs, and the end floor of
-the shaft goes to a committed car's sweep at its last step in time."""
+committed, an early stop does not take the car a floor past its guard needs, the end floor of
+the shaft goes to a committed car's sweep at its last step in time; from the fresh set
+611,000,000..: an end floor's stop goes to a committed car that hands its call on, and a
+commitment does not move to a car its riders' ride guard will turn back."""
 
 from __future__ import annotations
+
+import copy
 
 from liftshield.shield import Shield
 from liftshield.shield.commitments import (Commitment, drive_target, eta_steps, needs_express,
                                            room_along, route_eta)
-from liftshield.shield.shield import DETOUR_FLOORS, LAST_ABLE_CARS, _passes, _stays_able
+from liftshield.shield.shield import DETOUR_FLOORS, LAST_ABLE_CARS, RIDE, SERVICE, _passes, _stays_able
 from liftshield.sim.building import Building
 from liftshield.sim.state import DOWN, IDLE, UP
 from tests.shield_snapshots import CONFIG, T, snapshot_shield as _shield
@@ -305,3 +309,117 @@ def test_the_top_floor_goes_to_a_sweep_up_only_at_its_last_step_in_time():
             assert later < interval  # still in time a step later
             assert 9 not in shield.floors
         assert shield.floors[1].car == 2
+
+
+def test_an_end_floor_past_its_guard_takes_a_committed_car_whose_call_another_boards_on_its_way():
+    """The trace of 611000456 (/work/scratch/10x3-turn_at_floors-replay-611000456.json, 42 s):
+    three cars that were parked at floor 8 each hold one down call below as idle cars: car 0
+    (doors open at 6, a rider for the lobby) call 5, 42 s old; car 1 (6.5, going down, a rider
+    for the lobby) call 2, 40 s; car 2 (empty at 6, going down) call 4, 40 s, all under their
+    guard (56 s). Floor 9's down call is 26 s old, at its service guard, and nobody holds its
+    stop: no free car, and no committed car's drive passes the top of the shaft (`_along` gives
+    nothing). Car 1, the soonest there (~10 s, in time for floor 9's interval), holds only call
+    2, which car 2 boards on its way down to call 4 keeping it (`_shares`): car 1 takes floor
+    9's stop and hands call 2 to car 2. Before the repair nothing was committed, the cars ran on down, and floor 9 waited for a car
+    from the lobby: 92 s without a stop."""
+    tpf = CONFIG.ticks_per_floor
+    now = 21  # the trace's step; its arrivals, moved to the snapshot's step T
+    waiting = [(T - now + a, f, d, g) for a, f, d, g in
+               [(0, 5, DOWN, 0), (1, 2, DOWN, 0), (1, 4, DOWN, 0), (8, 9, DOWN, 2), (9, 0, UP, 8),
+                (14, 3, DOWN, 0), (20, 5, DOWN, 0)]]
+    cars = [(6 * tpf, DOWN, 1, True, [0]),    # car 0 at 6, doors open, its rider for the lobby
+            (13, DOWN, 0, False, [0]),        # car 1 at 6.5, going down, its rider for the lobby
+            (6 * tpf, DOWN, 0, False, [])]    # car 2 at 6, empty, going down
+    state = Building.from_snapshot(CONFIG, T, cars, waiting).state()
+    shield = Shield(CONFIG)
+    assert shield.strict
+    shield.observe(state)
+    shield.calls[(5, DOWN)] = Commitment(5, DOWN, 0, T - now, state.time_s, "test")
+    shield.calls[(2, DOWN)] = Commitment(2, DOWN, 1, T - now + 1, state.time_s, "test")
+    shield.calls[(4, DOWN)] = Commitment(4, DOWN, 2, T - now + 1, state.time_s, "test")
+    base = [8, 8, 8]  # the policy's targets at that step
+    step, margin, interval = state.step_s, shield.settings.guard_margin_s, shield.service_interval_s
+    assert [state.cars[i].position for i in range(3)] == [6.0, 6.5, 6.0]
+
+    # Floor 9: its down call 26 s old, at its service guard, its stop held by nobody.
+    gap = shield._floor_gap(state, 9)
+    assert gap == 26.0 and gap >= shield.service_guard_s
+    assert state.hall_down[9] and 9 not in shield.floors and (9, DOWN) not in shield.calls
+    # Every car committed, one call each; no committed car's drive passes floor 9.
+    assert {i: [(k.floor, k.direction) for k in ks] for i, ks in shield._by_car().items()} == \
+        {0: [(5, DOWN)], 1: [(2, DOWN)], 2: [(4, DOWN)]}
+    assert shield._along(state, 9, gap) is None
+    # Every car can stop at 9 in time (car 1 soonest, ~10 s), each call under its guard.
+    eta = {i: eta_steps(state, CONFIG, i, 9, IDLE, shield.promise.express) for i in range(3)}
+    assert all(shield._able(state, i, 9) and gap + eta[i] * step + margin < interval for i in range(3))
+    assert eta[1] < min(eta[0], eta[2])
+    assert state.wait_down[2] == 40.0 and all(
+        state.wait_down[g] + step <= shield.guard_s for g in (2, 4, 5))
+    # Car 2, on its way down to call 4, boards call 2 in time keeping its own (car 1 left out).
+    call2 = shield.calls[(2, DOWN)]
+    without = copy.deepcopy(shield)
+    del without.calls[(2, DOWN)]
+    assert without._shares(state, call2, shield._budget(state, call2) - margin) == 2
+
+    shield.plan(state, base)
+    assert 9 in shield.floors, "floor 9 left without a stop past its guard"
+    assert shield.floors[9].car == 1
+    assert shield.calls[(2, DOWN)].car == 2, "car 1's call 2 not handed to car 2"
+    assert "its call 2 to car 2" in shield.floors[9].reason
+    assert shield.calls[(4, DOWN)].car == 2 and shield.calls[(5, DOWN)].car == 0
+
+
+def test_a_floor_stop_does_not_move_to_a_car_its_riders_would_turn_back():
+    """The trace of 611004002 (/work/scratch/10x3-white_box-interfloor-611004002.json, 402 s):
+    floor 9's stop (its down call 14 s old) is committed to car 2, empty, its doors open at
+    floor 8; car 1 (at 6 going down, a rider for 5) holds floor 0's stop. The white-box
+    controller sends car 2 down to the lobby (a route that leaves floor 9, refused by
+    `_reserve`) and car 0, half a floor above the lobby heading down with four riders for the
+    lobby, the first aboard 72 s, up to floor 9. Car 0's route reaches floor 9 in time for the
+    stop, but its riders would pass the ride guard (100 s) on the way, carried away from the
+    lobby: before the repair the stop moved to car 0, the ride guard turned it back at floor 6
+    and floor 9 went 92 s without a stop. The stop stays on car 2, which the shield drives to 9."""
+    tpf = CONFIG.ticks_per_floor
+    # The snapshot's own state at 402 s (positions in ticks), its steps shifted to T.
+    cars = [(1, DOWN, 0, False, [0, 0, 0, 0]),  # car 0 at 0.5 going down, four riders for the lobby
+            (6 * tpf, DOWN, 0, False, [5]),     # car 1 at floor 6 going down, a rider for 5
+            (8 * tpf, IDLE, 1, True, [])]       # car 2 at floor 8, empty, doors open
+    waiting = [(T - 25, 5, DOWN, 0), (T - 21, 0, UP, 7), (T - 19, 1, UP, 6), (T - 19, 3, DOWN, 1),
+               (T - 16, 5, DOWN, 4), (T - 12, 2, UP, 8), (T - 7, 9, DOWN, 0), (T - 3, 0, UP, 8)]
+    shield = Shield(CONFIG)
+    assert shield.strict
+    # 72 s earlier car 0 already carried riders for the lobby (the shield's rider ages come from
+    # what it observed): then at floor 7 going down, doors shut.
+    before = [(7 * tpf, DOWN, 0, False, [0]), (9 * tpf, DOWN, 0, False, []), (8 * tpf, UP, 0, False, [])]
+    shield.observe(Building.from_snapshot(CONFIG, T - 36, before, []).state())
+    state = Building.from_snapshot(CONFIG, T, cars, waiting).state()
+    shield.observe(state)
+    assert state.cars[0].position == 0.5 and state.cars[0].direction == DOWN
+    shield.floors[0] = Commitment(0, IDLE, 1, T - 12, state.time_s, "test")
+    k = shield.floors[9] = Commitment(9, IDLE, 2, T - 6, state.time_s, "test")
+    base = [9, 0, 0]  # the controller's targets: car 0 up to floor 9, cars 1 and 2 down to the lobby
+
+    step, margin, guard = state.step_s, shield.settings.guard_margin_s, shield.settings.ride_guard_s
+    budget = shield._budget(state, k)
+    # Car 2's own route leaves floor 9 (and it is not held in reserve).
+    assert route_eta(state, CONFIG, 2, base[2], 9, IDLE, True) is None
+    assert not shield._reserve(state, k, budget, base[2])
+    # Car 0, free and sent to 9: its route reaches floor 9 in time for the stop ...
+    assert all(x.car != 0 for x in shield.commitments())
+    e0 = route_eta(state, CONFIG, 0, base[0], 9, IDLE, True)
+    assert e0 is not None and e0 * step + margin <= budget
+    assert shield._route_kept(state, k, 0, base[0])
+    # ... but its riders, aboard 72 s (under the ride guard now), pass it on the way ...
+    age = state.time_s - min(t for t in shield._call_since[0] if t is not None)
+    assert age == 72.0 and age < guard <= age + e0 * step
+    # ... carried up, away from their floor, the lobby.
+    assert [g for g, on in enumerate(state.cars[0].car_calls) if on] == [0]
+    assert 0 < state.cars[0].position < 9
+    # Car 1, holding floor 0's stop, is not free to take it.
+    assert shield.floors[0].car == 1
+
+    forced = shield.forced(state, base)
+    assert shield.floors[9].car == 2, "floor 9's stop moved to car 0, whose riders turn it back"
+    assert forced[2][0] == 9 and forced[2][1] == SERVICE  # the shield drives car 2 to floor 9
+    assert 0 not in forced or forced[0][1] != SERVICE  # car 0 not given the stop's drive
+    assert 0 not in forced or forced[0][1] != RIDE  # (and not yet turned back by the ride guard)

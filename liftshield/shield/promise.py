@@ -62,9 +62,9 @@ NOT_HELD: dict[tuple[int, int], str] = {
 # Shapes in scope where the falsifier still found counterexamples on fresh seeds: the promise is
 # stated with them, never as if it were proven (docs/shield.md, "Falsifier").
 FALSIFIED: dict[tuple[int, int], str] = {
-    (10, 3): "falsified on fresh seeds: floors 92 s without a stop with room (limit 90 s) in 2 of the"
-             " last 10,000 fresh falsifier episodes against this shield (session 13), 2 such gap cases open;"
-             " no wait over 120 s in session 13's 10,000 fresh episodes (worst 110 s)",
+    (10, 3): "falsified on fresh seeds: a floor 94 s without a stop with room (limit 90 s) in 1 of the"
+             " last 10,000 fresh falsifier episodes against this shield (session 13), 1 such gap case open;"
+             " no wait over 120 s in session 13's 20,000 fresh episodes (worst 110 s)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 

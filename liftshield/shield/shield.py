@@ -423,6 +423,26 @@ class Shield(DecisionModule):
                         self.floors[f] = Commitment(
                             f, IDLE, j, state.step, state.time_s,
                             f"floor {f} without a stop for {gap:.0f} s, car {j} stops there on its way to floor {k.floor}")
+                    elif self.strict and gap >= self.service_guard_s and f in (0, state.n_floors - 1):
+                        # Nor that, at an end of the shaft (no committed car's sweep passes it on
+                        # the way: `_along` gives it only at its last step): a car able to stop
+                        # there in time holding one call under its guard that another committed
+                        # car boards on its way (`_shares`) hands the call to that car and takes
+                        # the floor (seen: three empty cars at floor 8 each given a down
+                        # call below as idle cars, floor 9's down call 16 s old; at its guard all
+                        # were committed, the empty one ran on down, boarded riders for the lobby
+                        # at 5, and floor 9 waited for a car from the lobby: 92 s).
+                        got = self._freed(state, f, gap)
+                        if got is not None:
+                            j, k, m = got
+                            k.car = m
+                            k.reason = f"moved from car {j} to car {m} (on its way; car {j} takes floor {f}); " \
+                                       + k.reason.split("; ")[-1]
+                            self.floors[f] = Commitment(
+                                f, IDLE, j, state.step, state.time_s,
+                                f"floor {f} without a stop for {gap:.0f} s, car {j} stops in "
+                                f"~{eta_steps(state, c, j, f, IDLE, self.promise.express) * step_s:.0f} s; "
+                                f"its call {k.floor} to car {m}")
                     continue
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, IDLE) is not None]
                 eta = {i: eta_steps(state, c, i, f, IDLE, self.promise.express) for i in free}
@@ -477,6 +497,27 @@ class Shield(DecisionModule):
                         f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s{why}",
                         early=not late and gap < self.service_guard_s)
                     busy.add(best)
+
+    def _freed(self, state: BuildingState, f: int, gap: float):
+        """A car j holding a single call k, able to stop at floor f with room in time for f's
+        interval, and another committed car m that boards k on its way keeping its own
+        (`_shares`): (j, k, m) for the soonest j, or None."""
+        s, c, step_s = self.settings, self.config, state.step_s
+        best = None
+        for j, mine in self._by_car().items():
+            if len(mine) != 1 or mine[0].direction == IDLE or state.cars[j].mode != "normal" \
+                    or not self._able(state, j, f):
+                continue
+            e = eta_steps(state, c, j, f, IDLE, self.promise.express)
+            if gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
+                continue
+            k = mine[0]
+            if (state.wait_up if k.direction == UP else state.wait_down)[k.floor] + step_s > self.guard_s:
+                continue  # only a call under its guard: committed early, rule 4 still takes it in time
+            m = self._shares(state, k, self._budget(state, k) - s.guard_margin_s, skip=j)
+            if m is not None and (best is None or e < best[0]):
+                best = (e, j, k, m)
+        return None if best is None else best[1:]
 
     def _wanted_past_guard(self, state: BuildingState, i: int, f: int, base: list[int],
                            busy: set[int], covered: set[int]) -> bool:
@@ -668,7 +709,8 @@ class Shield(DecisionModule):
         nxt = next((x for x in stops if x.floor != k.floor), None)
         return 0 if nxt is None else 1 if nxt.floor > k.floor else -1
 
-    def _shares(self, state: BuildingState, new: Commitment, budget_s: float) -> int | None:
+    def _shares(self, state: BuildingState, new: Commitment, budget_s: float,
+                skip: int | None = None) -> int | None:
         """A car holding commitments that can board call `new` in `budget_s` and still keep them
         all: its sweep passes the call's floor before its first commitment, the riders it
         boards there unable to bar the others (each the same way, a floor stop, or at the end of
@@ -679,7 +721,7 @@ class Shield(DecisionModule):
         best = None
         for j, mine in self._by_car().items():
             car = state.cars[j]
-            if car.mode != "normal" or not can_board(car, f, d, state.capacity):
+            if j == skip or car.mode != "normal" or not can_board(car, f, d, state.capacity):
                 continue
             e = eta_steps(state, c, j, f, d, True)
             if e * step_s > budget_s:
@@ -784,6 +826,20 @@ class Shield(DecisionModule):
         return not ages or (state.time_s - min(ages) + detour + self.settings.guard_margin_s
                             < self.settings.ride_guard_s)
 
+    def _rides_out(self, state: BuildingState, j: int, k: Commitment, e: float) -> bool:
+        """Car j, reaching commitment k's floor in `e` steps on its route, would carry riders
+        away from their floors past the ride guard first (as `_eta` counts it): rule 3 then turns
+        it back to them and k is left behind (seen: floor 9's stop moved from an empty car a floor
+        below it to a car half a floor above the lobby, sent to 9 with four riders for the lobby
+        aboard 72 s; driven up, the ride guard turned it back at floor 6 and floor 9 went 92 s
+        without a stop)."""
+        car = state.cars[j]
+        ages = [t for t in self._call_since[j] if t is not None]
+        if not ages or state.time_s - min(ages) + e * state.step_s < self.settings.ride_guard_s:
+            return False
+        lo, hi = sorted((car.position, k.floor))
+        return any(not lo <= g <= hi for g in car_call_floors(car))
+
     def _reserve(self, state: BuildingState, k: Commitment, budget_s: float, target: int) -> bool:
         """A floor commitment's car may follow the controller (to `target`) while driving it
         there from where it will be next step, with a stop on the way, still fits: it can stop
@@ -883,7 +939,8 @@ class Shield(DecisionModule):
                     (ej := route_eta(state, self.config, j, base[j], k.floor, k.direction, worst)) is not None
                     and ej * state.step_s + s.guard_margin_s <= budget
                     and (mine is None or ej <= mine)
-                    and self._route_kept(state, k, j, base[j]))), None)
+                    and self._route_kept(state, k, j, base[j])
+                    and not (self.strict and self._rides_out(state, j, k, ej)))), None)
                 if j is not None:
                     k.car = j
                     out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
