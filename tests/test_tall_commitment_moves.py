@@ -1,32 +1,23 @@
 """Session 13's repair of the commitment move in `Shield.forced` at 20 x 5 (not `strict`: every
 call committed on arrival): another car whose own target serves the call in time takes the
 commitment only if it is no later than the held car driven there itself. On a snapshot built
-from its trace (docs/shield.md, "Session 13", item 9); the header is that of
-tests/test_commitment_exchange.py, with the 20 x 5 building of tests/shield_sweep.py's
-`shape_config`."""
+from its trace (docs/shield.md, "Session 13", item 9), with tests/shield_snapshots.py on the
+20 x 5 building of tests/shield_sweep.py's `shape_config`."""
 
 from __future__ import annotations
 
-from liftshield.shield import Shield
 from liftshield.shield.commitments import Commitment, route_eta
-from liftshield.sim.building import Building
 from liftshield.sim.config import BuildingConfig
 from liftshield.sim.state import DOWN, IDLE, UP
+from tests.shield_snapshots import snapshot_shield
 
 CONFIG = BuildingConfig().with_shape(20, 5)  # 20 floors, 5 cars, capacity 8 (shape_config((20, 5)))
 T = 195  # the snapshot's step: 2 s a step, so a passenger arrived at step T - 22 has waited 44 s
 
 
 def _shield(cars, waiting):
-    """cars: (floor, direction, rider destinations) for each of the 5 cars; waiting:
-    (arrival step, floor, direction, destination). The shield has observed the snapshot."""
-    tpf = CONFIG.ticks_per_floor
-    state = Building.from_snapshot(CONFIG, T, [(round(f * tpf), d, 0, False, list(r)) for f, d, r in cars],
-                                   waiting).state()
-    shield = Shield(CONFIG)
-    assert not shield.strict
-    shield.observe(state)
-    return shield, state
+    """The 5 cars and the waiting passengers at step T, observed (`snapshot_shield`)."""
+    return snapshot_shield(cars, waiting, CONFIG, T, strict=False)
 
 
 def test_a_commitment_moves_only_to_a_car_no_later_than_its_own():

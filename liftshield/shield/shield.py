@@ -169,8 +169,7 @@ class Shield(DecisionModule):
     # -- rules 4 and 5: commitments ----------------------------------------------------------
     @staticmethod
     def _oldest_arrival(state: BuildingState, f: int, d: int) -> int:
-        wait = state.wait_up[f] if d == UP else state.wait_down[f]
-        return state.step - round(wait / state.step_s)
+        return state.step - round(_wait(state, f, d) / state.step_s)
 
     def _release(self, state: BuildingState) -> None:
         for (f, d), c in list(self.calls.items()):
@@ -198,11 +197,8 @@ class Shield(DecisionModule):
         car = state.cars[i]
         if not can_board(car, f, d, state.capacity):
             return e  # the estimate already delivers them first (drive_target), as rule 3 would
-        ages = [t for t in self._call_since[i] if t is not None]
-        if ages and state.time_s - min(ages) + e * state.step_s >= self.settings.ride_guard_s:
-            lo, hi = sorted((car.position, f))
-            if any(not lo <= g <= hi for g in car_call_floors(car)):
-                e += 2 * (state.n_floors - 1) * self.config.ticks_per_floor
+        if self._rides_out(state, i, f, e):
+            e += 2 * (state.n_floors - 1) * self.config.ticks_per_floor
         return e
 
     def plan(self, state: BuildingState, base: list[int]) -> None:
@@ -392,7 +388,7 @@ class Shield(DecisionModule):
                     other = Commitment(f, -d, k.car, self._oldest_arrival(state, f, -d), state.time_s, "")
                     if self._pair(state, k.car, k, other):
                         way = "up" if -d == UP else "down"
-                        other.reason = f"call {f} {way} waited {(state.wait_up if -d == UP else state.wait_down)[f]:.0f} s," \
+                        other.reason = f"call {f} {way} waited {_wait(state, f, -d):.0f} s," \
                                        f" car {k.car} (committed there the other way) boards it too"
                         self.calls[(f, -d)] = other
         if s.enable_service_interval:
@@ -434,14 +430,14 @@ class Shield(DecisionModule):
                         # at 5, and floor 9 waited for a car from the lobby: 92 s).
                         got = self._freed(state, f, gap)
                         if got is not None:
-                            j, k, m = got
+                            e, j, k, m = got
                             k.car = m
                             k.reason = f"moved from car {j} to car {m} (on its way; car {j} takes floor {f}); " \
                                        + k.reason.split("; ")[-1]
                             self.floors[f] = Commitment(
                                 f, IDLE, j, state.step, state.time_s,
                                 f"floor {f} without a stop for {gap:.0f} s, car {j} stops in "
-                                f"~{eta_steps(state, c, j, f, IDLE, self.promise.express) * step_s:.0f} s; "
+                                f"~{e * step_s:.0f} s; "
                                 f"its call {k.floor} to car {m}")
                     continue
                 sent = [i for i in free if route_eta(state, c, i, base[i], f, IDLE) is not None]
@@ -501,7 +497,7 @@ class Shield(DecisionModule):
     def _freed(self, state: BuildingState, f: int, gap: float):
         """A car j holding a single call k, able to stop at floor f with room in time for f's
         interval, and another committed car m that boards k on its way keeping its own
-        (`_shares`): (j, k, m) for the soonest j, or None."""
+        (`_shares`): (ETA steps to f, j, k, m) for the soonest j, or None."""
         s, c, step_s = self.settings, self.config, state.step_s
         best = None
         for j, mine in self._by_car().items():
@@ -512,12 +508,12 @@ class Shield(DecisionModule):
             if gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
                 continue
             k = mine[0]
-            if (state.wait_up if k.direction == UP else state.wait_down)[k.floor] + step_s > self.guard_s:
+            if _wait(state, k.floor, k.direction) + step_s > self.guard_s:
                 continue  # only a call under its guard: committed early, rule 4 still takes it in time
             m = self._shares(state, k, self._budget(state, k) - s.guard_margin_s, skip=j)
             if m is not None and (best is None or e < best[0]):
                 best = (e, j, k, m)
-        return None if best is None else best[1:]
+        return best
 
     def _wanted_past_guard(self, state: BuildingState, i: int, f: int, base: list[int],
                            busy: set[int], covered: set[int]) -> bool:
@@ -645,7 +641,7 @@ class Shield(DecisionModule):
                     best = (ej, k)
             elif (self.strict and k.floor == f and k.direction == -d
                   and ei * step_s + s.guard_margin_s
-                  <= self.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[f]
+                  <= self.max_wait_s - _wait(state, f, k.direction)
                   and (other is None or ej < other[0])):
                 # The other way at the call's own floor, in time for its wait but not for the
                 # floor's interval: j's stop there boards this call within `budget_s`, the
@@ -659,7 +655,7 @@ class Shield(DecisionModule):
             # ... and only for a call late on its own wait on car i: late on the interval alone,
             # the stop j makes at f for k holds that interval for it (seen: a car arriving up at
             # floor 2 for its up call handed it to a car bringing riders down, which took it 86 s).
-            wait = (state.wait_up if d == UP else state.wait_down)[f]
+            wait = _wait(state, f, d)
             if self._eta(state, i, f, d) * step_s + s.guard_margin_s > self.max_wait_s - wait:
                 best = other
         return None if best is None else best[1]
@@ -691,7 +687,7 @@ class Shield(DecisionModule):
         m = (k.floor > p) - (k.floor < p)
         tight = [x.floor for x in stops if x is not k and (
             self._floor_gap(state, x.floor) >= self.service_guard_s if x.direction == IDLE
-            else (state.wait_up if x.direction == UP else state.wait_down)[x.floor] >= self.guard_s)]
+            else _wait(state, x.floor, x.direction) >= self.guard_s)]
         if m == 0 or not tight:
             return True
         last = max(tight, key=lambda g: (g - p) * m)
@@ -780,7 +776,7 @@ class Shield(DecisionModule):
         interval = self.service_interval_s - self._floor_gap(state, k.floor)
         if k.direction == IDLE:
             return interval
-        wait = self.max_wait_s - (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
+        wait = self.max_wait_s - _wait(state, k.floor, k.direction)
         return min(wait, interval) if self._calls_keep_interval else wait
 
     @property
@@ -802,7 +798,7 @@ class Shield(DecisionModule):
         since the commitment can still be driven when it does."""
         if k.direction == IDLE:
             return False
-        w = (state.wait_up if k.direction == UP else state.wait_down)[k.floor]
+        w = _wait(state, k.floor, k.direction)
         # Held to its floor's interval too (`_budget`), it must be young against that one as well.
         return w + state.step_s <= self.guard_s and not (
             self._calls_keep_interval
@@ -826,19 +822,16 @@ class Shield(DecisionModule):
         return not ages or (state.time_s - min(ages) + detour + self.settings.guard_margin_s
                             < self.settings.ride_guard_s)
 
-    def _rides_out(self, state: BuildingState, j: int, k: Commitment, e: float) -> bool:
-        """Car j, reaching commitment k's floor in `e` steps on its route, would carry riders
-        away from their floors past the ride guard first (as `_eta` counts it): rule 3 then turns
-        it back to them and k is left behind (seen: floor 9's stop moved from an empty car a floor
-        below it to a car half a floor above the lobby, sent to 9 with four riders for the lobby
-        aboard 72 s; driven up, the ride guard turned it back at floor 6 and floor 9 went 92 s
-        without a stop)."""
-        car = state.cars[j]
+    def _rides_out(self, state: BuildingState, j: int, f: int, e: float) -> bool:
+        """Car j, reaching floor f in `e` steps, carries riders away from their floors first and
+        the oldest of them reaches the ride guard on the way: rule 3 then turns it back to them
+        and f is left behind (`_eta` adds the round trip; a commitment is not moved to such a car,
+        seen: floor 9's stop moved from an empty car a floor below it to a car half a floor above
+        the lobby, sent to 9 with four riders for the lobby aboard 72 s; driven up, the ride
+        guard turned it back at floor 6 and floor 9 went 92 s without a stop)."""
         ages = [t for t in self._call_since[j] if t is not None]
-        if not ages or state.time_s - min(ages) + e * state.step_s < self.settings.ride_guard_s:
-            return False
-        lo, hi = sorted((car.position, k.floor))
-        return any(not lo <= g <= hi for g in car_call_floors(car))
+        return (bool(ages) and state.time_s - min(ages) + e * state.step_s >= self.settings.ride_guard_s
+                and _carries_away(state.cars[j], f))
 
     def _reserve(self, state: BuildingState, k: Commitment, budget_s: float, target: int) -> bool:
         """A floor commitment's car may follow the controller (to `target`) while driving it
@@ -940,7 +933,7 @@ class Shield(DecisionModule):
                     and ej * state.step_s + s.guard_margin_s <= budget
                     and (mine is None or ej <= mine)
                     and self._route_kept(state, k, j, base[j])
-                    and not (self.strict and self._rides_out(state, j, k, ej)))), None)
+                    and not (self.strict and self._rides_out(state, j, k.floor, ej)))), None)
                 if j is not None:
                     k.car = j
                     out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
@@ -965,7 +958,7 @@ class Shield(DecisionModule):
                 # stop filled delivering cars at a rush and cost a floor its interval).
                 car = state.cars[k.car]
                 down = to < car.position
-                wait = (state.wait_down if down else state.wait_up)[to]
+                wait = _wait(state, to, -1 if down else UP)
                 if not (car.car_calls[0 if down else state.n_floors - 1] and wait >= self.guard_s):
                     self._delivering.add(k.car)
             elif express and self._onward(k, stops.get(k.car, ())):
@@ -1121,6 +1114,11 @@ def _all_lost(state: BuildingState, f: int, free: list[int], away: dict[int, boo
                and abs(f - state.cars[i].position) + tick > DETOUR_FLOORS for i in free}
     return any(leaving.values()) and all(leaving[i] or not _stays_able(state, i, base[i], f)
                                          for i in free)
+
+
+def _wait(state: BuildingState, f: int, d: int) -> float:
+    """The oldest wait of floor f's call of way d (up, else down)."""
+    return (state.wait_up if d == UP else state.wait_down)[f]
 
 
 def _on_way(car, g: int, f: int) -> bool:
