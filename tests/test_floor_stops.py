@@ -423,3 +423,27 @@ def test_a_floor_stop_does_not_move_to_a_car_its_riders_would_turn_back():
     assert forced[2][0] == 9 and forced[2][1] == SERVICE  # the shield drives car 2 to floor 9
     assert 0 not in forced or forced[0][1] != SERVICE  # car 0 not given the stop's drive
     assert 0 not in forced or forced[0][1] != RIDE  # (and not yet turned back by the ride guard)
+
+
+def test_a_car_standing_at_a_floor_counts_one_more_arrival_before_it_leaves():
+    """The trace of 617002385 (tests/cases/10x3-turn_at_floors-pattern-617002385.json, 76 s): car 1,
+    committed to floor 1's up call, stands empty at the lobby with its doors open after delivering
+    its rider; the lobby's up queue is 7, capacity 8. Counted as it stands the queue leaves a place
+    for the call, so a plain run would do; but passengers arrive before cars move, one more came,
+    the car left full and floor 1 went 94 s without a stop. The drive to floor 1 runs express."""
+    waiting = [(T - 10, 1, UP, 5)] + [(T - 9 + i, 0, UP, 3 + i % 6) for i in range(7)]
+    tpf = CONFIG.ticks_per_floor
+    cars = [(0, IDLE, 1, True, []),  # at the lobby, doors open, empty
+            (6 * tpf, UP, 0, False, [8]), (9 * tpf, DOWN, 0, False, [0])]
+    state = Building.from_snapshot(CONFIG, T, cars, waiting).state()
+    shield = Shield(CONFIG)
+    shield.observe(state)
+    call = shield.calls[(1, UP)] = Commitment(1, UP, 0, T - 10, state.time_s, "test")
+    car = state.cars[0]
+    assert car.at_floor and car.doors_open and car.load == 0 and state.waiting[0] == 7
+    slack = shield._budget(state, call) - shield.settings.guard_margin_s
+    assert slack > 40  # time enough for a plain run: only the room decides
+    assert needs_express(state, CONFIG, call, 1, slack, True)
+    # With one place more in the queue's favour (6 waiting) a plain run still leaves room.
+    fewer = Building.from_snapshot(CONFIG, T, cars, waiting[:-1]).state()
+    assert not needs_express(fewer, CONFIG, call, 1, slack, True)

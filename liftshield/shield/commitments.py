@@ -210,8 +210,13 @@ def needs_express(state: BuildingState, config: BuildingConfig, c: Commitment, t
     # A car standing at a floor boards its queue of the way it leaves (`strict`: seen, a car sent
     # up from the lobby to a call at floor 2 filled with the lobby's queue and passed the call).
     here = [int(p)] if strict and car.at_floor and lit[int(p)] else []
+    # ... and that queue grows while the doors stay open: the step's arrivals come before the car
+    # moves (seen: a car committed to floor 1's up call, empty at the lobby, sent up plain past
+    # the lobby's queue of 7 with 8 places; one more came, it left full, and floor 1 went 94 s
+    # without a stop).
+    arriving = 1 if here else 0
     dropped = sum(1 for g in car_call_floors(car) if (g - p) * m > 0 and (c.floor - g) * m > 0)
-    if car.load - dropped + sum(state.waiting[g] for g in on_way + here) >= state.capacity:
+    if car.load - dropped + sum(state.waiting[g] for g in on_way + here) + arriving >= state.capacity:
         return True
     calls = set(car_call_floors(car)) | set(on_way)
     stops = sum(1 for g in calls if (g - p) * m > 0 and (c.floor - g) * m > 0)
