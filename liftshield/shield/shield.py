@@ -368,7 +368,14 @@ class Shield(DecisionModule):
                     # on its way to, while an up call at 1 then waited for a car from the top:
                     # floor 1 went 94 s without a stop).
                     continue
-                e, best = min((self._eta(state, i, f, d), i) for i in idle)
+                # Not a floor's last free car (`_last_free`): given early to a call, it leaves a
+                # floor past its guard no car to commit (seen: two empty cars parked at the lobby,
+                # floor 1's down queue 36 s without a stop, both given down calls at 7 and 9 in one
+                # step; floor 1 waited for a car back from the top: 92 s).
+                pool = [i for i in idle if not (self.strict and self._last_free(state, i, f, busy))]
+                if not pool:
+                    continue
+                e, best = min((self._eta(state, i, f, d), i) for i in pool)
                 way = "up" if d == UP else "down"
                 self.calls[(f, d)] = Commitment(
                     f, d, best, self._oldest_arrival(state, f, d), state.time_s,
@@ -514,6 +521,26 @@ class Shield(DecisionModule):
             if m is not None and (best is None or e < best[0]):
                 best = (e, j, k, m)
         return best
+
+    def _last_free(self, state: BuildingState, i: int, f: int, busy: set[int]) -> bool:
+        """Car i (free) is the last free car able to stop, in time, at a floor other than f that
+        has gone past its service guard without a stop and that no commitment covers: taken for
+        a call at f, it would leave rule 5 no car to commit that floor to."""
+        s, step_s = self.settings, state.step_s
+        covered = {g for g, _d in self.calls} | set(self.floors)
+        for g in range(state.n_floors):
+            if g == f or g in covered or state.waiting[g] == 0:
+                continue
+            gap = self._floor_gap(state, g)
+            if gap < self.service_guard_s or not self._able(state, i, g):
+                continue
+            e = eta_steps(state, self.config, i, g, IDLE, self.promise.express)
+            if gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
+                continue
+            if not any(j != i and j not in busy and state.cars[j].mode == "normal" and self._able(state, j, g)
+                       for j in range(len(state.cars))):
+                return True
+        return False
 
     def _wanted_past_guard(self, state: BuildingState, i: int, f: int, base: list[int],
                            busy: set[int], covered: set[int]) -> bool:
@@ -844,6 +871,53 @@ class Shield(DecisionModule):
         e = eta_steps(state, c, k.car, k.floor, IDLE, self.promise.express) + c.ticks_per_floor + c.dwell_steps + 1
         return e * state.step_s + self.settings.guard_margin_s < budget_s
 
+    def _follows(self, state: BuildingState, i: int, k: Commitment, base: list[int],
+                 moved: bool = False) -> bool:
+        """Car i, driven to the controller's target `base[i]`, serves commitment k in time on a
+        route that may be kept: nothing boarded on the way can fill the car (`_route_kept`), else
+        the commitment could be lost on the way. `moved`: k would move to car i, which must then
+        not carry its riders to the ride guard first (`_rides_out`) nor, where `_held_eta`
+        says so, arrive later than the held car driven there itself."""
+        s = self.settings
+        # A route that turns beyond the call is judged turning at the end of the shaft unless the
+        # call is young (`_rescuable`): a rider boarded on the way out takes it there (seen: sent
+        # up to 8 past a down call at 4, it boarded a rider for 9 at 3).
+        worst = self.strict and not self._rescuable(state, k)
+        e = route_eta(state, self.config, i, base[i], k.floor, k.direction, worst)
+        if e is None or e * state.step_s + s.guard_margin_s > self._budget(state, k) \
+                or not self._route_kept(state, k, i, base[i]):
+            return False
+        if not moved:
+            return True
+        held = self._held_eta(state, k)
+        return (held is None or e <= held) and not (self.strict and self._rides_out(state, i, k.floor, e))
+
+    def _held_eta(self, state: BuildingState, k: Commitment) -> float | None:
+        """Where every call is committed on arrival and committed cars run express (20 x 5): the
+        steps k's car takes driven there itself, the most a car k moves to may take (`forced`)."""
+        return self._eta(state, k.car, k.floor, k.direction) if not self.strict and self.promise.express else None
+
+    def _swap(self, state: BuildingState, base: list[int], out) -> None:
+        """Two cars each holding a single commitment that the controller's target does not serve
+        (`_follows`), each sent to serve the other's in time (as a commitment moves in `forced`:
+        no later than the held car where `_held_eta` says so): the commitments change cars and
+        the controller keeps both (seen: ETD sent car 0 to floor 5 and car 2 to floor 7 while the
+        shield held them for 7 and 5, and drove car 0 to 7 for eight steps; measured on ETD's
+        evening wait, 3020..3059: +2.37% -> +1.01%)."""
+        single = {i: ks[0] for i, ks in self._by_car().items() if len(ks) == 1 and i not in out
+                  and state.cars[i].mode == "normal" and not self._follows(state, i, ks[0], base)}
+        for i, a in list(single.items()):
+            for j, b in list(single.items()):
+                if j <= i or i not in single:
+                    continue
+                if self._follows(state, i, b, base, moved=True) and self._follows(state, j, a, base, moved=True):
+                    for k, was in ((a, i), (b, j)):
+                        k.car = j if was == i else i
+                        k.reason = f"moved from car {was} to car {k.car} (swapped: each sent to the " \
+                                   f"other's); " + k.reason.split("; ")[-1]
+                    del single[i], single[j]
+                    break
+
     def forced(self, state: BuildingState, base: list[int] | None = None) -> dict[int, tuple[int, str, str, bool]]:
         """Cars rules 3-5 drive this step: car -> (floor, rule, reason, express). A committed car
         whose `base` target (the controller's) already serves its call in time keeps that target;
@@ -862,6 +936,8 @@ class Shield(DecisionModule):
                     t, f = min(ages)
                     if now - t >= self.settings.ride_guard_s:
                         out[i] = (f, RIDE, f"rider for floor {f} aboard for {now - t:.0f} s", False)
+        if base is not None:
+            self._swap(state, base, out)
         # A car holding several commitments (stops on one sweep: `_along`) is driven to its
         # call first, else to the nearest floor.
         ks = self.commitments()
@@ -886,15 +962,7 @@ class Shield(DecisionModule):
                 continue
             if base is not None:
                 budget = self._budget(state, k)
-                # A route that turns beyond the call is judged turning at the end of the shaft
-                # unless the call is young (`_rescuable`): a rider boarded on the way out takes it
-                # there (seen: sent up to 8 past a down call at 4, it boarded a rider for 9 at 3).
-                worst = self.strict and not self._rescuable(state, k)
-                e = route_eta(state, self.config, k.car, base[k.car], k.floor, k.direction, worst)
-                # The controller's route is kept only where nothing boarded on the way can fill
-                # the car (`_route_kept`): else the commitment could be lost on the way.
-                if (e is not None and e * state.step_s + s.guard_margin_s <= budget
-                        and self._route_kept(state, k, k.car, base[k.car])):
+                if self._follows(state, k.car, k, base):
                     way = self._onward(k, stops.get(k.car, ()))
                     if way and base[k.car] == k.floor:
                         # A stop on the sweep to its other commitments: served the way it goes on.
@@ -903,10 +971,16 @@ class Shield(DecisionModule):
                     # would (`needs_express`): a call lit on the way during the step stops a plain
                     # car before the next decision (seen: sent up to floor 8's down call with 34 s
                     # to spare, it stopped at 2 for an up call lit meanwhile, boarded a rider for 9
-                    # and left floor 8 92 s without a stop).
+                    # and left floor 8 92 s without a stop). Or where, as for the shield's own
+                    # drive (`_sweep_room`), a plain run boarding the queues on the way would leave
+                    # no room at a later stop of its sweep past its guard (seen: a car at 9 held
+                    # for floors 6 and 5 took floor 7's down call on its way, was kept plain on the
+                    # controller's run to 7, stopped for floor 8's queue, and passed floor 5 full:
+                    # 104 s without a stop).
                     express = bool(way) or (self.strict and k.direction != IDLE and base[k.car] == k.floor
-                                            and needs_express(state, self.config, k, k.floor,
-                                                              budget - s.guard_margin_s, True))
+                                            and (needs_express(state, self.config, k, k.floor,
+                                                               budget - s.guard_margin_s, True)
+                                                 or not self._sweep_room(state, k, stops.get(k.car, ()))))
                     out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, express)
                     continue
                 if (self.strict and k.direction == IDLE and len(stops[k.car]) == 1
@@ -924,16 +998,9 @@ class Shield(DecisionModule):
                 # held car 3 floors off was moved to it, then turned that one away; the call
                 # waited 122-128 s). Not at 50 x 10 (plain drives): measured there, it let a wait
                 # pass the 304 s bound on fresh seeds that the move kept (docs/shield.md).
-                own = not self.strict and self.promise.express
-                mine = self._eta(state, k.car, k.floor, k.direction) if own else None
                 held = {x.car for x in self.commitments()} | set(out)
-                j = next((j for j in range(len(state.cars)) if j not in held
-                          and state.cars[j].mode == "normal" and (
-                    (ej := route_eta(state, self.config, j, base[j], k.floor, k.direction, worst)) is not None
-                    and ej * state.step_s + s.guard_margin_s <= budget
-                    and (mine is None or ej <= mine)
-                    and self._route_kept(state, k, j, base[j])
-                    and not (self.strict and self._rides_out(state, j, k.floor, ej)))), None)
+                j = next((j for j in range(len(state.cars)) if j not in held and state.cars[j].mode == "normal"
+                          and self._follows(state, j, k, base, moved=True)), None)
                 if j is not None:
                     k.car = j
                     out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
