@@ -6,7 +6,10 @@ sweep would fill before its later stops past their guard, a floor whose able car
 committed, an early stop does not take the car a floor past its guard needs, the end floor of
 the shaft goes to a committed car's sweep at its last step in time; from the fresh set
 611,000,000..: an end floor's stop goes to a committed car that hands its call on, and a
-commitment does not move to a car its riders' ride guard will turn back."""
+commitment does not move to a car its riders' ride guard will turn back. Session 14's (docs/shield.md,
+"Session 14"): a car at a floor with its doors open counts one more arrival there, an idle car is
+not given a call early where it is a floor's last free car, a kept route to a call runs express
+where its sweep would fill before a later stop past its guard."""
 
 from __future__ import annotations
 
@@ -447,3 +450,106 @@ def test_a_car_standing_at_a_floor_counts_one_more_arrival_before_it_leaves():
     # With one place more in the queue's favour (6 waiting) a plain run still leaves room.
     fewer = Building.from_snapshot(CONFIG, T, cars, waiting[:-1]).state()
     assert not needs_express(fewer, CONFIG, call, 1, slack, True)
+
+
+def test_an_idle_car_is_not_given_a_call_early_where_it_is_a_floors_last_free_car():
+    """The trace of 590000315 (tests/cases/10x3-fixed-pattern-590000315.json, 56 s): cars 1 and 2,
+    empty, parked at the lobby (doors open) and told to stay; car 0, empty at 6 going up, holds
+    floor 8's down call. Floor 1's down queue has waited 36 s without a stop, past its service
+    guard, and nobody holds its stop; the down calls at 7 (36 s) and 9 (32 s), past the idle guard
+    and under the call guard, are served by no car's route. Car 1 is given call 7 early; car 2,
+    then the last free car able to stop at floor 1 in time, is not given call 9 but kept for floor
+    1 (before the rule both cars were given those calls in one step, and floor 1 waited for a car
+    back from the top: 92 s without a stop). Floor 3's queue is left out."""
+    tpf = CONFIG.ticks_per_floor
+    now = 28  # the trace's step; its arrivals, moved to the snapshot's step T
+    waiting = [(T - now + a, f, d, g) for a, f, d, g in
+               [(0, 8, DOWN, 0), (10, 1, DOWN, 0), (10, 7, DOWN, 0), (12, 9, DOWN, 0), (16, 9, DOWN, 0),
+                (26, 8, DOWN, 0)]]
+    cars = [(6 * tpf, UP, 0, False, []),  # car 0 at 6 going up, empty
+            (0, UP, 0, True, []),         # cars 1 and 2 at the lobby, empty, doors open
+            (0, UP, 0, True, [])]
+    state = Building.from_snapshot(CONFIG, T, cars, waiting).state()
+    shield = Shield(CONFIG)
+    assert shield.strict
+    shield.observe(state)
+    shield.calls[(8, DOWN)] = Commitment(8, DOWN, 0, T - now, state.time_s, "test")
+    base = [0, 0, 0]  # the policy's targets at that step
+    s, step, margin, interval = shield.settings, state.step_s, shield.settings.guard_margin_s, shield.service_interval_s
+
+    # Cars 1 and 2 idle: empty, at a floor, told to stay there; car 0 busy with its call.
+    assert all(state.cars[i].load == 0 and state.cars[i].at_floor and base[i] == state.cars[i].position
+               for i in (1, 2))
+    assert [k.car for k in shield.commitments()] == [0]
+    # Calls 7 and 9: past the idle guard, under the call guard, on no car's route.
+    assert [(f, w) for f, d, w in state.hall_calls() if f in (7, 9)] == [(7, 36.0), (9, 32.0)]
+    assert s.idle_guard_s <= 32.0 and 36.0 < shield.guard_s
+    assert all(route_eta(state, CONFIG, i, base[i], f, DOWN) is None for i in range(3) for f in (7, 9))
+    # Floor 1: past its service guard, uncovered; cars 1 and 2 the free cars able to stop there in
+    # time (its call is not one for an idle car: car 0's controller route down to the lobby passes it).
+    assert route_eta(state, CONFIG, 0, base[0], 1, DOWN) is not None
+    gap = shield._floor_gap(state, 1)
+    assert gap == 36.0 and gap >= shield.service_guard_s
+    assert 1 not in shield.floors and (1, DOWN) not in shield.calls
+    for i in (1, 2):
+        assert shield._able(state, i, 1)
+        assert gap + eta_steps(state, CONFIG, i, 1, IDLE, shield.promise.express) * step + margin < interval
+
+    shield.plan(state, base)
+    assert shield.calls[(7, DOWN)].car == 1
+    assert (9, DOWN) not in shield.calls, "call 9 given to car 2, floor 1's last free car"
+    assert all(k.car != 2 for k in shield.calls.values())
+    assert shield.floors[1].car == 2  # kept for floor 1, committed in the same plan
+
+
+def test_a_kept_route_to_a_call_runs_express_where_its_sweep_would_fill_before_a_later_stop():
+    """The trace of 590000288 (tests/cases/10x3-abandon_before_guard-pattern-590000288.json, 86 s):
+    car 2, doors open at floor 9 turning down, five riders (for the lobby, 6 and 7), holds floor
+    6's stop (34 s) and floor 5's (42 s), both past their service guard, and floor 7's down call
+    (56 s), on its way; the controller sends it straight to 7, in time, on a route floor 8's queue
+    of 2 cannot fill (`_follows`): the shield keeps that target. needs_express alone says a plain
+    run will do, but a plain car stops for floor 8's queue, fills at 7 and 6 and passes floor 5
+    full (before the rule: 104 s without a stop). The kept route runs express (`_sweep_room`)."""
+    tpf = CONFIG.ticks_per_floor
+    now = 43  # the trace's step; its arrivals, moved to the snapshot's step T
+    a = T - now
+    waiting = sorted([(a + t, f, d, g) for t, f, d, g in
+                      [(30, 1, DOWN, 0), (40, 2, DOWN, 0), (42, 2, DOWN, 0), (40, 3, UP, 4), (25, 3, DOWN, 2),
+                       (42, 3, DOWN, 0), (22, 5, DOWN, 0), (37, 5, DOWN, 0), (39, 5, DOWN, 0), (26, 6, DOWN, 0),
+                       (41, 6, DOWN, 0), (15, 7, DOWN, 0), (40, 7, DOWN, 0), (11, 8, DOWN, 0), (34, 8, DOWN, 0)]],
+                     key=lambda p: p[0])
+    cars = [(8, UP, 0, False, []),                         # car 0 at 4 going up, empty
+            (5, UP, 0, False, []),                         # car 1 at 2.5 going up, empty
+            (9 * tpf, DOWN, 0, True, [0, 7, 6, 0, 6])]     # car 2 at 9, doors open, five riders
+    state = Building.from_snapshot(CONFIG, T, cars, waiting).state()
+    shield = Shield(CONFIG)
+    assert shield.strict
+    shield.observe(state)
+    # The trace's commitments at that step.
+    shield.calls[(8, DOWN)] = Commitment(8, DOWN, 0, a + 11, state.time_s, "test")
+    shield.floors[7] = Commitment(7, IDLE, 1, T, state.time_s, "test")
+    shield.floors[3] = Commitment(3, IDLE, 1, T, state.time_s, "test")
+    shield.floors[6] = Commitment(6, IDLE, 2, T, state.time_s, "test")
+    shield.floors[5] = Commitment(5, IDLE, 2, T, state.time_s, "test")
+    call = shield.calls[(7, DOWN)] = Commitment(7, DOWN, 2, a + 15, state.time_s, "test")
+    base = [8, 0, 7]  # the policy's targets: car 2 straight to floor 7
+    car = state.cars[2]
+
+    assert car.position == 9.0 and car.doors_open and car.load == 5
+    assert [state.waiting[f] for f in (8, 7, 6, 5)] == [2, 2, 2, 3]
+    # Its later stops past their guard; its call at 7 past the call guard.
+    assert shield._floor_gap(state, 6) == 34.0 and shield._floor_gap(state, 5) == 42.0
+    assert min(34.0, 42.0) >= shield.service_guard_s
+    assert state.wait_down[7] == 56.0 >= shield.guard_s
+    # The controller's route to 7 is kept (in time, not filled on the way to 7) ...
+    assert shield._follows(state, 2, call, base)
+    # ... and needs_express alone lets it run plain.
+    assert not needs_express(state, CONFIG, call, 7, shield._budget(state, call) - shield.settings.guard_margin_s, True)
+    # Boarding floor 8's queue on the way leaves no room at floor 5; skipping it does.
+    assert not room_along(state, car, [8, 7, 6, 5], DOWN)
+    assert room_along(state, car, [7, 6, 5], DOWN)
+
+    target, _rule, _why, express = shield.forced(state, base)[2]
+    assert target == base[2] == 7  # the controller's route kept
+    assert express, "the kept route to 7 runs plain and fills before floor 5"
+    assert shield.calls[(7, DOWN)].car == 2 and shield.floors[5].car == 2
