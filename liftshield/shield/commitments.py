@@ -151,10 +151,12 @@ def route_holds(state: BuildingState, i: int, target: int, floor: int) -> bool:
     return car.load - dropped + sum(state.waiting[g] for g in on_way) < state.capacity
 
 
-def room_along(state: BuildingState, car: CarState, floors: list[int], way: int) -> bool:
+def room_along(state: BuildingState, car: CarState, floors: list[int], way: int,
+               arriving: int | None = None) -> bool:
     """A car sweeping `way` through its stops at `floors` (those behind it do not count) has
     room at each, whoever waits at the earlier ones boarding and only its riders for floors up
-    to there getting off."""
+    to there getting off; at floor `arriving`, one more than waits now (its queue grows while
+    the doors stand open)."""
     p = car.position
     calls = car_call_floors(car)
     ahead = sorted({g for g in floors if (g - p) * way > 0}, key=lambda g: (g - p) * way)
@@ -163,7 +165,7 @@ def room_along(state: BuildingState, car: CarState, floors: list[int], way: int)
         dropped = sum(1 for h in calls if (h - p) * way > 0 and (g - h) * way >= 0)
         if car.load - dropped + boarded >= state.capacity:
             return False
-        boarded += state.waiting[g]
+        boarded += state.waiting[g] + (1 if g == arriving else 0)
     return True
 
 

@@ -596,7 +596,11 @@ class Shield(DecisionModule):
                 continue
             # Each stop on the sweep boards its queue: every later one must still find room (seen:
             # a car holding stops at floors 3, 2 and 1 filled at 3 and passed the others full).
-            if not room_along(state, car, [k.floor for k in mine] + [f], way):
+            # The stop at f counts one more than waits there: the queue grows while the doors
+            # stand open (seen: a car with 5 riders committed to floor 4's down call stopped at
+            # floor 6 for its queue of 2, a third came, it left full and passed floor 4, whose
+            # call went to a car that filled the same way: 108 s without a stop).
+            if not room_along(state, car, [k.floor for k in mine] + [f], way, arriving=f):
                 continue
             e = eta_steps(state, c, j, f, IDLE, True) + (0 if before or at else c.dwell_steps + 1)
             if gap + e * step_s + s.guard_margin_s >= self.service_interval_s:
