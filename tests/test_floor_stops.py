@@ -9,7 +9,8 @@ the shaft goes to a committed car's sweep at its last step in time; from the fre
 commitment does not move to a car its riders' ride guard will turn back. Session 14's (docs/shield.md,
 "Session 14"): a car at a floor with its doors open counts one more arrival there, an idle car is
 not given a call early where it is a floor's last free car, a kept route to a call runs express
-where its sweep would fill before a later stop past its guard."""
+where its sweep would fill before a later stop past its guard, a stop `_along` adds counts one more
+arrival at it."""
 
 from __future__ import annotations
 
@@ -553,3 +554,55 @@ def test_a_kept_route_to_a_call_runs_express_where_its_sweep_would_fill_before_a
     assert target == base[2] == 7  # the controller's route kept
     assert express, "the kept route to 7 runs plain and fills before floor 5"
     assert shield.calls[(7, DOWN)].car == 2 and shield.floors[5].car == 2
+
+
+def test_a_stop_on_a_committed_cars_way_counts_one_more_arrival_at_it():
+    """The trace of 590001981 (tests/cases/10x3-turn_at_floors-pattern-590001981.json, 200 s): car
+    0, at floor 8 going down with five riders for the lobby, is just committed to floor 4's down
+    call (1 waiting); car 2 (at 7.5 going down, riders for 7, 6 and the lobby) holds floor 5's
+    down call, car 1 (8.5, empty, going down) floor 1's stop. Floor 6's down queue of 2 has gone
+    26 s without a stop, past its service guard, and car 0's drive to 4 passes it, soonest there:
+    5 + 2 leave one place at floor 4 as the queue stands. But the queue grows while the doors
+    stand open: a third came at floor 6, the car left full and passed floor 4 (108 s without a
+    stop). `_along` counts one more at the stop it adds: car 0 does not take floor 6's stop (car
+    2, stopping at 6 for its rider on its way to floor 5, does)."""
+    tpf = CONFIG.ticks_per_floor
+    cars = [(8 * tpf, DOWN, 0, False, [0] * 5),   # car 0 at 8 going down, five riders for the lobby
+            (17, DOWN, 0, False, []),             # car 1 at 8.5 going down, empty
+            (15, DOWN, 0, False, [0, 6, 7])]      # car 2 at 7.5 going down, riders for 0, 6, 7
+    waiting = [(68, 5, DOWN, 0), (72, 4, DOWN, 0), (79, 5, DOWN, 0), (80, 6, DOWN, 0), (81, 1, DOWN, 0),
+               (83, 5, DOWN, 0), (83, 6, DOWN, 0), (92, 2, DOWN, 0), (97, 2, DOWN, 0), (97, 7, DOWN, 0)]
+    state = Building.from_snapshot(CONFIG, T, cars, waiting).state()
+    shield = Shield(CONFIG)
+    assert shield.strict
+    shield.observe(state)
+    shield._last_service[6] = state.time_s - 26  # floor 6's last stop with room, as in the trace
+    shield.calls[(5, DOWN)] = Commitment(5, DOWN, 2, 68, state.time_s - 10, "test")
+    shield.calls[(4, DOWN)] = Commitment(4, DOWN, 0, 72, state.time_s, "test")
+    shield.floors[1] = Commitment(1, IDLE, 1, T, state.time_s, "test")
+    car = state.cars[0]
+    gap = shield._floor_gap(state, 6)
+
+    assert car.position == 8.0 and car.direction == DOWN and car.load == 5
+    assert [state.waiting[f] for f in (6, 5, 4)] == [2, 3, 1] and state.hall_down[6]
+    assert gap == 26.0 and gap >= shield.service_guard_s and 6 not in shield.floors
+    assert drive_target(state, shield.calls[(4, DOWN)]) == 4  # car 0's drive to 4 passes floor 6
+    # As the queue stands, floor 6's 2 leave car 0 exactly one place at floor 4 ...
+    assert car.load + state.waiting[6] == state.capacity - 1
+    assert room_along(state, car, [4, 6], DOWN)
+    # ... one more arrival at 6 while its doors stand open fills it before floor 4.
+    assert not room_along(state, car, [4, 6], DOWN, arriving=6)
+    # Car 0 is the soonest at floor 6 (car 2, later in car order, ties), and in time there.
+    eta = {i: eta_steps(state, CONFIG, i, 6, IDLE, True) for i in range(3)}
+    assert eta[0] == eta[2] < eta[1]
+    assert gap + eta[0] * state.step_s + shield.settings.guard_margin_s < shield.service_interval_s
+    # With one fewer waiting at floor 6 (room at 4 even after one more arrival) car 0 takes it:
+    # only the room refuses it.
+    fewer = copy.deepcopy(shield)
+    fewer_state = Building.from_snapshot(CONFIG, T, cars, [w for w in waiting if w != (83, 6, DOWN, 0)]).state()
+    assert room_along(fewer_state, fewer_state.cars[0], [4, 6], DOWN, arriving=6)
+    assert fewer._along(fewer_state, 6, gap) == 0
+
+    chosen = shield._along(state, 6, gap)
+    assert chosen != 0, "floor 6's stop given to car 0, which fills there before its call at 4"
+    assert chosen == 2  # as in the repaired trace: car 2, on its way to floor 5
