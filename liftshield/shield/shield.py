@@ -940,9 +940,8 @@ class Shield(DecisionModule):
 
     def _swap(self, state: BuildingState, base: list[int], out) -> None:
         """Two cars each holding a single commitment that the controller's target does not serve
-        (`_follows`), each sent to serve the other's in time (as a commitment moves in `forced`:
-        no later than the held car where `_held_eta` says so): the commitments change cars and
-        the controller keeps both (seen: ETD sent car 0 to floor 5 and car 2 to floor 7 while the
+        (`_follows`), each sent to serve the other's in time, as a moved commitment must be: the
+        commitments change cars and the controller keeps both (seen: ETD sent car 0 to floor 5 and car 2 to floor 7 while the
         shield held them for 7 and 5, and drove car 0 to 7 for eight steps; measured on ETD's
         evening wait, 3020..3059: +2.37% -> +1.01%). Not where every call is committed on
         arrival (20 x 5): the tuning falsifier found 12 waits over 120 s against it there (worst
@@ -954,8 +953,8 @@ class Shield(DecisionModule):
                 if j <= i or i not in single:
                     continue
                 if self._follows(state, i, b, base, moved=True) and self._follows(state, j, a, base, moved=True):
+                    a.car, b.car = j, i
                     for k, was in ((a, i), (b, j)):
-                        k.car = j if was == i else i
                         k.reason = f"moved from car {was} to car {k.car} (swapped: each sent to the " \
                                    f"other's); " + k.reason.split("; ")[-1]
                     del single[i], single[j]
