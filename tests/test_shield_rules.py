@@ -296,7 +296,7 @@ def test_switch_cannot_be_starved_by_a_policy_losing_a_step_at_a_time():
 def test_promise_per_shape_is_derived_and_never_clamped():
     p10 = Shield(CONFIG).promise
     assert (p10.max_wait_s, p10.guard_s, p10.commit_at_call, p10.in_scope) == (120, 56, False, True)
-    assert p10.falsified.startswith("falsified on fresh seeds") and "but falsified" in p10.summary()
+    assert p10.falsified.startswith("not proven") and "but not proven" in p10.summary()
     assert not p10.express  # the stop-everywhere drive leaves a guard: no express runs
     p20 = Shield(CONFIG.with_shape(20, 5)).promise
     # 120 - 116 - 8 < 0 at 20 floors with a stop everywhere; committed cars run express there, and

@@ -59,12 +59,14 @@ NOT_HELD: dict[tuple[int, int], str] = {
              " session 9); adversaries 154 s, 11 of 640 episodes on holdout seeds 13000..13019; nor below"
              " them (half the rates, tuning seeds: 3 of 1,000, 128 s) (docs/shield.md)",
 }
-# Shapes in scope where the falsifier still found counterexamples on fresh seeds: the promise is
-# stated with them, never as if it were proven (docs/shield.md, "Falsifier").
+# Shapes in scope where the falsifier found counterexamples on fresh seeds, against this shield or
+# the ones before it: the promise is stated with them, never as if it were proven (docs/shield.md,
+# "Falsifier").
 FALSIFIED: dict[tuple[int, int], str] = {
-    (10, 3): "falsified on fresh seeds: a floor 94 s without a stop with room (limit 90 s) in 1 of the"
-             " last 10,000 fresh falsifier episodes against this shield (session 13), 1 such gap case open;"
-             " no wait over 120 s in session 13's 20,000 fresh episodes (worst 110 s)",
+    (10, 3): "not proven: no counterexample against this shield in session 14's 10,000 fresh falsifier"
+             " episodes (worst wait 108 s), while the shields before it were falsified (session 13's: a floor"
+             " 94 s without a stop in 10,000 fresh episodes; session 14's tuning search found against it"
+             " waits up to 126 s and gaps up to 108 s, repaired since)",
 }
 _MEASURED_WITH = BuildingConfig()  # the speed, dwell, capacity and step the envelopes hold for
 
@@ -88,7 +90,7 @@ class Promise:
     standard: dict[str, float]  # the shape's standard rates (scaled by cars)
     in_scope: bool  # the configured rates lie inside a measured envelope for this shape
     why_not: str  # "" when in scope and the requested bound is kept
-    falsified: str = ""  # in scope, but counterexamples known (FALSIFIED): what they are
+    falsified: str = ""  # in scope, with the falsifier's record (FALSIFIED): what it found, and against which shield
     derivation: tuple[str, ...] = field(default=())
 
     def covers(self, pattern: str, rate: float | None = None) -> bool:
