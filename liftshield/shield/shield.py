@@ -347,16 +347,6 @@ class Shield(DecisionModule):
                         k.reason = f"moved from car {j} to car {best} (it takes call {f} {way}); " \
                                    + k.reason.split("; ")[-1]
                         best, e = j, self._eta(state, j, f, d)
-                if at_call and not self.strict:
-                    # Late on every free car, a call does not take the car a younger call on its way
-                    # there needs: that one is committed first, and the late one is served a stop
-                    # later (seen: every car committed, a freed car going up past floor 17 given a
-                    # 106 s old down call at 19, and floor 17's up call, 82 s old, to a car at the
-                    # bottom: 200 s).
-                    g = self._on_way_call(state, best, f, d, e, free)
-                    if g is not None:
-                        (f, d), e, w = g
-                        way = "up" if d == UP else "down"
                 self.calls[(f, d)] = Commitment(
                     f, d, best, self._oldest_arrival(state, f, d), state.time_s,
                     f"call {f} {way} waited {w:.0f} s, car {best} boards it in ~{w + e * step_s:.0f} s")
@@ -551,33 +541,6 @@ class Shield(DecisionModule):
                        for j in range(len(state.cars))):
                 return True
         return False
-
-    def _on_way_call(self, state: BuildingState, i: int, f: int, d: int, e: float,
-                     free: list[int]) -> tuple[tuple[int, int], float, float] | None:
-        """Car i, the soonest free car for call (f, d) and late for it (buildings committing every
-        call on arrival): the oldest uncommitted call of its travel's way on its way to f, that it
-        boards in time and no other free car does -> ((floor, direction), ETA steps, wait s)."""
-        step_s, margin = state.step_s, self.settings.guard_margin_s
-        if e * step_s + margin <= self._budget(state, Commitment(f, d, i, 0, state.time_s, "")):
-            return None
-        car = state.cars[i]
-        way = (f > car.position) - (f < car.position)
-        if way == 0:
-            return None
-        for g, dg, wg in state.hall_calls():
-            if (g, dg) in self.calls or (g, dg) == (f, d) or dg != way:
-                continue
-            if not ((g - car.position) * way > 0 and (f - g) * way >= 0):
-                continue
-            if not can_board(car, g, dg, state.capacity):
-                continue
-            budget = self._budget(state, Commitment(g, dg, i, 0, state.time_s, "")) - margin
-            eg = self._eta(state, i, g, dg)
-            if eg * step_s > budget or any(self._eta(state, j, g, dg) * step_s <= budget
-                                           for j in free if j != i):
-                continue
-            return (g, dg), eg, wg
-        return None
 
     def _wanted_past_guard(self, state: BuildingState, i: int, f: int, base: list[int],
                            busy: set[int], covered: set[int]) -> bool:
