@@ -906,7 +906,8 @@ class Shield(DecisionModule):
         (`_follows`), each sent to serve the other's in time, as a moved commitment must be: the
         commitments change cars and the controller keeps both (seen: ETD sent car 0 to floor 5
         and car 2 to floor 7 while the shield held them for 7 and 5, and drove car 0 to 7 for
-        eight steps; measured on ETD's evening wait, 3020..3059: +2.37% -> +1.01%). Not where
+        eight steps; ETD's evening wait on the tuning seeds 3020..3059 +2.37% -> +1.01%, on two
+        fresh sets the same as without it, with fewer interventions). Not where
         every call is committed on arrival (20 x 5): the tuning falsifier found 12 waits over
         120 s against it there (worst 156 s), where the shield without it breaks 7 of those 12
         (docs/shield.md, "Session 14")."""
