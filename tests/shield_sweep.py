@@ -95,7 +95,13 @@ def main_compare(a, overrides, patterns) -> int:
         n = len(rows)
         aw0, aw1 = sum(r[2] for r in rows) / n, sum(r[3] for r in rows) / n
         sv0, sv1 = sum(r[4] for r in rows) / n, sum(r[5] for r in rows) / n
-        print(f"{t:13s} avg wait {aw0:7.3f} -> {aw1:7.3f} s ({100 * (aw1 - aw0) / aw0:+.2f}%)  served"
+        # The change's standard error over the seeds (paired: each seed's shielded minus unshielded
+        # wait): how far another seed set of this size may move the percentage.
+        diffs = [r[3] - r[2] for r in rows]
+        mean = sum(diffs) / n
+        se = (sum((x - mean) ** 2 for x in diffs) / (n - 1) / n) ** 0.5 if n > 1 else 0.0
+        print(f"{t:13s} avg wait {aw0:7.3f} -> {aw1:7.3f} s ({100 * (aw1 - aw0) / aw0:+.2f}%"
+              f" ± {100 * se / aw0:.2f})  served"
               f" {sv0:6.2f} -> {sv1:6.2f}  interv/ep {sum(r[6] for r in rows) / n:5.1f}  fallback"
               f" {sum(r[7] for r in rows) / (n * BuildingConfig().episode_steps):5.1%}  worst"
               f" {max(r[8] for r in rows):4.0f} -> {max(r[9] for r in rows):4.0f} s  >120 s"
