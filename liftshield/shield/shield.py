@@ -914,8 +914,10 @@ class Shield(DecisionModule):
         single = {i: ks[0] for i, ks in self._by_car().items() if len(ks) == 1 and i not in out
                   and state.cars[i].mode == "normal" and not self._follows(state, i, ks[0], base)}
         for i, a in list(single.items()):
+            if i not in single:
+                continue  # swapped already
             for j, b in list(single.items()):
-                if j <= i or i not in single:
+                if j <= i:
                     continue
                 if self._follows(state, i, b, base, moved=True) and self._follows(state, j, a, base, moved=True):
                     a.car, b.car = j, i
