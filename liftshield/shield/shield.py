@@ -52,6 +52,8 @@ LAST_ABLE_CARS = 1
 # 3020..3059: unbounded 2 of 1280 over 120 s (ETD evening +1.80%); 2: 0 (+3.11%); 3: 0 (+1.70%);
 # 4: 0 (+1.69%, worst 114 s against 108 s).
 DETOUR_FLOORS = 3
+# The most calls one car holds on its sweep (`Shield._stack_on`, 20 x 5 only).
+MAX_STACK = 3
 
 
 class Shield(DecisionModule):
@@ -82,6 +84,9 @@ class Shield(DecisionModule):
         # "Session 5").
         self.strict = not self.promise.commit_at_call
         self.shares = self.strict  # calls shared by committed cars (`_shares`), stops nearest first
+        # Where every call is committed on arrival and committed cars run express (20 x 5): a car
+        # the controller sends through several calls of one way may hold them all (`_stack_on`).
+        self.stacking = not self.strict and self.promise.express
         self.reset()
 
     # -- memory -------------------------------------------------------------------------------
@@ -228,7 +233,7 @@ class Shield(DecisionModule):
             busy.add(j)
         if s.enable_max_wait:
             for (f, d), k in self.calls.items():  # a held car that would now be late may move
-                e = self._eta(state, k.car, f, d)
+                e = self._stack_eta(state, k)
                 late = e * step_s + s.guard_margin_s > self._budget(state, k)
                 if not late and can_board(state.cars[k.car], f, d, state.capacity):
                     continue
@@ -286,6 +291,14 @@ class Shield(DecisionModule):
                             self.calls[(f, d)] = new
                             continue
                 if not free and not self.strict:
+                    if self.stacking:
+                        j = self._stack_on(state, Commitment(f, d, -1, self._oldest_arrival(state, f, d),
+                                                             state.time_s, ""), base, busy=out)
+                        if j is not None:
+                            self.calls[(f, d)] = Commitment(
+                                f, d, j, self._oldest_arrival(state, f, d), state.time_s,
+                                f"call {f} {way} waited {w:.0f} s, car {j} (sent there) boards it on its sweep")
+                        continue
                     break
                 if not free:
                     # The wait comes before the interval: a car held for a floor's stop (rule 5)
@@ -899,7 +912,101 @@ class Shield(DecisionModule):
     def _held_eta(self, state: BuildingState, k: Commitment) -> float | None:
         """Where every call is committed on arrival and committed cars run express (20 x 5): the
         steps k's car takes driven there itself, the most a car k moves to may take (`forced`)."""
-        return self._eta(state, k.car, k.floor, k.direction) if not self.strict and self.promise.express else None
+        return self._stack_eta(state, k) if self.stacking else None
+
+    # -- stacks: several calls of one way on one car's sweep (20 x 5) --------------------------
+    @staticmethod
+    def _sweep_order(ks: list[Commitment]) -> list[Commitment]:
+        """Calls of one way in the order one sweep serves them: down calls from the top, up calls
+        from the bottom (a car between them first runs to the farthest, express, then sweeps)."""
+        return sorted(ks, key=lambda k: k.floor * k.direction)
+
+    def _sweep_etas(self, state: BuildingState, j: int, ks: list[Commitment]) -> list[float]:
+        """Steps until car j, driven by the shield along its sweep through ks (in order), boards
+        at each: the first as `_eta` has it, then a dwell and the run to each next."""
+        c = self.config
+        e = self._eta(state, j, ks[0].floor, ks[0].direction)
+        out = [e]
+        for a, b in zip(ks, ks[1:]):
+            e += c.dwell_steps + abs(b.floor - a.floor) * c.ticks_per_floor
+            out.append(e)
+        return out
+
+    def _stack_eta(self, state: BuildingState, k: Commitment) -> float:
+        """Steps until k's car boards k when the shield drives it: along its sweep where it holds
+        several calls (`_stack_on`), else straight there."""
+        mine = [x for x in self.calls.values() if x.car == k.car]
+        if len(mine) < 2:
+            return self._eta(state, k.car, k.floor, k.direction)
+        order = self._sweep_order(mine)
+        return self._sweep_etas(state, k.car, order)[order.index(k)]
+
+    def _stack_on(self, state: BuildingState, k: Commitment, base: list[int], busy) -> int | None:
+        """A car holding calls of k's way only, that the controller's target sends through all of
+        them and k in time (`_follows`), and that the shield's own express sweep would still
+        board at every one in time, with room for each queue (and one more) after the earlier
+        ones: the car to stack k on (the soonest by its route), or None. The shield's sweep
+        being in time is what lets it take the car back when the controller turns it away: the
+        stack is then a drive like any other."""
+        s, c, step_s = self.settings, self.config, state.step_s
+        best = None
+        for j, mine in self._by_car().items():
+            car = state.cars[j]
+            if (j == k.car or j in busy or car.mode != "normal" or len(mine) >= MAX_STACK
+                    or any(x.direction != k.direction or x.floor == k.floor for x in mine)
+                    or any(x.car == j for x in self.floors.values())):
+                continue
+            if not all(self._follows(state, j, x, base) for x in mine):
+                continue
+            e = route_eta(state, c, j, base[j], k.floor, k.direction)
+            if e is None or e * step_s + s.guard_margin_s > self._budget(state, k):
+                continue
+            order = self._sweep_order([*mine, k])
+            etas = self._sweep_etas(state, j, order)
+            if any(t * step_s + s.guard_margin_s > self._budget(state, x) for x, t in zip(order, etas)):
+                continue
+            if not _room_on_sweep(state, car, [x.floor for x in order]):
+                continue
+            if best is None or e < best[0]:
+                best = (e, j)
+        return None if best is None else best[1]
+
+    def _drive_stacks(self, state: BuildingState, base: list[int], out) -> None:
+        """Cars holding several calls (20 x 5): kept on the controller's target while it serves
+        every one of them in time, else driven along their sweep, to the first (the others ride
+        with it). A call the car's target leaves behind first moves to a free car sent there
+        in time, or to another car's stack. Cars done here are in `out`."""
+        for j, mine in self._by_car().items():
+            if j in out or len(mine) < 2:
+                continue
+            left = [k for k in mine if not self._follows(state, j, k, base)]
+            if not left:
+                out[j] = (base[j], MAX_WAIT, self._sweep_order(mine)[0].reason, False)
+                continue
+            held = {x.car for x in self.commitments()} | set(out)
+            for k in left:
+                m = next((m for m in range(len(state.cars)) if m not in held and state.cars[m].mode == "normal"
+                          and self._follows(state, m, k, base, moved=True)), None)
+                if m is None:
+                    m = self._stack_on(state, k, base, busy=set(out))
+                if m is not None:
+                    k.reason = f"moved from car {j} to car {m} (sent there); " + k.reason.split("; ")[-1]
+                    k.car = m
+                    held.add(m)
+            mine = [k for k in mine if k.car == j]
+            if len(mine) < 2:
+                continue  # a single call left: driven as any (`forced`)
+            order = self._sweep_order(mine)
+            first = order[0]
+            to = drive_target(state, first)
+            # Plain stops only while every stop of the sweep keeps its slack after them.
+            etas = self._sweep_etas(state, j, order)
+            slack = min(self._budget(state, x) - self.settings.guard_margin_s - (t - etas[0]) * state.step_s
+                        for x, t in zip(order, etas))
+            express = needs_express(state, self.config, first, to, slack, False)
+            out[j] = (to, MAX_WAIT, first.reason, express)
+            if to == first.floor:
+                self._ways[j] = first.direction
 
     def _swap(self, state: BuildingState, base: list[int], out) -> None:
         """Two cars each holding a single commitment that the controller's target does not serve
@@ -947,6 +1054,8 @@ class Shield(DecisionModule):
                         out[i] = (f, RIDE, f"rider for floor {f} aboard for {now - t:.0f} s", False)
         if base is not None and self.strict:
             self._swap(state, base, out)
+        if base is not None and self.stacking:
+            self._drive_stacks(state, base, out)
         # A car holding several commitments (stops on one sweep: `_along`) is driven to its
         # call first, else to the nearest floor.
         ks = self.commitments()
@@ -1010,6 +1119,13 @@ class Shield(DecisionModule):
                 held = {x.car for x in self.commitments()} | set(out)
                 j = next((j for j in range(len(state.cars)) if j not in held and state.cars[j].mode == "normal"
                           and self._follows(state, j, k, base, moved=True)), None)
+                if j is None and self.stacking and k.direction != IDLE:
+                    # Else a car holding calls that the controller sends through this one too.
+                    j = self._stack_on(state, k, base, busy={i for i, v in out.items()
+                                                             if v[1] == RIDE or v[0] != base[i]})
+                    if j is not None:
+                        k.reason = f"moved from car {k.car} to car {j} (sent there, on its sweep); " \
+                                   + k.reason.split("; ")[-1]
                 if j is not None:
                     k.car = j
                     out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
@@ -1190,6 +1306,22 @@ def _all_lost(state: BuildingState, f: int, free: list[int], away: dict[int, boo
                and abs(f - state.cars[i].position) + tick > DETOUR_FLOORS for i in free}
     return any(leaving.values()) and all(leaving[i] or not _stays_able(state, i, base[i], f)
                                          for i in free)
+
+
+def _room_on_sweep(state: BuildingState, car, floors: list[int]) -> bool:
+    """A car run through `floors` in order has room at each for its queue and one more, after
+    boarding the earlier queues (each of its riders' floors passed on the way frees a place)."""
+    calls = car_call_floors(car)
+    p, load = car.position, car.load
+    dropped: set[int] = set()
+    for g in floors:
+        dropped |= {h for h in calls if min(p, g) <= h <= max(p, g)}
+        load_here = load - len(dropped)
+        if load_here + state.waiting[g] + 1 > state.capacity:
+            return False
+        load += state.waiting[g] + 1
+        p = g
+    return True
 
 
 def _wait(state: BuildingState, f: int, d: int) -> float:
