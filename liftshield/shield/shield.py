@@ -241,11 +241,12 @@ class Shield(DecisionModule):
                 if free:
                     e2, j = min((self._eta(state, i, f, d), i) for i in free)
                     if e2 + REASSIGN_GAIN_STEPS <= e:
-                        busy.discard(k.car)
                         busy.add(j)
                         k.reason = f"moved from car {k.car} (ETA {e * step_s:.0f} s) to car {j} " \
                                    f"(ETA {e2 * step_s:.0f} s); " + k.reason.split("; ")[-1]
-                        k.car = j
+                        was, k.car = k.car, j
+                        if not any(x.car == was for x in self.commitments()):
+                            busy.discard(was)  # free again unless it holds a stack (`_stack_on`)
             at_call = self.promise.commit_at_call
             for f, d, w in state.hall_calls():  # oldest first
                 if w < self.guard_s and not at_call:
@@ -965,7 +966,12 @@ class Shield(DecisionModule):
             etas = self._sweep_etas(state, j, order)
             if any(t * step_s + s.guard_margin_s > self._budget(state, x) for x, t in zip(order, etas)):
                 continue
-            if not _room_on_sweep(state, car, [x.floor for x in order]):
+            # Counting who arrives at each stop before the car does, at the registered rates
+            # (seen: a car at the top stacked with the lobby's up call and floor 1's filled up
+            # at the lobby, and floor 1 waited 142 s).
+            rates = self.arrival_rates()
+            coming = [(rates[0] if x.direction == UP else rates[1])[x.floor] * t for x, t in zip(order, etas)]
+            if not _room_on_sweep(state, car, [x.floor for x in order], coming):
                 continue
             if best is None or e < best[0]:
                 best = (e, j)
@@ -986,7 +992,8 @@ class Shield(DecisionModule):
             held = {x.car for x in self.commitments()} | set(out)
             for k in left:
                 m = next((m for m in range(len(state.cars)) if m not in held and state.cars[m].mode == "normal"
-                          and self._follows(state, m, k, base, moved=True)), None)
+                          and self._follows(state, m, k, base, moved=True)
+                          and route_holds(state, m, base[m], k.floor)), None)
                 if m is None:
                     m = self._stack_on(state, k, base, busy=set(out))
                 if m is not None:
@@ -1308,18 +1315,19 @@ def _all_lost(state: BuildingState, f: int, free: list[int], away: dict[int, boo
                                          for i in free)
 
 
-def _room_on_sweep(state: BuildingState, car, floors: list[int]) -> bool:
-    """A car run through `floors` in order has room at each for its queue and one more, after
-    boarding the earlier queues (each of its riders' floors passed on the way frees a place)."""
+def _room_on_sweep(state: BuildingState, car, floors: list[int], coming: list[float]) -> bool:
+    """A car run through `floors` in order has room at each for its queue, the `coming` more
+    expected by then and one more, after boarding the earlier ones (each of its riders' floors
+    passed on the way frees a place)."""
     calls = car_call_floors(car)
     p, load = car.position, car.load
     dropped: set[int] = set()
-    for g in floors:
+    for g, extra in zip(floors, coming):
         dropped |= {h for h in calls if min(p, g) <= h <= max(p, g)}
-        load_here = load - len(dropped)
-        if load_here + state.waiting[g] + 1 > state.capacity:
+        queue = state.waiting[g] + math.ceil(extra) + 1
+        if load - len(dropped) + queue > state.capacity:
             return False
-        load += state.waiting[g] + 1
+        load += queue
         p = g
     return True
 
