@@ -293,12 +293,18 @@ class Shield(DecisionModule):
                             continue
                 if not free and not self.strict:
                     if self.stacking:
-                        j = self._stack_on(state, Commitment(f, d, -1, self._oldest_arrival(state, f, d),
-                                                             state.time_s, ""), base, busy=out)
+                        # Every car committed: a car the controller sends there, else one whose
+                        # own sweep boards this call in time too (`_stack_on`), else it waits for
+                        # a car to free up (seen: a down call at 5 left 38 s uncommitted while a
+                        # car committed to floor 1 passed it going down).
+                        new = Commitment(f, d, -1, self._oldest_arrival(state, f, d), state.time_s, "")
+                        j, how = self._stack_on(state, new, base, busy=out), "sent there"
+                        if j is None:
+                            j, how = self._stack_on(state, new, None, busy=out), "on its way"
                         if j is not None:
-                            self.calls[(f, d)] = Commitment(
-                                f, d, j, self._oldest_arrival(state, f, d), state.time_s,
-                                f"call {f} {way} waited {w:.0f} s, car {j} (sent there) boards it on its sweep")
+                            new.car = j
+                            new.reason = f"call {f} {way} waited {w:.0f} s, car {j} ({how}) boards it on its sweep"
+                            self.calls[(f, d)] = new
                         continue
                     break
                 if not free:
@@ -942,13 +948,13 @@ class Shield(DecisionModule):
         order = self._sweep_order(mine)
         return self._sweep_etas(state, k.car, order)[order.index(k)]
 
-    def _stack_on(self, state: BuildingState, k: Commitment, base: list[int], busy) -> int | None:
+    def _stack_on(self, state: BuildingState, k: Commitment, base: list[int] | None, busy) -> int | None:
         """A car holding calls of k's way only, that the controller's target sends through all of
-        them and k in time (`_follows`), and that the shield's own express sweep would still
-        board at every one in time, with room for each queue (and one more) after the earlier
-        ones: the car to stack k on (the soonest by its route), or None. The shield's sweep
-        being in time is what lets it take the car back when the controller turns it away: the
-        stack is then a drive like any other."""
+        them and k in time (`_follows`; with `base` None, any such car), and that the shield's
+        own express sweep would still board at every one in time, with room for each queue (and
+        one more) after the earlier ones: the car to stack k on (the soonest), or None. The
+        shield's sweep being in time is what lets it take the car back when the controller
+        turns it away: the stack is then a drive like any other."""
         s, c, step_s = self.settings, self.config, state.step_s
         best = None
         for j, mine in self._by_car().items():
@@ -957,13 +963,16 @@ class Shield(DecisionModule):
                     or any(x.direction != k.direction or x.floor == k.floor for x in mine)
                     or any(x.car == j for x in self.floors.values())):
                 continue
-            if not all(self._follows(state, j, x, base) for x in mine):
-                continue
-            e = route_eta(state, c, j, base[j], k.floor, k.direction)
-            if e is None or e * step_s + s.guard_margin_s > self._budget(state, k):
-                continue
             order = self._sweep_order([*mine, k])
             etas = self._sweep_etas(state, j, order)
+            if base is None:
+                e = etas[order.index(k)]
+            else:
+                if not all(self._follows(state, j, x, base) for x in mine):
+                    continue
+                e = route_eta(state, c, j, base[j], k.floor, k.direction)
+                if e is None or e * step_s + s.guard_margin_s > self._budget(state, k):
+                    continue
             if any(t * step_s + s.guard_margin_s > self._budget(state, x) for x, t in zip(order, etas)):
                 continue
             # Counting who arrives at each stop before the car does, at the registered rates
