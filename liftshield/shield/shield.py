@@ -8,7 +8,7 @@ Rules, in priority order (docs/shield.md):
 3. ride bound      - a car whose oldest car call is ride_guard_s old is sent to it;
 4. max wait        - calls committed to a car early enough to board by the promised wait (and by
                      their floor's interval), the car driven express where a capture could make
-                     it late;
+                     it late (at 20 x 5 one car may hold several calls of one way on its sweep);
 5. service interval- floors with demand get a stop with room within the promised interval (a
                      floor down to its last able car committed to it early, held in reserve);
 6. otherwise the proposal passes unchanged.
@@ -52,7 +52,7 @@ LAST_ABLE_CARS = 1
 # 3020..3059: unbounded 2 of 1280 over 120 s (ETD evening +1.80%); 2: 0 (+3.11%); 3: 0 (+1.70%);
 # 4: 0 (+1.69%, worst 114 s against 108 s).
 DETOUR_FLOORS = 3
-# The most calls one car holds on its sweep (`Shield._stack_on`, 20 x 5 only).
+# The most calls one car holds on its sweep (`Shield._stack_on`, 20 x 5 only; not tuned).
 MAX_STACK = 3
 
 
@@ -992,7 +992,7 @@ class Shield(DecisionModule):
         with it). A call the car's target leaves behind first moves to a free car sent there
         in time, or to another car's stack. Cars done here are in `out`."""
         for j, mine in self._by_car().items():
-            if j in out or len(mine) < 2:
+            if j in out or len(mine) < 2 or any(k.direction == IDLE for k in mine):
                 continue
             left = [k for k in mine if not self._follows(state, j, k, base)]
             if not left:
