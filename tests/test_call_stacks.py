@@ -100,3 +100,26 @@ def test_a_stacked_car_turned_away_is_driven_along_its_sweep_and_boards_both_in_
     assert len(boarded) == 2 and all(p.board >= 0 for p in boarded)
     assert max((p.board - p.arrival) * state.step_s for p in boarded) <= shield.max_wait_s
     assert all(state.cars[i].position == b.state().cars[i].position for i in (1, 2, 3, 4))
+
+
+def test_a_car_left_with_part_of_its_stack_stays_busy():
+    """Car 0 holds floor 16's and floor 13's down calls on its sweep, 13's now late on it (90 s
+    old: 19 steps via 16 more) while car 1 stands at 13: plan moves 13's call to car 1. Car 0
+    still holds 16's and takes no new call in the same plan: an up call at 8, which car 0 (two
+    floors off) would otherwise get, goes to a free car. Before, a move freed the car it left
+    whatever it still held, and car 0 was given the up call against its down sweep."""
+    tpf = CONFIG20.ticks_per_floor
+    cars = [(10 * tpf, UP, 0, False, []), (13 * tpf, IDLE, 0, False, []), (1 * tpf, IDLE, 0, False, []),
+            (0, IDLE, 0, False, []), (19 * tpf, IDLE, 0, False, [])]
+    waiting = [(T - 45, 13, DOWN, 2), (T - 10, 16, DOWN, 0), (T - 1, 8, UP, 12)]
+    state = Building.from_snapshot(CONFIG20, T, cars, waiting).state()
+    shield = Shield(CONFIG20)
+    shield.observe(state)
+    shield.calls[(16, DOWN)] = Commitment(16, DOWN, 0, T - 10, state.time_s, "test")
+    shield.calls[(13, DOWN)] = Commitment(13, DOWN, 0, T - 45, state.time_s, "test")
+    k13 = shield.calls[(13, DOWN)]
+    assert shield._stack_eta(state, k13) * state.step_s + shield.settings.guard_margin_s > shield._budget(state, k13)
+    assert shield._eta(state, 0, 8, UP) < shield._eta(state, 2, 8, UP)  # car 0 the nearest to 8
+    shield.plan(state, BASE)
+    assert shield.calls[(13, DOWN)].car == 1 and shield.calls[(16, DOWN)].car == 0
+    assert shield.calls[(8, UP)].car not in (0, 1)
