@@ -54,9 +54,10 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, the falsifier 164 s, 24 of 2,000 fresh"
-             " episodes over 120 s against this shield (seeds 621,000,000.., session 14; session 13: 21"
-             " of 2,000, 200 s; 73 of 5,000 in session 9); adversaries 154 s, 11 of 640 episodes on"
+    (20, 5): "measured at the default rates: not held, the falsifier 174 s, 34 of 2,000 fresh"
+             " episodes over 120 s against this shield (seeds 623,000,000.., session 15; session 14's"
+             " shield 39 of the same 2,000, 150 s; session 13: 21 of 2,000, 200 s; 73 of 5,000 in"
+             " session 9); adversaries 154 s, 11 of 640 episodes on"
              " holdout seeds 13000..13019; nor below them (half the rates, tuning seeds: 3 of 1,000,"
              " 128 s) (docs/shield.md)",
 }
