@@ -56,8 +56,8 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 NOT_HELD: dict[tuple[int, int], str] = {
     (20, 5): "measured at the default rates: not held, the falsifier 174 s, 34 of 2,000 fresh"
              " episodes over 120 s against this shield (seeds 623,000,000.., session 15; session 14's"
-             " shield 39 of the same 2,000, 150 s; session 13: 21 of 2,000, 200 s; 73 of 5,000 in"
-             " session 9); adversaries 154 s, 11 of 640 episodes on"
+             " shield 39 of the same 2,000, 150 s), 34 of 2,000 again on 624,000,000.. (188 s);"
+             " session 13: 21 of 2,000, 200 s; 73 of 5,000 in session 9; adversaries 154 s, 11 of 640 episodes on"
              " holdout seeds 13000..13019; nor below them (half the rates, tuning seeds: 3 of 1,000,"
              " 128 s) (docs/shield.md)",
 }
