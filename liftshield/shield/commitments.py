@@ -10,6 +10,8 @@ car holding this one, which moves to the car left where it stays in time (`Shiel
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 from ..sim.config import BuildingConfig
@@ -166,6 +168,25 @@ def room_along(state: BuildingState, car: CarState, floors: list[int], way: int,
         if car.load - dropped + boarded >= state.capacity:
             return False
         boarded += state.waiting[g] + (1 if g == arriving else 0)
+    return True
+
+
+def room_on_sweep(state: BuildingState, car: CarState, floors: list[int], coming: list[float]) -> bool:
+    """A car run through `floors` in the given order (the first may lie behind it) has room at
+    each for its whole queue, the `coming` more expected there by then and one more, after
+    boarding everyone at the earlier ones (each of its riders' floors passed on the way frees a
+    place). Stricter than `room_along`, which asks a place for one at each stop: a stack's car
+    must take a stop's queue whole, else its remainder waits for another car."""
+    calls = car_call_floors(car)
+    p, load = car.position, car.load
+    dropped: set[int] = set()
+    for g, extra in zip(floors, coming):
+        dropped |= {h for h in calls if min(p, g) <= h <= max(p, g)}
+        queue = state.waiting[g] + math.ceil(extra) + 1
+        if load - len(dropped) + queue > state.capacity:
+            return False
+        load += queue
+        p = g
     return True
 
 

@@ -30,7 +30,7 @@ from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import IDLE, UP, BuildingState
 from ..sim.targets import Command
 from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps,
-                          needs_express, room_along, route_eta, route_holds)
+                          needs_express, room_along, room_on_sweep, route_eta, route_holds)
 from .config import ShieldConfig
 from .forward import ForwardModel
 from .mode import DecisionModule
@@ -956,6 +956,10 @@ class Shield(DecisionModule):
         shield's sweep being in time is what lets it take the car back when the controller
         turns it away: the stack is then a drive like any other."""
         s, c, step_s = self.settings, self.config, state.step_s
+        # Who arrives at each stop before the car does counts too, at the registered rates (seen:
+        # a car at the top stacked with the lobby's up call and floor 1's filled up at the lobby,
+        # and floor 1 waited 142 s).
+        rates = self.arrival_rates()[0 if k.direction == UP else 1]
         best = None
         for j, mine in self._by_car().items():
             car = state.cars[j]
@@ -975,12 +979,8 @@ class Shield(DecisionModule):
                     continue
             if any(t * step_s + s.guard_margin_s > self._budget(state, x) for x, t in zip(order, etas)):
                 continue
-            # Counting who arrives at each stop before the car does, at the registered rates
-            # (seen: a car at the top stacked with the lobby's up call and floor 1's filled up
-            # at the lobby, and floor 1 waited 142 s).
-            rates = self.arrival_rates()
-            coming = [(rates[0] if x.direction == UP else rates[1])[x.floor] * t for x, t in zip(order, etas)]
-            if not _room_on_sweep(state, car, [x.floor for x in order], coming):
+            coming = [rates[x.floor] * t for x, t in zip(order, etas)]
+            if not room_on_sweep(state, car, [x.floor for x in order], coming):
                 continue
             if best is None or e < best[0]:
                 best = (e, j)
@@ -1322,23 +1322,6 @@ def _all_lost(state: BuildingState, f: int, free: list[int], away: dict[int, boo
                and abs(f - state.cars[i].position) + tick > DETOUR_FLOORS for i in free}
     return any(leaving.values()) and all(leaving[i] or not _stays_able(state, i, base[i], f)
                                          for i in free)
-
-
-def _room_on_sweep(state: BuildingState, car, floors: list[int], coming: list[float]) -> bool:
-    """A car run through `floors` in order has room at each for its queue, the `coming` more
-    expected by then and one more, after boarding the earlier ones (each of its riders' floors
-    passed on the way frees a place)."""
-    calls = car_call_floors(car)
-    p, load = car.position, car.load
-    dropped: set[int] = set()
-    for g, extra in zip(floors, coming):
-        dropped |= {h for h in calls if min(p, g) <= h <= max(p, g)}
-        queue = state.waiting[g] + math.ceil(extra) + 1
-        if load - len(dropped) + queue > state.capacity:
-            return False
-        load += queue
-        p = g
-    return True
 
 
 def _wait(state: BuildingState, f: int, d: int) -> float:
