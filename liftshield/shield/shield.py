@@ -8,7 +8,8 @@ Rules, in priority order (docs/shield.md):
 3. ride bound      - a car whose oldest car call is ride_guard_s old is sent to it;
 4. max wait        - calls committed to a car early enough to board by the promised wait (and by
                      their floor's interval), the car driven express where a capture could make
-                     it late (at 20 x 5 one car may hold several calls of one way on its sweep);
+                     it late (at 20 x 5 one car may hold several calls of one way on its sweep,
+                     and a late call moves where the backup window predicts it helps);
 5. service interval- floors with demand get a stop with room within the promised interval (a
                      floor down to its last able car committed to it early, held in reserve);
 6. otherwise the proposal passes unchanged.
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import replace
 
 from ..sim.config import BuildingConfig
 from ..sim.dispatch.base import car_call_floors
@@ -54,6 +56,10 @@ LAST_ABLE_CARS = 1
 DETOUR_FLOORS = 3
 # The most calls one car holds on its sweep (`Shield._stack_on`, 20 x 5 only; not tuned).
 MAX_STACK = 3
+# The window's rescue (`Shield._rescue`, 20 x 5 only; not tuned): the most urgent calls tried each
+# step, and the predicted gain in the worst wait a move must bring (no thrash on noise).
+RESCUE_CALLS = 2
+RESCUE_GAIN_S = 6.0
 
 
 class Shield(DecisionModule):
@@ -111,6 +117,7 @@ class Shield(DecisionModule):
         self._entries = 0
         self._last_entry = 0
         self._last_check: tuple[int, float] = (-10**9, 0.0)
+        self._rescue_check: tuple[int, float] = (-10**9, 0.0)  # the same for `_rescue`
         # While the backup window keeps failing in policy mode: nearest-car-from-now's predicted
         # worst wait when it first failed (None while it passes).
         self._anchor: float | None = None
@@ -1173,6 +1180,83 @@ class Shield(DecisionModule):
                 self._ways[k.car] = self._onward(k, stops[k.car])
         return out
 
+    # -- the window's rescue: a late call moved where the forward model says it helps (20 x 5) --
+    def _rescue(self, state: BuildingState, forced) -> bool:
+        """A call its car would board late (by its ETA; or, while none is, any call once the window
+        predicts a wait over the bound) moves to another car: one holding nothing takes it, one
+        holding a single call swaps with it. Each move is judged by the backup window from now
+        (the cars the shield drives, driven express, nearest-car around them), and the one with
+        the shortest predicted worst wait is made if it beats the table as it stands by
+        RESCUE_GAIN_S. The ETA rules judge each call alone; at a rush, with every car committed,
+        that is where they fail (docs/shield.md, "Session 16"). -> whether a commitment moved."""
+        if not self.calls:
+            return False
+        s, step_s = self.settings, state.step_s
+        rates = self.arrival_rates()
+        limit = self.max_wait_s - s.guard_margin_s
+
+        def judge(keep: dict[int, tuple[int, bool]]) -> float:
+            first = nearest_car_targets(state, {i: f for i, (f, _x) in keep.items()})
+            return self.forward.check(state, first, limit, rates, hold_steps=0, keep=keep).worst_wait_s
+
+        now = {i: (f, x) for i, (f, _r, _w, x) in forced.items()}
+        late = [k for k in self.calls.values()
+                if self._stack_eta(state, k) * step_s + s.guard_margin_s > self._budget(state, k)]
+        if late:
+            worst = judge(now)
+        else:
+            # Re-checked every few steps only while the last check passed with room, as the
+            # backup window is (waits grow 2 s a step).
+            last_step, last_slack = self._rescue_check
+            if (max(_wait(state, k.floor, k.direction) for k in self.calls.values()) < s.check_wait_s
+                    or (state.step - last_step < s.recheck_steps and last_slack >= s.recheck_slack_s)):
+                return False
+            worst = judge(now)
+            self._rescue_check = (state.step, limit - worst)
+            if worst <= limit:
+                return False
+            late = list(self.calls.values())
+        late.sort(key=lambda k: self._budget(state, k))
+        by_car = self._by_car()
+        best = None  # (predicted worst wait, call, car, the call it swaps with or None)
+        for k in late[:RESCUE_CALLS]:
+            was = k.car
+            if len(by_car.get(was, ())) != 1:
+                continue  # a stack moves by its own rules (`_drive_stacks`)
+            for i, car in enumerate(state.cars):
+                mine = by_car.get(i, [])
+                if (i == was or car.mode != "normal" or (i in forced and forced[i][1] == RIDE)
+                        or len(mine) > 1 or (mine and mine[0].direction == IDLE)):
+                    continue
+                # The call must be boarded sooner, and one swapped back must stay in time or be
+                # no later than it is (seen: a call four floors from its empty car swapped onto a
+                # full car heading away, for 8 s predicted elsewhere; it waited 156 s).
+                if self._eta(state, i, k.floor, k.direction) >= self._stack_eta(state, k):
+                    continue
+                other = mine[0] if mine else None
+                if other is not None:
+                    back = self._eta(state, was, other.floor, other.direction)
+                    if (back * step_s + s.guard_margin_s > self._budget(state, other)
+                            and back > self._eta(state, i, other.floor, other.direction)):
+                        continue
+                keep = {j: v for j, v in now.items() if j not in (i, was)}
+                keep[i] = (drive_target(state, replace(k, car=i)), True)
+                if other is not None:
+                    keep[was] = (drive_target(state, replace(other, car=was)), True)
+                w = judge(keep)
+                if best is None or w < best[0]:
+                    best = (w, k, i, other)
+        if best is None or best[0] + RESCUE_GAIN_S > worst:
+            return False
+        w, k, i, other = best
+        note = f"rescued by the window: {worst:.0f} s -> {w:.0f} s predicted"
+        if other is not None:
+            other.reason = f"moved from car {i} to car {k.car} ({note}); " + other.reason.split("; ")[-1]
+            other.car = k.car
+        k.reason = f"moved from car {k.car} to car {i} ({note}); " + k.reason.split("; ")[-1]
+        k.car = i
+        return True
+
     # -- the filter ---------------------------------------------------------------------------
     def filter(self, state: BuildingState, proposed) -> Decision:
         self.observe(state)
@@ -1186,6 +1270,8 @@ class Shield(DecisionModule):
             base = raw
         self.plan(state, base)
         forced = self.forced(state, base)
+        if self.stacking and s.enable_max_wait and self._rescue(state, forced):
+            forced = self.forced(state, base)  # the moved calls driven as any
         fallback = nearest_car_targets(state, {i: f for i, (f, _r, _w, _x) in forced.items()})
         self._bad.append(bool(problems))
         # A car turned round between floors makes no progress (a policy flipping targets each step
