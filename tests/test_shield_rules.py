@@ -242,6 +242,15 @@ def test_bench_shield_bad_input_is_one_line(capsys):
     assert cli.main(["bench", "shield", "--episodes", "0"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--episodes" in err
+    assert cli.main(["bench", "shield", "--n-floors", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "n_floors" in err
+
+
+def test_bench_shield_runs_another_shape(capsys):
+    args = ["bench", "shield", "--episodes", "1", "--policy", "nearest", "--traffic", "quiet"]
+    assert cli.main([*args, "--n-floors", "20", "--n-elevators", "5"]) == 0
+    assert "(20 floors, 5 cars)" in capsys.readouterr().out
 
 
 def test_shield_imports_only_the_simulator():

@@ -1,4 +1,5 @@
-"""`liftshield bench shield`: the cost of `Shield.filter` per decision on the default building.
+"""`liftshield bench shield`: the cost of `Shield.filter` per decision (default building, or
+`--n-floors F --n-elevators E`).
 
 Each policy drives whole episodes through the shield; every `filter` call is timed, and so is
 every forward simulation (the backup window) inside it. Figures: the whole filter, the cheap rules
@@ -85,6 +86,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--repeat", type=int, default=1,
                    help="run each row N times, keep each decision's fastest time (shared machines)")
+    p.add_argument("--n-floors", type=int, default=None, help="the shape (default: the default building's)")
+    p.add_argument("--n-elevators", type=int, default=None)
     args = p.parse_args(argv)
     if args.episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
@@ -94,8 +97,9 @@ def main(argv: list[str]) -> int:
     for t in traffic:
         if t not in PATTERNS:
             raise UsageError(f"--traffic: unknown pattern {t!r} (known: {', '.join(PATTERNS)})")
-    config = BuildingConfig()
-    print(f"Shield.filter per decision, default building ({config.n_floors} floors, "
+    config = BuildingConfig().with_shape(args.n_floors, args.n_elevators)  # ConfigError names a bad shape
+    which = "default building" if config == BuildingConfig() else "building"
+    print(f"Shield.filter per decision, {which} ({config.n_floors} floors, "
           f"{config.n_elevators} cars), {args.episodes} episodes each"
           + (f", fastest of {args.repeat} runs per decision" if args.repeat > 1 else "") + "; p50 / p99")
     print(f"{'policy':<12} {'traffic':<13} {'filter (all)':>22} {'cheap rules':>22} "
@@ -112,6 +116,6 @@ def main(argv: list[str]) -> int:
                   f"{_pcts(r['forward']):>22} {share:>13.1%}")
     a = np.array(everything) * 1e3
     print(f"all decisions: p50 {np.percentile(a, 50):.3f} ms, p99 {np.percentile(a, 99):.3f} ms "
-          f"(target p99 < 1 ms), max {a.max():.2f} ms; two forward runs in {twice / len(a):.1%} "
+          f"(target p99 < 1 ms on the default building), max {a.max():.2f} ms; two forward runs in {twice / len(a):.1%} "
           f"of decisions")
     return 0
