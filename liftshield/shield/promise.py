@@ -54,11 +54,12 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, the falsifier 174 s, 34 of 2,000 fresh"
-             " episodes over 120 s against this shield (seeds 623,000,000.., session 15; session 14's"
-             " shield 39 of the same 2,000, 150 s), 34 of 2,000 again on 624,000,000.. (188 s);"
-             " session 13: 21 of 2,000, 200 s; 73 of 5,000 in session 9; adversaries 154 s, 11 of 640 episodes on"
-             " holdout seeds 13000..13019; nor below them (half the rates, tuning seeds: 3 of 1,000,"
+    (20, 5): "measured at the default rates: not held, the falsifier 146 s, 27 of 5,000 fresh"
+             " episodes over 120 s against this shield (seeds 626,000,000.., session 16); on"
+             " 625,000,000.. 2 of 2,000 (166 s) and 9 of the 35 found there against session 15's"
+             " shield; session 15's shield 34 of 2,000 on 623,000,000.. (174 s) and 624,000,000.."
+             " (188 s); session 9: 73 of 5,000; adversaries 154 s, 11 of 640 episodes on holdout"
+             " seeds 13000..13019; nor below them (half the rates, tuning seeds: 3 of 1,000,"
              " 128 s) (docs/shield.md)",
 }
 # Shapes in scope where the falsifier found counterexamples on fresh seeds, against this shield or
