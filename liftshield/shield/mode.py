@@ -7,7 +7,13 @@ from __future__ import annotations
 
 from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import BuildingState
+from .forward import ForwardResult
 from .records import FALLBACK_MODE, MODE, Intervention
+
+
+def _around(state: BuildingState, keep: dict[int, tuple[int, bool]] | None) -> list[int]:
+    """Nearest-car's targets with the cars in `keep` held to their floors."""
+    return nearest_car_targets(state, {i: f for i, (f, _x) in (keep or {}).items()})
 
 
 class DecisionModule:
@@ -64,9 +70,7 @@ class DecisionModule:
         limit = self.wait_bound() - margin_s
         # A trusted policy whose last window passed with room to spare is re-checked every few
         # steps only (waits grow 2 s a step); a suspect one every step.
-        last_step, last_slack = self._last_check
-        if (entering and not suspect and state.step - last_step < self.settings.recheck_steps
-                and last_slack >= self.settings.recheck_slack_s):
+        if entering and not suspect and self._passed_lately(state, self._last_check):
             return ""
         rates = self.arrival_rates()
         hold = self.settings.suspect_hold_steps if suspect else self.settings.hold_steps
@@ -78,8 +82,8 @@ class DecisionModule:
             return ""
         if not entering:
             return f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait"
-        plain = nearest_car_targets(state, {i: f for i, (f, _x) in (keep or {}).items()})
-        alt = res if cand == plain else self.forward.check(state, plain, limit, rates, hold_steps=0, keep=keep)
+        plain = _around(state, keep)
+        alt = res if cand == plain else self._from_now(state, limit, rates, keep)
         # The window failed: the shield acts. The policy keeps control only while its plan is
         # predicted no worse than the fallback's from now AND the fallback's prospect is no worse
         # than when the window first failed (by switch_gain_s at most): a policy that loses a
@@ -91,6 +95,18 @@ class DecisionModule:
             return ""
         return (f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait, "
                 f"nearest-car from now to {alt.worst_wait_s:.0f} s (limit {limit:.0f} s)")
+
+    def _passed_lately(self, state: BuildingState, last: tuple[int, float]) -> bool:
+        """A window checked at step `last[0]` with `last[1]` s to spare: not due again yet (it is
+        re-checked every `recheck_steps` while it passes with `recheck_slack_s` to spare)."""
+        s = self.settings
+        return state.step - last[0] < s.recheck_steps and last[1] >= s.recheck_slack_s
+
+    def _from_now(self, state: BuildingState, limit: float, rates,
+                  keep: dict[int, tuple[int, bool]] | None) -> ForwardResult:
+        """The backup window for nearest-car from now, working around the cars in `keep` (the
+        ones rules 3-5 drive, express as flagged)."""
+        return self.forward.check(state, _around(state, keep), limit, rates, hold_steps=0, keep=keep)
 
     def _switch(self, mode: str, reason: str, state: BuildingState, events: list[Intervention]) -> None:
         events.append(Intervention(MODE, -1, None, -1, f"{self.mode} -> {mode}: {reason}", state.time_s))

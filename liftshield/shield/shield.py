@@ -1196,20 +1196,19 @@ class Shield(DecisionModule):
         limit = self.max_wait_s - s.guard_margin_s
 
         def judge(keep: dict[int, tuple[int, bool]]) -> float:
-            first = nearest_car_targets(state, {i: f for i, (f, _x) in keep.items()})
-            return self.forward.check(state, first, limit, rates, hold_steps=0, keep=keep).worst_wait_s
+            return self._from_now(state, limit, rates, keep).worst_wait_s
 
         now = {i: (f, x) for i, (f, _r, _w, x) in forced.items()}
-        late = [k for k in self.calls.values()
-                if self._stack_eta(state, k) * step_s + s.guard_margin_s > self._budget(state, k)]
+        held = {key: self._stack_eta(state, k) for key, k in self.calls.items()}  # ETAs as it stands
+        late = [k for key, k in self.calls.items()
+                if held[key] * step_s + s.guard_margin_s > self._budget(state, k)]
         if late:
             worst = judge(now)
         else:
             # Re-checked every few steps only while the last check passed with room, as the
             # backup window is (waits grow 2 s a step).
-            last_step, last_slack = self._rescue_check
             if (max(_wait(state, k.floor, k.direction) for k in self.calls.values()) < s.check_wait_s
-                    or (state.step - last_step < s.recheck_steps and last_slack >= s.recheck_slack_s)):
+                    or self._passed_lately(state, self._rescue_check)):
                 return False
             worst = judge(now)
             self._rescue_check = (state.step, limit - worst)
@@ -1231,7 +1230,7 @@ class Shield(DecisionModule):
                 # The call must be boarded sooner, and one swapped back must stay in time or be
                 # no later than it is (seen: a call four floors from its empty car swapped onto a
                 # full car heading away, for 8 s predicted elsewhere; it waited 156 s).
-                if self._eta(state, i, k.floor, k.direction) >= self._stack_eta(state, k):
+                if self._eta(state, i, k.floor, k.direction) >= held[(k.floor, k.direction)]:
                     continue
                 other = mine[0] if mine else None
                 if other is not None:
