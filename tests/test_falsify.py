@@ -343,3 +343,19 @@ def test_refresh_names_a_fixed_case_that_breaks_again_and_leaves_it(tmp_path, mo
     lines = refresh_mod.refresh(tmp_path, "test", fixed=True)
     assert lines == [f"{src.name}: fixed, BROKEN again: {'; '.join(broken.broken())}"]
     assert dst.read_text() == src.read_text()
+
+
+def test_refresh_check_replays_every_case_and_writes_nothing(tmp_path, monkeypatch):
+    """`refresh --check`: each case replayed whatever its status, the broken ones named and
+    counted, no file touched (the crosswise figures: one shield's finds replayed against another)."""
+    from liftshield.falsify import refresh as refresh_mod
+    fixed = next(p for p in KEPT if load_case(p).status == "fixed" and load_case(p).shape == (10, 3))
+    for src in (fixed, *[p for p in KEPT if load_case(p).status == "open"][:1]):
+        (tmp_path / src.name).write_text(src.read_text())
+    before = {p.name: p.read_text() for p in tmp_path.glob("*.json")}
+    broken = Outcome(130.0, 40.0, 50.0, 1, 0, False, 100, 10, True, "floor 1 up", (120.0, 212.0, 90.0))
+    monkeypatch.setattr(refresh_mod, "run_case", lambda case: broken)
+    lines = refresh_mod.check(tmp_path)
+    assert lines[-1] == f"broken {len(before)} of {len(before)}"
+    assert all("BROKEN" in line for line in lines[:-1]) and len(lines) == len(before) + 1
+    assert {p.name: p.read_text() for p in tmp_path.glob("*.json")} == before

@@ -1,13 +1,16 @@
 """Replay kept case files against the current shield and rewrite what they say of it.
 
     python -m liftshield.falsify.refresh tests/cases [--label TEXT] [--fixed]
+    python -m liftshield.falsify.refresh runs/finds --check   # replay only, write nothing
 
 A case that now holds becomes `fixed` (its old figures stay in `found`, the note says since when);
 an open case that still fails gets the current figures in `found`, so that its replay test
 (tests/test_falsify.py) checks today's counterexample exactly. Run it after a shield change, read
 the diff, commit it with the change: the case files are the record of what the search found.
 `--fixed` replays the fixed cases too and names each that breaks again (a regression: its file
-is left as it is, for the change to be judged, not recorded)."""
+is left as it is, for the change to be judged, not recorded). `--check` replays every case
+whatever its status and writes nothing: how many of one shield's finds (a `falsify --out` folder)
+another breaks, the crosswise figures of docs/shield.md."""
 
 from __future__ import annotations
 
@@ -43,13 +46,29 @@ def refresh(directory: Path, label: str, fixed: bool = False) -> list[str]:
     return lines
 
 
+def check(directory: Path) -> list[str]:
+    """Replay every case in `directory` against the current shield, whatever its status; write
+    nothing. -> a line per case, then `broken N of M`."""
+    lines, broken = [], 0
+    paths = sorted(directory.glob("*.json"))
+    for path in paths:
+        case = load_case(path)
+        out = run_case(case)
+        broken += not out.ok
+        lines.append(f"{path.name}: {case.status}, wait {out.max_wait_s:.0f} s, gap {out.max_gap_s:.0f} s"
+                     + ("" if out.ok else f", BROKEN: {'; '.join(out.broken())}"))
+    lines.append(f"broken {broken} of {len(paths)}")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("directory", type=Path)
     p.add_argument("--label", default="the current shield", help="what to call the shield in notes")
     p.add_argument("--fixed", action="store_true", help="replay the fixed cases too, naming regressions")
+    p.add_argument("--check", action="store_true", help="replay every case, write nothing")
     args = p.parse_args(argv)
-    for line in refresh(args.directory, args.label, args.fixed):
+    for line in check(args.directory) if args.check else refresh(args.directory, args.label, args.fixed):
         print(line)
     return 0
 
