@@ -16,7 +16,8 @@ from dataclasses import dataclass
 
 from ..sim.config import BuildingConfig
 from ..sim.dispatch.base import car_call_floors, next_car_call
-from ..sim.state import IDLE, BuildingState, CarState
+from ..sim.state import IDLE, UP, BuildingState, CarState
+from .forward import queue_share
 
 REASSIGN_GAIN_STEPS = 10  # a commitment changes car only if the new one is this much sooner
 
@@ -171,18 +172,23 @@ def room_along(state: BuildingState, car: CarState, floors: list[int], way: int,
     return True
 
 
-def room_on_sweep(state: BuildingState, car: CarState, floors: list[int], coming: list[float]) -> bool:
-    """A car run through `floors` in the given order (the first may lie behind it) has room at
-    each for its whole queue, the `coming` more expected there by then and one more, after
-    boarding everyone at the earlier ones (each of its riders' floors passed on the way frees a
-    place). Stricter than `room_along`, which asks a place for one at each stop: a stack's car
-    must take a stop's queue whole, else its remainder waits for another car."""
+def room_on_sweep(state: BuildingState, car: CarState, floors: list[int], direction: int,
+                  coming: list[float]) -> bool:
+    """A car run through `floors` in the given order (the first may lie behind it), boarding
+    `direction`, has room at each for its whole queue of that way, the `coming` more expected
+    there by then and one more, after boarding everyone at the earlier ones (each of its riders'
+    floors passed on the way frees a place). Stricter than `room_along`, which asks a place for
+    one at each stop: a stack's car must take a stop's queue whole, else its remainder waits for
+    another car. A floor with both ways lit is split as the backup window splits it
+    (`queue_share`; seen: floor 7's five counted whole, with its up call held by another car,
+    left a down call at 19 uncommitted for 56 s while a car with room passed under it: 144 s)."""
     calls = car_call_floors(car)
     p, load = car.position, car.load
     dropped: set[int] = set()
+    lit = state.hall_up if direction == UP else state.hall_down
     for g, extra in zip(floors, coming):
         dropped |= {h for h in calls if min(p, g) <= h <= max(p, g)}
-        queue = state.waiting[g] + math.ceil(extra) + 1
+        queue = (queue_share(state, g, direction) if lit[g] else 0) + math.ceil(extra) + 1
         if load - len(dropped) + queue > state.capacity:
             return False
         load += queue

@@ -29,6 +29,17 @@ from ..sim.state import DOWN, UP, BuildingState
 from ..sim.targets import Command
 
 
+def queue_share(state: BuildingState, f: int, d: int) -> int:
+    """Passengers assumed waiting at floor f to go `d` (lit): the snapshot counts a floor's
+    waiting passengers, not its queues, so a floor with both buttons lit is split half each (the
+    odd one up), at least one each."""
+    up, down = state.hall_up[f], state.hall_down[f]
+    n = max(state.waiting[f], int(up) + int(down))
+    if not (up and down):
+        return n
+    return (n + 1) // 2 if d == UP else n // 2 or 1
+
+
 class _ExpectedArrivals:
     """Deterministic arrivals at given per-step rates per (floor, direction).
 
@@ -115,9 +126,8 @@ class ForwardModel:
             lit = [d for d, on in ((UP, state.hall_up[f]), (DOWN, state.hall_down[f])) if on]
             if not lit:
                 continue
-            n = max(state.waiting[f], len(lit))
-            shares = [n] if len(lit) == 1 else [(n + 1) // 2, n // 2 or 1]
-            for d, k in zip(lit, shares):
+            for d in lit:
+                k = queue_share(state, f, d)
                 wait = state.wait_up[f] if d == UP else state.wait_down[f]
                 first = now - round(wait / state.step_s)
                 span = (top - f) if d == UP else f

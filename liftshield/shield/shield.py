@@ -987,7 +987,7 @@ class Shield(DecisionModule):
             if any(t * step_s + s.guard_margin_s > self._budget(state, x) for x, t in zip(order, etas)):
                 continue
             coming = [rates[x.floor] * t for x, t in zip(order, etas)]
-            if not room_on_sweep(state, car, [x.floor for x in order], coming):
+            if not room_on_sweep(state, car, [x.floor for x in order], k.direction, coming):
                 continue
             if best is None or e < best[0]:
                 best = (e, j)
@@ -1030,6 +1030,23 @@ class Shield(DecisionModule):
             out[j] = (to, MAX_WAIT, first.reason, express)
             if to == first.floor:
                 self._ways[j] = first.direction
+            elif express:
+                self._deliver_first(state, j, to)
+
+    def _deliver_first(self, state: BuildingState, j: int, to: int) -> None:
+        """Car j runs express to its riders' floor `to` before its call: it boards nobody there (a
+        rider boarded could take it further), unless its riders already take it to the end of the
+        shaft and the call of its way at this stop is past the static guard: whoever boards then
+        gets off on that sweep (seen: a car stopped with room at floor 2 where a down call had
+        waited 58 s, its own rider bound for the lobby, and left it; boarding at every such stop
+        filled delivering cars at a rush and cost a floor its interval). At 20 x 5 too (seen: a car
+        delivering a rider to 9 before its up call at 14 boarded floor 9's down queue, took it to
+        the lobby first, and the call waited 138 s)."""
+        car = state.cars[j]
+        down = to < car.position
+        wait = _wait(state, to, -1 if down else UP)
+        if not (car.car_calls[0 if down else state.n_floors - 1] and wait >= max(0.0, self.guard_s)):
+            self._delivering.add(j)
 
     def _swap(self, state: BuildingState, base: list[int], out) -> None:
         """Two cars each holding a single commitment that the controller's target does not serve
@@ -1164,18 +1181,8 @@ class Shield(DecisionModule):
                 # floor 5's queue of 4, filled at 4 and reached floor 2 full: 92 s).
                 express = True
             out[k.car] = (to, MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, express)
-            if express and to != k.floor and self.strict:
-                # Delivering first, it boards nobody (a rider boarded could take it further),
-                # unless its riders already take it to the end of the shaft and the call of its
-                # way at this stop is past the static guard: whoever boards then gets off on that
-                # sweep (seen: a car stopped with room at floor 2 where a down call had waited
-                # 58 s, its own rider bound for the lobby, and left it; boarding at every such
-                # stop filled delivering cars at a rush and cost a floor its interval).
-                car = state.cars[k.car]
-                down = to < car.position
-                wait = _wait(state, to, -1 if down else UP)
-                if not (car.car_calls[0 if down else state.n_floors - 1] and wait >= self.guard_s):
-                    self._delivering.add(k.car)
+            if express and to != k.floor and (self.strict or self.stacking):
+                self._deliver_first(state, k.car, to)
             elif express and self._onward(k, stops.get(k.car, ())):
                 self._ways[k.car] = self._onward(k, stops[k.car])
         return out
@@ -1341,7 +1348,8 @@ class Shield(DecisionModule):
         # and a car from the lobby boarded a 6 s up call and left a 100 s down queue at floor 1).
         run = lambda k: k.floor if k.direction == -1 else state.n_floors - 1 - k.floor  # noqa: E731
         ways = {k.car: k.direction for k in sorted(self.commitments(), key=run, reverse=True)
-                if self.strict and k.car in express and k.direction != IDLE and targets[k.car] == k.floor}
+                if (self.strict or self.stacking) and k.car in express and k.direction != IDLE
+                and targets[k.car] == k.floor}
         ways.update({i: w for i, w in self._ways.items() if i in express and i not in ways})
         return Decision(Command(targets, express, self._delivering, ways), events + records, self.mode)
 
@@ -1368,9 +1376,12 @@ def _idle(car, target: int) -> bool:
 
 
 def _carries_away(car, floor: int) -> bool:
-    """Driving the car to `floor` takes some rider away from their floor first."""
-    lo, hi = sorted((car.position, floor))
-    return any(not lo <= g <= hi for g in car_call_floors(car))
+    """Driving the car to `floor` takes some rider away from their floor first: one whose floor
+    lies behind the car. Not one beyond `floor` on the same way: the drive takes them toward it
+    (seen: a car at 12 with a rider for the lobby judged to carry him away to a down call at 1,
+    so a swap that gave it that call was refused, and an up call at 18 waited 122 s)."""
+    p = car.position
+    return any((g - p) * (floor - p) < 0 or (floor == p and g != p) for g in car_call_floors(car))
 
 
 def _stays_able(state: BuildingState, i: int, target: int, floor: int) -> bool:
