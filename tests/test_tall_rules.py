@@ -75,3 +75,24 @@ def test_a_rider_beyond_the_floor_on_the_same_way_is_not_carried_away():
     assert not _carries_away(lobby, 1) and _carries_away(lobby, 18)
     assert not _carries_away(eleven, 18) and _carries_away(eleven, 1)
     assert not _carries_away(eleven, 11) and _carries_away(eleven, 8)
+
+
+def test_no_stack_behind_a_car_running_on_to_its_calls():
+    """Car 0 runs up from floor 7, empty, to the up call at 18 it holds. The up call at 10 lies
+    on that sweep and joins its stack; the up call at 4, behind it, does not, though a sweep
+    from 4 would board both in time: each call taken behind a running car turns it back, and
+    the riders it boards there stop it on the way (seen: up calls at 4, 5 and 10 taken behind a
+    car bound for 18, one after another, and 18 waited 170 s)."""
+    cars = [(7, UP, []), (0, IDLE, [])]
+    waiting = [(T - 2, 18, UP, 19), (T - 1, 10, UP, 12), (T - 1, 4, UP, 6)]
+    shield, state = snapshot_shield(cars, waiting, CONFIG, strict=False)
+    shield.calls.clear()
+    shield.calls[(18, UP)] = Commitment(18, UP, 0, T - 2, state.time_s, "test")
+    ahead = Commitment(10, UP, -1, T - 1, state.time_s, "")
+    behind = Commitment(4, UP, -1, T - 1, state.time_s, "")
+    assert shield._stack_on(state, ahead, None, busy=set()) == 0
+    assert shield._stack_on(state, behind, None, busy=set()) is None
+    etas = shield._sweep_etas(state, 0, shield._sweep_order([shield.calls[(18, UP)], behind]))
+    assert all(t * state.step_s + shield.settings.guard_margin_s < shield.max_wait_s - 4 for t in etas)
+    shield.calls[(18, UP)].car = 1  # not running on to it: car 0 holds nothing, car 1 stands
+    assert shield._stack_on(state, behind, None, busy=set()) == 1

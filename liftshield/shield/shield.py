@@ -975,6 +975,14 @@ class Shield(DecisionModule):
                     or any(x.car == j for x in self.floors.values())):
                 continue
             order = self._sweep_order([*mine, k])
+            m = car.direction
+            if (m != IDLE and order[0] is k and (k.floor - car.position) * m < 0
+                    and (order[1].floor - car.position) * m > 0):
+                # Not a call behind a car running on to its stack: each one turns it back, and
+                # the riders it boards there stop it on the way (seen: a car running up to an up
+                # call at 18 took up calls at 4, 5 and 10 behind it one after another, each
+                # judged in time, and 18 waited 170 s).
+                continue
             etas = self._sweep_etas(state, j, order)
             if base is None:
                 e = etas[order.index(k)]
