@@ -96,3 +96,93 @@ def test_no_stack_behind_a_car_running_on_to_its_calls():
     assert all(t * state.step_s + shield.settings.guard_margin_s < shield.max_wait_s - 4 for t in etas)
     shield.calls[(18, UP)].car = 1  # not running on to it: car 0 holds nothing, car 1 stands
     assert shield._stack_on(state, behind, None, busy=set()) == 1
+
+
+def _kept_route(queues: int, base: int):
+    """Car 0 at floor 12 running down with two riders for the lobby holds floor 5's young down
+    call; `queues` wait to go down at each of floors 8, 7 and 6. The controller sends it to
+    `base`. -> what the shield's drives make of it (rules 3-5)."""
+    waiting = sorted([(T - 1, 5, DOWN, 0)] + [(T - 2, f, DOWN, 0) for f in (8, 7, 6) for _ in range(queues)])
+    shield, state = snapshot_shield([(12, DOWN, [0, 0]), (19, IDLE, [])], waiting, CONFIG, strict=False)
+    shield.calls.clear()
+    shield.calls[(5, DOWN)] = Commitment(5, DOWN, 0, T - 1, state.time_s, "test")
+    return shield.forced(state, [base, 19])[0]
+
+
+def test_a_kept_route_the_queues_before_the_call_could_fill_runs_express_to_it():
+    """Kept on the controller's run through the call (to the lobby), a plain car boards the
+    queues at 8, 7 and 6 first: with three at each it would pass floor 5 full (seen: 136 s). The
+    shield sends it to 5 express instead; sent to 5 itself, it keeps that target, express. With
+    one at each there is room, and the controller's run stays as it is, plain."""
+    to, _rule, _why, express = _kept_route(queues=3, base=0)
+    assert (to, express) == (5, True)
+    to, _rule, _why, express = _kept_route(queues=3, base=5)
+    assert (to, express) == (5, True)
+    to, _rule, _why, express = _kept_route(queues=1, base=0)
+    assert (to, express) == (0, False)
+
+
+def test_the_rescue_moves_no_call_to_a_car_the_ride_guard_will_turn_back(monkeypatch):
+    """Floor 15's late call and floor 3's, crossed (tests/test_window_rescue.py): the swap puts
+    15 on car 1, one floor below it. With car 1 carrying a rider for floor 3 aboard for 96 s,
+    the drive up to 15 takes him away and the ride guard (100 s) turns the car back to him first,
+    which the window does not model: no swap, even where car 1's ETA beats car 0's (here by
+    construction: seen, a car three floors below its call, estimated far sooner than the held
+    car, turned back at once; 124 s). Without the rider the swap is made."""
+    from tests.test_window_rescue import PARKED, _crossed
+
+    def first_decision(rider: bool):
+        shield, b = _crossed(age15=48)
+        if rider:
+            b.cars[1].riders.append(type(b.passengers[0])(-1, 3, 3, T))  # a rider for floor 3
+        state = b.state()
+        shield.observe(state)
+        if rider:
+            shield._call_since[1][3] = state.time_s - 96
+            assert shield._rides_out(state, 1, 15, 2)
+        # The swap far sooner for both calls whatever the round trip: only the ride guard stands between.
+        monkeypatch.setattr(shield, "_eta", lambda state, i, f, d: 2 if (i, f) in ((1, 15), (0, 3)) else 200)
+        first = shield.filter(state, PARKED)
+        return shield, first
+
+    shield, first = first_decision(rider=True)
+    assert shield.calls[(15, DOWN)].car == 0
+    assert not any("rescued by the window" in r.reason for r in first.interventions)
+    shield, first = first_decision(rider=False)
+    assert shield.calls[(15, DOWN)].car == 1
+
+
+def _evening_up_call(monkeypatch=None):
+    """Two cars at 20 floors, both committed, as at an evening rush: car 0 runs up empty from
+    floor 6 to the down calls it holds at 16 and 13; car 1 stands at the top holding floor 2's
+    down call. An up call at 10 (for 12) lights up. -> the shield, the building, the waits after
+    60 steps (the controller keeps car 0 on its run to 16 and car 1 on its way to 2)."""
+    tpf = CONFIG.ticks_per_floor
+    cars = [(6 * tpf, UP, 0, False, []), (19 * tpf, IDLE, 0, False, [])]
+    waiting = sorted([(T - 3, 16, DOWN, 0), (T - 3, 13, DOWN, 0), (T - 8, 2, DOWN, 0), (T, 10, UP, 12)])
+    b = Building.from_snapshot(CONFIG, T, cars, waiting)
+    shield, state = snapshot_shield([(6, UP, []), (19, IDLE, [])], waiting, CONFIG, strict=False)
+    shield.calls.clear()
+    for f, j, age in ((16, 0, 3), (13, 0, 3), (2, 1, 8)):
+        shield.calls[(f, DOWN)] = Commitment(f, DOWN, j, T - age, state.time_s, "test")
+    first = shield.filter(b.state(), [16, 2])
+    for _ in range(60):
+        b.step(shield.filter(b.state(), [16, 2]).targets)
+    waits = {p.origin: (p.board - p.arrival) * CONFIG.step_s for p in b.passengers if p.board >= 0}
+    return shield, first, waits
+
+
+def test_an_up_call_on_a_cars_way_up_to_its_down_calls_is_picked_up(monkeypatch):
+    """Every car holds calls of the other way, so no stack takes the up call at 10 (seen: an up
+    call at 15 uncommitted 48 s while two empty cars ran up past it, then 148 s). Car 0 runs up
+    through 10 to its calls: it picks the call up on the way (driven there express, serving up),
+    takes the rider to 12 and sweeps down through 16 and 13, every call in time. Without the
+    pickup the call waits for a car to free up: 34 s here against 14 s."""
+    shield, first, waits = _evening_up_call()
+    assert shield.calls.get((10, UP)) is None  # boarded and released
+    assert first.targets[0] == 10 and 0 in first.targets.express and first.targets.ways.get(0) == UP
+    assert waits[10] <= 20
+    assert all(waits[f] <= shield.max_wait_s for f in (16, 13, 2))
+    monkeypatch.setattr(Shield, "_pickup_on", lambda self, state, k, busy: None)
+    _shield, first, waits = _evening_up_call()
+    assert waits.get(10, math.inf) >= 30

@@ -118,6 +118,7 @@ class Shield(DecisionModule):
         self._last_entry = 0
         self._last_check: tuple[int, float] = (-10**9, 0.0)
         self._rescue_check: tuple[int, float] = (-10**9, 0.0)  # the same for `_rescue`
+        self._pickups: dict[tuple[int, int], int] = {}  # calls picked up on a car's way (`_pickup_on`)
         # While the backup window keeps failing in policy mode: nearest-car-from-now's predicted
         # worst wait when it first failed (None while it passes).
         self._anchor: float | None = None
@@ -308,6 +309,10 @@ class Shield(DecisionModule):
                         j, how = self._stack_on(state, new, base, busy=out), "sent there"
                         if j is None:
                             j, how = self._stack_on(state, new, None, busy=out), "on its way"
+                        if j is None:
+                            j, how = self._pickup_on(state, new, busy=out), "on its way to its stack"
+                            if j is not None:
+                                self._pickups[(f, d)] = j
                         if j is not None:
                             new.car = j
                             new.reason = f"call {f} {way} waited {w:.0f} s, car {j} ({how}) boards it on its sweep"
@@ -1001,6 +1006,47 @@ class Shield(DecisionModule):
                 best = (e, j)
         return None if best is None else best[1]
 
+    def _pickup_on(self, state: BuildingState, k: Commitment, busy) -> int | None:
+        """A car running k's way to the far end of its calls of the other way (a down stack's
+        top, say), with k's floor ahead of it on that run: it can board k on the way, carry those
+        riders on (at worst to the end of the shaft, stopping for each), and come back to its
+        calls. -> the car for which that keeps k and every call it holds in time, with room for
+        k's queue (the soonest), or None. The ETA rules give a call only to a car whose calls are
+        all of one way (`_stack_on`); at a 20-floor evening every car holds down calls and an up
+        call waited for a car to free up (seen: an up call at 15 uncommitted 48 s while two
+        empty cars ran up past it to their stacks, then 148 s)."""
+        s, c, step_s = self.settings, self.config, state.step_s
+        d, top = k.direction, (state.n_floors - 1 if k.direction == UP else 0)
+        rates = self.arrival_rates()[0 if d == UP else 1]
+        best = None
+        for j, mine in self._by_car().items():
+            car = state.cars[j]
+            p = car.position
+            if (j == k.car or j in busy or car.mode != "normal" or car.direction != d
+                    or (k.floor - p) * d <= 0 or any(x.direction != -d for x in mine)
+                    or any(x.car == j for x in self.floors.values())
+                    or not can_board(car, k.floor, d, state.capacity)):
+                continue
+            order = self._sweep_order(mine)
+            if (order[0].floor - k.floor) * d < 0:
+                continue  # its calls start before k's floor: not on its way
+            e = eta_steps(state, c, j, k.floor, d, True)
+            if e * step_s + s.guard_margin_s > self._budget(state, k):
+                continue
+            if not room_on_sweep(state, car, [k.floor], d, [rates[k.floor] * e]):
+                continue
+            # Then k's riders to the end of the shaft at worst, a stop for each, and back.
+            out_run = abs(top - k.floor)
+            first = (e + c.dwell_steps + out_run * c.ticks_per_floor + min(state.capacity, out_run) * c.dwell_steps
+                     + abs(top - order[0].floor) * c.ticks_per_floor)
+            etas = self._sweep_etas(state, j, order)
+            if any((first + t - etas[0]) * step_s + s.guard_margin_s > self._budget(state, x)
+                   for x, t in zip(order, etas)):
+                continue
+            if best is None or e < best[0]:
+                best = (e, j)
+        return None if best is None else best[1]
+
     def _drive_stacks(self, state: BuildingState, base: list[int], out) -> None:
         """Cars holding several calls (20 x 5): kept on the controller's target while it serves
         every one of them in time, else driven along their sweep, to the first (the others ride
@@ -1102,6 +1148,21 @@ class Shield(DecisionModule):
                         out[i] = (f, RIDE, f"rider for floor {f} aboard for {now - t:.0f} s", False)
         if base is not None and self.strict:
             self._swap(state, base, out)
+        if self.stacking:
+            # A call picked up on a car's way (`_pickup_on`): driven there express, serving its way;
+            # once boarded, its riders are delivered first (`_deliver_first`), then the stack.
+            self._pickups = {key: j for key, j in self._pickups.items()
+                             if key in self.calls and self.calls[key].car == j}
+            for key, j in list(self._pickups.items()):
+                k = self.calls[key]
+                if not can_board(state.cars[j], k.floor, k.direction, state.capacity):
+                    # It can no longer board that way there (a rider bound the other way, or
+                    # full): the call is committed again from scratch next step, never held to a
+                    # car that would stand there with it (seen: 100 s at the floor).
+                    del self._pickups[key], self.calls[key]
+                elif j not in out and state.cars[j].mode == "normal":
+                    out[j] = (k.floor, MAX_WAIT, k.reason, True)
+                    self._ways[j] = k.direction
         if base is not None and self.stacking:
             self._drive_stacks(state, base, out)
         # A car holding several commitments (stops on one sweep: `_along`) is driven to its
@@ -1143,11 +1204,19 @@ class Shield(DecisionModule):
                     # for floors 6 and 5 took floor 7's down call on its way, was kept plain on the
                     # controller's run to 7, stopped for floor 8's queue, and passed floor 5 full:
                     # 104 s without a stop).
-                    express = bool(way) or (self.strict and k.direction != IDLE and base[k.car] == k.floor
+                    express = bool(way) or ((self.strict or self.stacking) and k.direction != IDLE and base[k.car] == k.floor
                                             and (needs_express(state, self.config, k, k.floor,
                                                                budget - s.guard_margin_s, True)
                                                  or not self._sweep_room(state, k, stops.get(k.car, ()))))
-                    out[k.car] = (base[k.car], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, express)
+                    to = base[k.car]
+                    if (self.stacking and not express and k.direction != IDLE and to != k.floor
+                            and can_board(state.cars[k.car], k.floor, k.direction, state.capacity)
+                            and needs_express(state, self.config, k, k.floor, budget - s.guard_margin_s, True)):
+                        # A route through the call that the queues before it could fill: the call's
+                        # floor first, express (seen: a car kept on its run down to the lobby, through
+                        # a down call at 5, filled at 6 and passed it: 136 s).
+                        to, express = k.floor, True
+                    out[k.car] = (to, MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, express)
                     continue
                 if (self.strict and k.direction == IDLE and len(stops[k.car]) == 1
                         and self._reserve(state, k, budget, base[k.car])):
@@ -1247,12 +1316,21 @@ class Shield(DecisionModule):
                 # full car heading away, for 8 s predicted elsewhere; it waited 156 s).
                 if self._eta(state, i, k.floor, k.direction) >= held[(k.floor, k.direction)]:
                     continue
+                if self._rides_out(state, i, k.floor, eta_steps(state, self.config, i, k.floor, k.direction, True)):
+                    # Nor to a car that carries its riders away to the ride guard on the way: rule 3
+                    # turns it back to them first, which the window does not model (seen: a down
+                    # call at 19 moved to a car three floors below it carrying six riders away,
+                    # turned back at once; 124 s).
+                    continue
                 other = mine[0] if mine else None
                 if other is not None:
                     back = self._eta(state, was, other.floor, other.direction)
                     if (back * step_s + s.guard_margin_s > self._budget(state, other)
                             and back > self._eta(state, i, other.floor, other.direction)):
                         continue
+                    if self._rides_out(state, was, other.floor,
+                                       eta_steps(state, self.config, was, other.floor, other.direction, True)):
+                        continue  # the same for the call swapped back
                 keep = {j: v for j, v in now.items() if j not in (i, was)}
                 keep[i] = (drive_target(state, replace(k, car=i)), True)
                 if other is not None:
