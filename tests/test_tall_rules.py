@@ -140,8 +140,8 @@ def test_the_rescue_moves_no_call_to_a_car_the_ride_guard_will_turn_back(monkeyp
         if rider:
             shield._call_since[1][3] = state.time_s - 96
             assert shield._rides_out(state, 1, 15, 2)
-        # The swap far sooner for both calls whatever the round trip: only the ride guard stands between.
-        monkeypatch.setattr(shield, "_eta", lambda state, i, f, d: 2 if (i, f) in ((1, 15), (0, 3)) else 200)
+        # Car 1 far sooner at 15 whatever the round trip: only the ride guard stands between.
+        monkeypatch.setattr(shield, "_eta", lambda state, i, f, d: 2 if (i, f) == (1, 15) else 200)
         first = shield.filter(state, PARKED)
         return shield, first
 

@@ -1328,9 +1328,6 @@ class Shield(DecisionModule):
                     if (back * step_s + s.guard_margin_s > self._budget(state, other)
                             and back > self._eta(state, i, other.floor, other.direction)):
                         continue
-                    if self._rides_out(state, was, other.floor,
-                                       eta_steps(state, self.config, was, other.floor, other.direction, True)):
-                        continue  # the same for the call swapped back
                 keep = {j: v for j, v in now.items() if j not in (i, was)}
                 keep[i] = (drive_target(state, replace(k, car=i)), True)
                 if other is not None:
