@@ -54,13 +54,14 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, the falsifier 146 s, 27 of 5,000 fresh"
-             " episodes over 120 s against this shield (seeds 626,000,000.., session 16); on"
-             " 625,000,000.. 2 of 2,000 (166 s) and 9 of the 35 found there against session 15's"
-             " shield; session 15's shield 34 of 2,000 on 623,000,000.. (174 s) and 624,000,000.."
-             " (188 s); session 9: 73 of 5,000; adversaries 154 s, 11 of 640 episodes on holdout"
-             " seeds 13000..13019; nor below them (half the rates, tuning seeds: 3 of 1,000,"
-             " 128 s) (docs/shield.md)",
+    (20, 5): "measured at the default rates: not held, the falsifier 148 s, 5 of 5,000 fresh"
+             " episodes over 120 s against this shield (seeds 633,000,000.., session 17; session 16's"
+             " shield 1 of the same 5,000, 136 s, each holding the other's finds); on 629,000,000.."
+             " 9 of 5,000 against an earlier version of it (170 s), 17 against session 16's shield;"
+             " session 16's shield 27 of 5,000 on 626,000,000.. (146 s); session 9: 73 of 5,000;"
+             " adversaries 154 s, 11 of 640 episodes on holdout seeds 13000..13019; nor below them"
+             " (0.6 x the rates, tuning seeds: 4 of 1,000 against session 16's shield, 144 s; this"
+             " shield still breaks 1 of them, 138 s) (docs/shield.md)",
 }
 # Shapes in scope where the falsifier found counterexamples on fresh seeds, against this shield or
 # the ones before it: the promise is stated with them, never as if it were proven (docs/shield.md,
