@@ -186,3 +186,17 @@ def test_an_up_call_on_a_cars_way_up_to_its_down_calls_is_picked_up(monkeypatch)
     monkeypatch.setattr(Shield, "_pickup_on", lambda self, state, k, busy: None)
     _shield, first, waits = _evening_up_call()
     assert waits.get(10, math.inf) >= 30
+
+
+def test_an_express_car_at_its_call_serves_the_calls_way():
+    """Car 0, sent express from the lobby to the down call at 4 where an up queue waits too,
+    serves the down way there (`Command.ways`): arriving going up it would board the up queue
+    and leave with it (seen: 128 s)."""
+    waiting = sorted([(T - 20, 4, DOWN, 0), (T - 5, 4, UP, 12), (T - 5, 4, UP, 15)])
+    shield, state = snapshot_shield([(0, IDLE, []), (19, IDLE, [])], waiting, CONFIG, strict=False)
+    shield.calls.clear()
+    shield.calls[(4, DOWN)] = Commitment(4, DOWN, 0, T - 20, state.time_s, "test")
+    shield.calls[(4, UP)] = Commitment(4, UP, 1, T - 5, state.time_s, "test")
+    d = shield.filter(state, [19, 4])  # the controller turns both cars away
+    assert d.targets[0] == 4 and 0 in d.targets.express
+    assert d.targets.ways.get(0) == DOWN
