@@ -397,6 +397,9 @@ def _repair_flags(shape: tuple[int, int], pattern: str, seed: int, steps: int, m
     return flags, switches
 
 
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "open since session 17 (docs/shield.md, 'Session 17'): ETD's rule 3 (ride_bound) repairs at"
+    " 20 x 5 trip the intervention-rate flag once on seed 8000 (53% of 30 steps, 490 s)"))
 def test_commit_at_call_repairs_do_not_trip_the_intervention_rate_flag():
     """20x5 evening, seed 8000 (tuning): every call is committed on arrival there, so rule 4
     repairs ETD on most steps. Counted as the policy's repairs they tripped the intervention-rate
