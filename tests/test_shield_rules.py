@@ -397,13 +397,25 @@ def _repair_flags(shape: tuple[int, int], pattern: str, seed: int, steps: int, m
     return flags, switches
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "open since session 17 (docs/shield.md, 'Session 17'): ETD's rule 3 (ride_bound) repairs at"
-    " 20 x 5 trip the intervention-rate flag once on seed 8000 (53% of 30 steps, 490 s)"))
+def test_a_ride_repair_on_the_cars_way_is_not_counted_but_carrying_away_is():
+    """Rule 3 sends a car to its rider's floor. Where the policy's target lies beyond that floor on
+    the car's way the car stops there anyway: not the policy's repair. Any other target is."""
+    from liftshield.shield.shield import _stops_on_way
+    from liftshield.sim.state import DOWN, IDLE, UP, CarState
+    down = CarState(6.5, DOWN, False, 4, (False,) * 10)
+    assert _stops_on_way(down, 2, 0)  # running down to the lobby through floor 2
+    assert not _stops_on_way(down, 2, 9)  # carried away, back up
+    assert not _stops_on_way(down, 2, 2) and not _stops_on_way(down, 2, None)
+    assert not _stops_on_way(CarState(6.5, UP, False, 4, (False,) * 10), 2, 0)  # must turn first
+    assert _stops_on_way(CarState(6.0, IDLE, False, 4, (False,) * 10), 8, 9)
+
+
 def test_commit_at_call_repairs_do_not_trip_the_intervention_rate_flag():
     """20x5 evening, seed 8000 (tuning): every call is committed on arrival there, so rule 4
     repairs ETD on most steps. Counted as the policy's repairs they tripped the intervention-rate
-    red flag 7 times in this episode (83% of evening steps in fallback over seeds 8000..8009)."""
+    red flag 7 times in this episode (83% of evening steps in fallback over seeds 8000..8009).
+    Rule 3's repairs of a car already running through its rider's floor did so once more in
+    session 17 (16 in 30 steps at 490 s): `_stops_on_way`."""
     flags, switches = _repair_flags((20, 5), "evening_rush", 8000, 300)
     assert any(only4 for only4, _counted in flags)  # rule 4 did repair ETD here
     assert not any(counted for only4, counted in flags if only4)

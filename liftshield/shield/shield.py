@@ -1418,7 +1418,8 @@ class Shield(DecisionModule):
             early = {k.car for k in self.floors.values() if k.early}
             self._repairs.append(any(targets[i] != raw[i] for i in why
                                      if not (own_plan and why[i][0] == MAX_WAIT)
-                                     and not (i in early and why[i][0] == SERVICE)))
+                                     and not (i in early and why[i][0] == SERVICE)
+                                     and not (why[i][0] == RIDE and _stops_on_way(state.cars[i], targets[i], raw[i]))))
 
         records = [Intervention(rule, i, _proposed(proposed, i), targets[i], reason, state.time_s)
                    for i, (rule, reason) in sorted(why.items()) if targets[i] != raw[i]]
@@ -1517,6 +1518,18 @@ def _passes(car, floor: int, capacity: int) -> bool:
     """The car can stop at `floor` with room on a straight run that keeps its riders' way."""
     way = 1 if floor > car.position else -1
     return can_board(car, floor, way, capacity)
+
+
+def _stops_on_way(car, floor: int, proposed) -> bool:
+    """The policy's target lies beyond `floor` on the car's way, so the car stops there anyway
+    for its rider (riders' floors are always stops): a rule 3 repair that sends it there changes
+    nothing the car does before it arrives, and is no sign of a policy needing repair (seen: a
+    car running down to the lobby with a rider for floor 2 aboard 100 s: 16 such repairs in 30
+    steps tripped the intervention-rate flag on ETD, 20 x 5 evening, seed 8000)."""
+    if proposed is None:
+        return False
+    way = (floor > car.position) - (floor < car.position)
+    return way != 0 and car.direction in (IDLE, way) and (proposed - floor) * way > 0
 
 
 def _proposed(proposed, i: int):
