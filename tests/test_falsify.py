@@ -103,6 +103,19 @@ def test_search_stops_on_its_time_budget():
     assert 2 <= reports[0].episodes < 100
 
 
+def test_a_panel_draws_the_same_episodes_whatever_the_shield():
+    """`--panel`: nothing is learnt from the scores, so a shield with its wait rule off (which
+    scores very differently) is judged on the very episodes the default shield was; the search
+    itself follows the scores and drifts apart."""
+    kw = dict(budget_episodes=16, budget_s=600, population=4, seed_base=900_000_000)
+    on = search([(10, 3)], adaptive=False, **kw)[0]
+    off = search([(10, 3)], adaptive=False, shield={"enable_max_wait": False}, **kw)[0]
+    assert len(on.drawn) == 16 and on.drawn == off.drawn
+    assert on.worst[0] != off.worst[0]  # the shields did differ on them
+    adaptive = search([(10, 3)], shield={"enable_max_wait": False}, **kw)[0]
+    assert adaptive.drawn[:4] == off.drawn[:4] and adaptive.drawn != off.drawn
+
+
 def test_cross_entropy_climbs():
     """The optimiser alone on a known objective (score = closeness of the first parameter of one
     family to 0.9 in one scenario): the distributions must move there."""

@@ -35,6 +35,10 @@ def register(sub) -> None:
                    help="judge this policy (a name as in `liftshield eval`, or an ONNX file) under the "
                         "shield: the search runs over scenarios (and faults) only, the adversary "
                         "families are left out; the promotion gate's falsifier check")
+    p.add_argument("--panel", action="store_true",
+                   help="a fixed panel instead of a search: episodes drawn uniformly, nothing learnt "
+                        "from the scores, so the same --seed-base gives the same episodes whatever "
+                        "the shield: how two shields are compared (paired)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a ShieldConfig override for every episode (repeatable), e.g. --set hold_steps=6")
     p.add_argument("--rate-scale", type=float, default=1.0, metavar="X",
@@ -102,16 +106,17 @@ def run(args) -> int:
     reports = search(shapes, args.budget_episodes, args.budget_s, args.seed_base, args.jobs,
                      args.population, shield, on_counterexample=keep, progress=progress,
                      objective=args.objective, faults=args.faults, policy=args.policy,
-                     rate_scale=args.rate_scale)
-    print(report_text(reports, shield, args.policy, args.rate_scale))
+                     rate_scale=args.rate_scale, adaptive=not args.panel)
+    print(report_text(reports, shield, args.policy, args.rate_scale, args.panel))
     if written:
         print(f"{len(written)} case file(s) in {out}/")
     return 0
 
 
 def report_text(reports: list[ShapeReport], shield: dict, policy: str | None = None,
-                rate_scale: float = 1.0) -> str:
-    lines = [f"falsifier: shield {'defaults' if not shield else shield}"
+                rate_scale: float = 1.0, panel: bool = False) -> str:
+    lines = [f"falsifier{' panel (fixed episodes, not a search)' if panel else ''}: "
+             f"shield {'defaults' if not shield else shield}"
              + (f"; policy {policy} (the only one run)" if policy else "; the adversary families")
              + ("" if rate_scale == 1.0 else f"; the standard rates x {rate_scale:g}")]
     for r in reports:
@@ -126,7 +131,8 @@ def report_text(reports: list[ShapeReport], shield: dict, policy: str | None = N
                      + (f" ({case.family} {case.params}, {case.scenario} {case.scenario_params}, "
                         f"seed {case.seed}: {outcome.where})" if case else "")
                      + (f"; its fault: {case.faults['events']}" if case and case.faults else ""))
-        lines.append(f"  the search ended leaning to: {r.leaning}")
+        if not panel:
+            lines.append(f"  the search ended leaning to: {r.leaning}")
         lines.append(f"  counterexamples: {len(r.counterexamples)} "
                      f"(G2 max wait {kinds['G2']}, G3 service gap {kinds['G3']}, G4 ride {kinds['G4']}); "
                      f"{len(r.inside)} break a guarantee that nearest-car alone keeps on the same arrivals")

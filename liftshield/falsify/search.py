@@ -175,6 +175,7 @@ class ShapeReport:
     best_score: list[float] = field(default_factory=list)  # per generation: the climb
     seeds: tuple[int, int] = (0, -1)  # first and last episode seed
     leaning: str = ""  # where the search ended up: its most likely families and scenarios
+    drawn: list[str] = field(default_factory=list)  # every episode tried: family, parameters, scenario, seed
 
 
 def fallback_alone(case: Case) -> Case:
@@ -193,13 +194,18 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
            seed_base: int = SEED_BASE, jobs: int = 1, population: int = 24, shield: dict | None = None,
            on_counterexample: Callable[[Case, Outcome], None] | None = None,
            progress: Callable[[str], None] | None = None, objective: str = "wait",
-           faults: bool = False, policy: str | None = None, rate_scale: float = 1.0) -> list[ShapeReport]:
+           faults: bool = False, policy: str | None = None, rate_scale: float = 1.0,
+           adaptive: bool = True) -> list[ShapeReport]:
     """Search each shape in turn with an equal share of the budget (episodes and seconds),
     climbing `objective` (Outcome.objective); every broken guarantee is a counterexample.
     With `policy` (a policy name or an ONNX path) that policy is the only one run, shielded, and
     the search is over the arrival scenarios (and faults): the promotion gate's question.
     `rate_scale` multiplies the shapes' standard rates (the scenarios' own scales apply on top):
-    how an envelope below the standard rates is searched."""
+    how an envelope below the standard rates is searched.
+    With `adaptive` False it is a fixed panel: every generation is the first one's distribution
+    (uniform over families, scenarios and parameters) and nothing is learnt from the scores, so
+    the same seed base draws the same episodes whatever the shield does: two shields are judged
+    on identical cases, which the adaptive search, following its own finds, cannot do."""
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     shield = shield or {}
@@ -226,6 +232,7 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
                 next_seed += len(cases)
                 results = list(pool.map(_run, cases)) if pool else [_run(c) for c in cases]
                 for case, out, ref in results:
+                    rep.drawn.append(f"{case.key()} {case.params} {case.scenario_params}")
                     case.found = out.figures()
                     if out.max_wait_s > rep.worst[0] or rep.worst[1] is None:
                         rep.worst = (out.max_wait_s, case, out)
@@ -243,7 +250,8 @@ def search(shapes: list[tuple[int, int]], budget_episodes: int, budget_s: float,
                         if on_counterexample:
                             on_counterexample(case, out)
                 scores = [out.objective(objective) for _c, out, _r in results]
-                cem.tell(members, scores)
+                if adaptive:
+                    cem.tell(members, scores)
                 rep.episodes += len(results)
                 rep.best_score.append(max(scores))
                 if progress:
