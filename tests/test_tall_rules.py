@@ -200,3 +200,65 @@ def test_an_express_car_at_its_call_serves_the_calls_way():
     d = shield.filter(state, [19, 4])  # the controller turns both cars away
     assert d.targets[0] == 4 and 0 in d.targets.express
     assert d.targets.ways.get(0) == DOWN
+
+
+
+def _kept_through_a_queue(waiting_at_1: int):
+    """A car at 14 running down to the lobby with 4 riders for it, through lit down calls at 3
+    and 2 (one waiting at each) and floor 1's down queue, whose call it holds; the controller
+    keeps it on its run to the lobby. -> the shield's targets."""
+    waiting = [(T - 3, 3, DOWN, 0), (T - 3, 2, DOWN, 0)] + [(T - 10, 1, DOWN, 0)] * waiting_at_1
+    shield, state = snapshot_shield([(14, DOWN, [0] * 4), (19, IDLE, [])], waiting, CONFIG, strict=False)
+    shield.calls.clear()
+    shield.calls[(1, DOWN)] = Commitment(1, DOWN, 0, T - 10, state.time_s, "test")
+    return shield.filter(state, [0, 19]).targets
+
+
+def test_a_kept_route_needs_room_for_the_calls_whole_queue(monkeypatch):
+    """Room for floor 1's oldest is not enough: with 6 of 8 places taken by the time it gets
+    there, a queue of 2 leaves no place for one more (seen: one left behind waited 126 s). The
+    car then runs express to floor 1; with one waiting there it keeps the controller's plain
+    run, as it does with the rule off."""
+    from liftshield.shield import commitments
+    two = _kept_through_a_queue(2)
+    assert two[0] == 1 and 0 in two.express
+    one = _kept_through_a_queue(1)
+    assert one[0] == 0 and 0 not in one.express
+    plain = commitments.needs_express
+    monkeypatch.setattr("liftshield.shield.shield.needs_express",
+                        lambda *a, whole_queue=False, **kw: plain(*a, **kw))
+    two = _kept_through_a_queue(2)
+    assert two[0] == 0 and 0 not in two.express
+
+
+def _ride_to_a_floor_short_of_the_call(monkeypatch, rule_on: bool):
+    """A car at 12 running up with a rider for 16 aboard 110 s (rule 3 drives it there) holds
+    floor 17's up call; a passenger for the lobby waits at 16. -> (whether the car boarded him,
+    floor 17's wait in s or None)."""
+    if not rule_on:
+        monkeypatch.setattr(Shield, "_ride_for", lambda self, state, k, out: None)
+    tpf = CONFIG.ticks_per_floor
+    waiting = [(T - 2, 16, DOWN, 0), (T - 5, 17, UP, 19)]
+    b = Building.from_snapshot(CONFIG, T, [(12 * tpf, UP, 0, False, [16]), (0, IDLE, 0, False, [])], waiting)
+    shield, _state = snapshot_shield([(12, UP, [16]), (0, IDLE, [])], waiting, CONFIG, strict=False)
+    shield._call_since[0][16] = b.state().time_s - 110  # aboard since before the snapshot
+    shield.calls.clear()
+    shield.calls[(17, UP)] = Commitment(17, UP, 0, T - 5, b.state().time_s, "test")
+    boarded_16 = False
+    for _ in range(40):
+        b.step(shield.filter(b.state(), [16, 0]).targets)
+        if any(p.origin == 17 for p in b.cars[0].riders):
+            break  # 17 served: what it does next is another question
+        boarded_16 |= any(p.pid >= 0 and p.origin == 16 for p in b.cars[0].riders)
+    waits = {p.origin: (p.board - p.arrival) * CONFIG.step_s for p in b.passengers if p.board >= 0}
+    return boarded_16, waits.get(17)
+
+
+def test_a_ride_bound_drive_of_a_committed_car_serves_the_calls_way(monkeypatch):
+    """Rule 3's drive to the rider's floor, short of the car's call, is express serving the call's
+    way there: the car boards nobody for the lobby at 16 and takes floor 17 next. Plain (the rule
+    off) it boards him, and 17 waits for the trip down and back."""
+    boarded_16, wait_17 = _ride_to_a_floor_short_of_the_call(monkeypatch, True)
+    assert not boarded_16 and wait_17 is not None and wait_17 <= 40
+    boarded_16, wait_17 = _ride_to_a_floor_short_of_the_call(monkeypatch, False)
+    assert boarded_16 and (wait_17 is None or wait_17 > 60)

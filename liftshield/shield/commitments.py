@@ -207,7 +207,7 @@ def drive_target(state: BuildingState, c: Commitment) -> int:
 
 
 def needs_express(state: BuildingState, config: BuildingConfig, c: Commitment, target: int,
-                  slack_s: float, strict: bool = True) -> bool:
+                  slack_s: float, strict: bool = True, whole_queue: bool = False) -> bool:
     """Whether the committed car, driven to `target` this step, must run express (hall-call bypass)
     to keep its commitment: always when it goes elsewhere first (its riders); against the call's
     direction (riders boarded on the way would bar the call's direction: capture) once a capture's
@@ -247,6 +247,16 @@ def needs_express(state: BuildingState, config: BuildingConfig, c: Commitment, t
     dropped = sum(1 for g in car_call_floors(car) if (g - p) * m > 0 and (c.floor - g) * m > 0)
     if car.load - dropped + sum(state.waiting[g] for g in on_way + here) + arriving >= state.capacity:
         return True
+    if whole_queue:
+        # Room for the call's whole queue and one more, not just its oldest (20 x 5): those left
+        # behind start over with their wait already spent (seen: a car kept plain down through
+        # floor 1's down queue of 2 boarded at 3 and 2, took one at 1 and left the other to a car
+        # 122 s away), and a plain car with room for just the queue fills with a call lit on its
+        # way during the step (seen: one with 7 of 8 aboard, committed to a down call at 1).
+        off = sum(1 for g in car_call_floors(car) if (g - p) * m > 0 and (c.floor - g) * m >= 0)
+        if car.load - off + sum(state.waiting[g] for g in on_way + here) + arriving \
+                + queue_share(state, c.floor, c.direction) >= state.capacity:
+            return True
     calls = set(car_call_floors(car)) | set(on_way)
     stops = sum(1 for g in calls if (g - p) * m > 0 and (c.floor - g) * m > 0)
     steps = abs(c.floor - p) * tpf + (stops + 1) * dw + 1

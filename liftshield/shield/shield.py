@@ -1087,6 +1087,27 @@ class Shield(DecisionModule):
             elif express:
                 self._deliver_first(state, j, to)
 
+    def _ride_for(self, state: BuildingState, k: Commitment, out) -> None:
+        """Rule 3 drives k's car to its rider's floor (20 x 5): express, and there it boards only
+        k's way when that floor lies on its way to k (`Command.ways`), nobody when k lies behind
+        (`_deliver_first`): a plain stop boards whatever waits there and its riders can bar k's
+        way (seen: sent to 16 for a rider aboard 134 s, a car committed to floor 17's up call
+        boarded a rider for the lobby there; the call waited 126 s)."""
+        j = k.car
+        f, rule, reason, _x = out[j]
+        p = state.cars[j].position
+        toward = (f - p) * (k.floor - f) >= 0 and (k.floor - f) * k.direction >= 0
+        # Only where a queue there would take it away: the way opposite to k's where it goes on
+        # to k, the way it runs on where k lies behind.
+        away = -k.direction if toward else (1 if f > p else -1)
+        if not (state.hall_up[f] if away == UP else state.hall_down[f]):
+            return
+        out[j] = (f, rule, reason, True)
+        if toward:
+            self._ways.setdefault(j, k.direction)
+        else:
+            self._deliver_first(state, j, f)
+
     def _deliver_first(self, state: BuildingState, j: int, to: int) -> None:
         """Car j runs express to its riders' floor `to` before its call: it boards nobody there (a
         rider boarded could take it further), unless its riders already take it to the end of the
@@ -1186,6 +1207,8 @@ class Shield(DecisionModule):
                 stops.setdefault(k.car, []).append(k)
         for k in ks:
             if k.car in out:
+                if self.stacking and out[k.car][1] == RIDE and k.direction != IDLE:
+                    self._ride_for(state, k, out)
                 continue
             if base is not None:
                 budget = self._budget(state, k)
@@ -1206,12 +1229,14 @@ class Shield(DecisionModule):
                     # 104 s without a stop).
                     express = bool(way) or ((self.strict or self.stacking) and k.direction != IDLE and base[k.car] == k.floor
                                             and (needs_express(state, self.config, k, k.floor,
-                                                               budget - s.guard_margin_s, True)
+                                                               budget - s.guard_margin_s, True,
+                                                               whole_queue=self.stacking)
                                                  or not self._sweep_room(state, k, stops.get(k.car, ()))))
                     to = base[k.car]
                     if (self.stacking and not express and k.direction != IDLE and to != k.floor
                             and can_board(state.cars[k.car], k.floor, k.direction, state.capacity)
-                            and needs_express(state, self.config, k, k.floor, budget - s.guard_margin_s, True)):
+                            and needs_express(state, self.config, k, k.floor, budget - s.guard_margin_s, True,
+                                              whole_queue=True)):
                         # A route through the call that the queues before it could fill: the call's
                         # floor first, express (seen: a car kept on its run down to the lobby, through
                         # a down call at 5, filled at 6 and passed it: 136 s).
@@ -1251,7 +1276,8 @@ class Shield(DecisionModule):
             # Where the promise needs express runs, every drive the shield makes is one; elsewhere
             # only the drives that plain stops could make late or fill (needs_express).
             express = (self.promise.express and base is None) or needs_express(
-                state, self.config, k, to, self._budget(state, k) - s.guard_margin_s, self.strict)
+                state, self.config, k, to, self._budget(state, k) - s.guard_margin_s, self.strict,
+                whole_queue=self.stacking)
             if not express and self.strict and to == k.floor and not self._sweep_room(state, k, stops.get(k.car, ())):
                 # Its later stops on the sweep need room too: a plain run boards the queues on the
                 # way and at the call (seen: a car committed to down calls at 4 and 2 stopped for
