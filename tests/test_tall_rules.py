@@ -262,3 +262,35 @@ def test_a_ride_bound_drive_of_a_committed_car_serves_the_calls_way(monkeypatch)
     assert not boarded_16 and wait_17 is not None and wait_17 <= 40
     boarded_16, wait_17 = _ride_to_a_floor_short_of_the_call(monkeypatch, False)
     assert boarded_16 and (wait_17 is None or wait_17 > 60)
+
+
+def _ride_through_the_call(monkeypatch, rule_on: bool):
+    """A car at 9 running down with 7 riders for the lobby, the oldest aboard 110 s (rule 3
+    drives it there), holds floor 5's down call; one more waits at 6, down. -> the wait (s) of
+    floor 5's passenger when car 0 boards him, None if it does not within 40 steps."""
+    if not rule_on:
+        monkeypatch.setattr(Shield, "_ride_for", lambda self, state, k, out: None)
+    tpf = CONFIG.ticks_per_floor
+    waiting = [(T - 20, 5, DOWN, 0), (T - 2, 6, DOWN, 0)]
+    b = Building.from_snapshot(CONFIG, T, [(9 * tpf, DOWN, 0, False, [0] * 7), (19 * tpf, IDLE, 0, False, [])],
+                               waiting)
+    shield, _state = snapshot_shield([(9, DOWN, [0] * 7), (19, IDLE, [])], waiting, CONFIG, strict=False)
+    shield._call_since[0][0] = b.state().time_s - 110  # aboard since before the snapshot
+    shield.calls.clear()
+    shield.calls[(5, DOWN)] = Commitment(5, DOWN, 0, T - 20, b.state().time_s, "test")
+    for _ in range(40):
+        b.step(shield.filter(b.state(), [0, 19]).targets)
+        five = [p for p in b.cars[0].riders if p.pid >= 0 and p.origin == 5]
+        if five:
+            return (five[0].board - five[0].arrival) * CONFIG.step_s
+    return None
+
+
+def test_a_ride_bound_drive_through_the_cars_call_stops_there_first(monkeypatch):
+    """Rule 3 sends the car to the lobby through its call at 5, of the way it runs: it stops at 5
+    first, express, and boards the call. Plain (the rule off) it stops for floor 6's queue, fills
+    and passes 5 full, for the trip to the lobby and back (seen: 130 s)."""
+    on = _ride_through_the_call(monkeypatch, True)
+    assert on is not None and on <= 60, on
+    off = _ride_through_the_call(monkeypatch, False)
+    assert off is None or off > 80, off  # back from the lobby

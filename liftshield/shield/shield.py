@@ -1088,14 +1088,25 @@ class Shield(DecisionModule):
                 self._deliver_first(state, j, to)
 
     def _ride_for(self, state: BuildingState, k: Commitment, out) -> None:
-        """Rule 3 drives k's car to its rider's floor (20 x 5): express, and there it boards only
-        k's way when that floor lies on its way to k (`Command.ways`), nobody when k lies behind
-        (`_deliver_first`): a plain stop boards whatever waits there and its riders can bar k's
-        way (seen: sent to 16 for a rider aboard 134 s, a car committed to floor 17's up call
-        boarded a rider for the lobby there; the call waited 126 s)."""
+        """Rule 3 drives k's car to its rider's floor (20 x 5). Where k lies on the way there, of
+        the way it runs, it stops at k first. Else, where a queue at the rider's floor would take
+        it away, it runs there express and boards only k's way when that floor lies on its way to
+        k (`Command.ways`), nobody when k lies behind (`_deliver_first`): a plain stop boards
+        whatever waits there and its riders can bar k's way (seen: sent to 16 for a rider aboard
+        134 s, a car committed to floor 17's up call boarded a rider for the lobby there; the
+        call waited 126 s)."""
         j = k.car
         f, rule, reason, _x = out[j]
         p = state.cars[j].position
+        run = 1 if f > p else -1
+        if (k.direction == run and (k.floor - p) * run > 0 and (f - k.floor) * run > 0
+                and can_board(state.cars[j], k.floor, k.direction, state.capacity)):
+            # k lies on the way, its way: its floor first, express, then on to the riders' floor
+            # (seen: sent plain to the lobby through floor 5's down call, the car filled at 6
+            # and passed it: 130 s).
+            out[j] = (k.floor, rule, reason, True)
+            self._ways.setdefault(j, k.direction)
+            return
         toward = (f - p) * (k.floor - f) >= 0 and (k.floor - f) * k.direction >= 0
         # Only where a queue there would take it away: the way opposite to k's where it goes on
         # to k, the way it runs on where k lies behind.
