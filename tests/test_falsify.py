@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -43,16 +44,29 @@ def _replay_params():
     return out
 
 
+def _replay(path: Path) -> Outcome:
+    return run_case(load_case(path))
+
+
+@pytest.fixture(scope="module")
+def replayed(request) -> dict[Path, Outcome]:
+    """Every kept case the session selected, replayed once, on two processes (the two tests
+    below read the same replay; the suite's longest part, run serially, was twice as long)."""
+    paths = sorted({item.callspec.params["path"] for item in request.session.items
+                    if item.originalname in ("test_kept_case_holds", "test_open_case_replays_its_figures")})
+    with ProcessPoolExecutor(2) as pool:
+        return dict(zip(paths, pool.map(_replay, paths)))
+
+
 @pytest.mark.parametrize("path", _replay_params())
-def test_kept_case_holds(path):
+def test_kept_case_holds(path, replayed):
     """Every kept counterexample, replayed: the promise must hold (open ones are strict xfails)."""
-    case = load_case(path)
-    out = run_case(case)
-    assert out.ok, f"{case.key()}: " + "; ".join(out.broken())
+    out = replayed[path]
+    assert out.ok, f"{load_case(path).key()}: " + "; ".join(out.broken())
 
 
 @pytest.mark.parametrize("path", [pytest.param(p, id=p.stem) for p in KEPT])
-def test_open_case_replays_its_figures(path):
+def test_open_case_replays_its_figures(path, replayed):
     """An open case reproduces the figures it was found with, exactly (same shield, same seed):
     the replay is the counterexample, not a look-alike. A fixed case is exempt (its figures were
     the old shield's)."""
@@ -60,7 +74,7 @@ def test_open_case_replays_its_figures(path):
     if case.status != "open":
         pytest.skip("fixed: its recorded figures were the shield's before the fix")
     found = {k: v for k, v in case.found.items() if k in Outcome.__dataclass_fields__}
-    now = {k: v for k, v in run_case(case).figures().items() if k in found}
+    now = {k: v for k, v in replayed[path].figures().items() if k in found}
     assert now == found
 
 
