@@ -56,8 +56,9 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 NOT_HELD: dict[tuple[int, int], str] = {
     (20, 5): "measured at the default rates: not held, a fixed panel of the falsifier's families"
              " 3 of 2,500 fresh episodes over 120 s against this shield, worst 138 s (seeds"
-             " 636,000,000.., session 18; session 17's shield 3 of the same 2,500, 156 s); the"
-             " search 148 s, 5 of 5,000 fresh episodes against session 17's shield (633,000,000..;"
+             " 636,000,000.., session 18; session 17's shield 3 of the same 2,500, 156 s); the search"
+             " 144 s, 8 of 3,096 fresh episodes against this shield (635,000,000..), 148 s, 5 of"
+             " 5,000 against session 17's shield (633,000,000..;"
              " session 16's shield 1 of the same 5,000, 136 s, each holding the other's finds); on 629,000,000.."
              " 9 of 5,000 against an earlier version of it (170 s), 17 against session 16's shield;"
              " session 16's shield 27 of 5,000 on 626,000,000.. (146 s); session 9: 73 of 5,000;"
