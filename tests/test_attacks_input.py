@@ -5,6 +5,7 @@ figure (`ATTACK ...`, see tests/attack_harness.py)."""
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import os
 import time
@@ -148,10 +149,15 @@ def test_a_decision_at_the_bounds_costs_what_the_shape_allows():
     worst = worst_wall = 0.0
     for k in range(70):  # long enough for the shield's rate window to fill
         st = _at_the_bounds(s, config, k)
-        t0, c0 = time.perf_counter(), time.thread_time()
-        shield.decide_with(st, policy.decide(st))
-        worst = max(worst, time.thread_time() - c0)  # CPU: what the state costs, not the machine
-        worst_wall = max(worst_wall, time.perf_counter() - t0)
+        gc.collect()  # the collector's pass over earlier tests' garbage is not the state's cost
+        gc.disable()
+        try:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            shield.decide_with(st, policy.decide(st))
+            worst = max(worst, time.thread_time() - c0)  # CPU: what the state costs, not the machine
+            worst_wall = max(worst_wall, time.perf_counter() - t0)
+        finally:
+            gc.enable()
     report("decision_at_bounds", building="10x3", worst_cpu_ms=round(worst * 1e3, 1),
            worst_wall_ms=round(worst_wall * 1e3, 1))
     assert worst < 0.3
