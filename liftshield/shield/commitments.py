@@ -253,7 +253,7 @@ def needs_express(state: BuildingState, config: BuildingConfig, c: Commitment, t
         # floor 1's down queue of 2 boarded at 3 and 2, took one at 1 and left the other to a car
         # 122 s away), and a plain car with room for just the queue fills with a call lit on its
         # way during the step (seen: one with 7 of 8 aboard, committed to a down call at 1).
-        off = sum(1 for g in car_call_floors(car) if (g - p) * m > 0 and (c.floor - g) * m >= 0)
+        off = dropped + car.car_calls[c.floor]  # its riders for the call's floor get off first
         if car.load - off + sum(state.waiting[g] for g in on_way + here) + arriving \
                 + queue_share(state, c.floor, c.direction) >= state.capacity:
             return True

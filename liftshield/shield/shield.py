@@ -1110,7 +1110,7 @@ class Shield(DecisionModule):
         toward = (f - p) * (k.floor - f) >= 0 and (k.floor - f) * k.direction >= 0
         # Only where a queue there would take it away: the way opposite to k's where it goes on
         # to k, the way it runs on where k lies behind.
-        away = -k.direction if toward else (1 if f > p else -1)
+        away = -k.direction if toward else run
         if not (state.hall_up[f] if away == UP else state.hall_down[f]):
             return
         out[j] = (f, rule, reason, True)
