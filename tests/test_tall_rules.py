@@ -294,3 +294,58 @@ def test_a_ride_bound_drive_through_the_cars_call_stops_there_first(monkeypatch)
     assert on is not None and on <= 60, on
     off = _ride_through_the_call(monkeypatch, False)
     assert off is None or off > 80, off  # back from the lobby
+
+
+# -- session 19: riders not carried away where the call can be kept without it ----------------
+
+def _commit_among_carriers():
+    """Two cars at 20 floors, both carrying riders down: car 0 at 15 with four for floors 0-3,
+    car 1 at 10 with one for 9. A down call appears at 19; the controller sends each car to its
+    riders. -> the car the call is committed to."""
+    waiting = [(T - 1, 19, DOWN, 0)]
+    shield, state = snapshot_shield([(15, DOWN, [0, 1, 2, 3]), (10, DOWN, [9])], waiting, CONFIG, strict=False)
+    shield.filter(state, [3, 9])
+    return shield.calls[(19, DOWN)].car
+
+
+def test_a_call_goes_to_the_car_in_time_whose_riders_lose_least(monkeypatch):
+    """Car 0 boards floor 19 soonest (8 steps) but takes four riders 4 floors up and back (64
+    rider-steps); car 1 takes 18 steps and its one rider 9 floors up and back (36): the call goes
+    to car 1, the fewer steps of waits and rides together. Counting only the ETA (the rule off)
+    it goes to car 0."""
+    assert _commit_among_carriers() == 1
+    monkeypatch.setattr("liftshield.shield.shield.detour_steps", lambda *a: 0.0)
+    assert _commit_among_carriers() == 0
+
+
+def _drive_from_floor_3():
+    """One car at floor 3 going down with a rider for the lobby; a down call appears at 19 and the
+    controller keeps sending the car to the lobby. -> the first decision, the rider's trip and
+    the call's wait (s)."""
+    config = BuildingConfig(n_floors=20, n_elevators=1)
+    tpf = config.ticks_per_floor
+    waiting = [(T - 1, 19, DOWN, 0)]
+    b = Building.from_snapshot(config, T, [(3 * tpf, DOWN, 0, False, [0])], waiting)
+    shield = Shield(config)
+    assert shield.stacking
+    first = shield.filter(b.state(), [0])
+    off = None  # the step the rider (restored aboard, no ledger entry) got off
+    for _ in range(80):
+        b.step(shield.filter(b.state(), [0]).targets)
+        if off is None and not any(p.pid < 0 for p in b.cars[0].riders):
+            off = b.t
+    call = next(p for p in b.passengers if p.origin == 19)
+    assert off is not None and call.board >= 0
+    return first, (off - T) * config.step_s, (call.board - call.arrival) * config.step_s
+
+
+def test_a_car_delivers_its_rider_first_where_the_call_stays_in_time(monkeypatch):
+    """Driven straight up, the car boards floor 19 in about 64 s and its rider for the lobby rides
+    16 floors up and back; delivering first (express, boarding nobody) boards the call in about
+    90 s, within the 120 s bound, and the rider is off in seconds. The rule off: straight up."""
+    first, trip, wait = _drive_from_floor_3()
+    assert first.targets[0] == 0 and 0 in first.targets.express and 0 in first.targets.deliver
+    assert trip <= 20 and wait <= 120 - 8, (trip, wait)
+    monkeypatch.setattr("liftshield.shield.shield.detour_steps", lambda *a: 0.0)
+    first, trip, wait = _drive_from_floor_3()
+    assert first.targets[0] == 19 and trip > 100, (trip, wait)

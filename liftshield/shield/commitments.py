@@ -71,8 +71,32 @@ def eta_steps(state: BuildingState, config: BuildingConfig, i: int, floor: int, 
         if direction != IDLE and m == -direction and _captured(state, car.position, floor, m):
             t += capture
         return t
+    return t + _delivered_eta(state, config, car, floor, direction, capture)
+
+
+def delivered_eta(state: BuildingState, config: BuildingConfig, i: int, floor: int, direction: int) -> float:
+    """Steps until car i, run express, has delivered every rider (sweeping their floors from its
+    side) and then boards at `floor` going `direction`: the drive that carries nobody away."""
+    car = state.cars[i]
+    return (config.dwell_steps if car.doors_open else 0) + _delivered_eta(state, config, car, floor, direction, 0)
+
+
+def detour_steps(state: BuildingState, config: BuildingConfig, i: int, floor: int) -> float:
+    """Rider-steps a straight drive of car i to `floor` adds to its riders' trips: each rider whose
+    floor lies behind the car rides out to `floor` and back (the snapshot has floors, not riders:
+    the load shared evenly over the floors)."""
+    car = state.cars[i]
+    p, calls = car.position, car_call_floors(car)
+    behind = sum(1 for g in calls if (g - p) * (floor - p) < 0)
+    return car.load * behind / len(calls) * 2 * abs(floor - p) * config.ticks_per_floor if behind else 0.0
+
+
+def _delivered_eta(state: BuildingState, config: BuildingConfig, car: CarState, floor: int,
+                   direction: int, capture: float) -> float:
     # Deliver first: sweep the riders' floors from the car's side, then go to the call.
-    p, route = car.position, _sweep(car, calls)
+    tpf, dw = config.ticks_per_floor, config.dwell_steps
+    t = 0.0
+    p, route = car.position, _sweep(car, car_call_floors(car))
     for g in route:
         t += abs(g - p) * tpf + dw
         p = g

@@ -27,14 +27,15 @@ from collections import deque
 from dataclasses import replace
 
 from ..sim.config import BuildingConfig
-from ..sim.dispatch.base import car_call_floors
+from ..sim.dispatch.base import car_call_floors, next_car_call
 from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import IDLE, UP, BuildingState
 from ..sim.targets import Command
-from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, drive_target, eta_steps,
-                          needs_express, room_along, room_on_sweep, route_eta, route_holds)
+from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, delivered_eta, detour_steps,
+                          drive_target, eta_steps, needs_express, room_along, room_on_sweep,
+                          route_eta, route_holds)
 from .config import ShieldConfig
-from .forward import ForwardModel
+from .forward import ForwardModel, queue_share
 from .mode import DecisionModule
 from .promise import derive_promise, standing
 from .records import (FALLBACK, FALLBACK_MODE, MAX_WAIT, POLICY_MODE, PROMISE, RIDE, SERVICE,
@@ -367,6 +368,17 @@ class Shield(DecisionModule):
                 if at_call and not sent:  # a car that would carry its riders away comes last
                     pool = [i for i in free if not _carries_away(state.cars[i], f)] or free
                 e, best = min((self._eta(state, i, f, d), i) for i in pool)
+                if self.stacking and not sent:
+                    # At 20 x 5, among the cars in time, the fewest steps of waits and rides
+                    # together: the ETA plus the steps it adds to the trips of riders it carries
+                    # away (`detour_steps`). With every free car carrying riders away, the best ETA
+                    # alone took riders for the lobby up to the top (seen at ETD's evening rush:
+                    # trips 18% longer than ETD's own, 4 fewer delivered by the end).
+                    slack = self.max_wait_s - w - s.guard_margin_s
+                    timely = [(e_i + detour_steps(state, c, i, f), e_i, i) for i in free
+                              if (e_i := self._eta(state, i, f, d)) * step_s <= slack]
+                    if timely:
+                        _cost, e, best = min(timely)
                 if self.strict and e * step_s > budget:
                     # Late on the car left: a car holding one commitment that boards this call in
                     # time hands that commitment to it, where that one stays in time (seen: every
@@ -1284,6 +1296,20 @@ class Shield(DecisionModule):
                     out[j] = (base[j], MAX_WAIT if k.direction != IDLE else SERVICE, k.reason, False)
                     continue
             to = drive_target(state, k)
+            if (self.stacking and base is not None and to == k.floor and k.direction != IDLE
+                    and _carries_away(state.cars[k.car], k.floor)):
+                # At 20 x 5, a car that would carry riders away to its call delivers them first
+                # (express, boarding nobody) where that still boards the call in time and the
+                # queue's extra wait costs fewer steps than the riders' detour (seen: a car at 2
+                # with a rider for the lobby driven to a down call at 19, its rider's trip 132 s
+                # longer to bring the call 20 s sooner). Judged again each step: once late, it
+                # turns for the call, the faster drive.
+                e_ca = self._eta(state, k.car, k.floor, k.direction)
+                e_df = delivered_eta(state, self.config, k.car, k.floor, k.direction)
+                if (e_df * state.step_s + s.guard_margin_s <= self._budget(state, k)
+                        and (e_df - e_ca) * queue_share(state, k.floor, k.direction)
+                        < detour_steps(state, self.config, k.car, k.floor)):
+                    to = next_car_call(state.cars[k.car])
             # Where the promise needs express runs, every drive the shield makes is one; elsewhere
             # only the drives that plain stops could make late or fill (needs_express).
             express = (self.promise.express and base is None) or needs_express(
