@@ -349,3 +349,32 @@ def test_a_car_delivers_its_rider_first_where_the_call_stays_in_time(monkeypatch
     monkeypatch.setattr("liftshield.shield.shield.detour_steps", lambda *a: 0.0)
     first, trip, wait = _drive_from_floor_3()
     assert first.targets[0] == 19 and trip > 100, (trip, wait)
+
+
+def _lobby_queue(monkeypatch, rule_on: bool):
+    """Twelve wait at the lobby to go up; car 0, empty at floor 6, is on its way down there, car 1
+    stands empty at 12, where the controller keeps it. -> the first decision and the waits (s) of
+    the twelve."""
+    if not rule_on:
+        monkeypatch.setattr(Shield, "_plan_overflow", lambda self, state, busy, out: None)
+    tpf = CONFIG.ticks_per_floor
+    waiting = [(T - 5, 0, UP, 15)] * 12
+    b = Building.from_snapshot(CONFIG, T, [(6 * tpf, DOWN, 0, False, []), (12 * tpf, IDLE, 0, False, [])], waiting)
+    shield = Shield(CONFIG)
+    assert shield.stacking
+    first = shield.filter(b.state(), [0, 12])
+    for _ in range(80):
+        b.step(shield.filter(b.state(), [0, 12]).targets)
+    return first, sorted((p.board - p.arrival) * CONFIG.step_s for p in b.passengers if p.origin == 0)
+
+
+def test_a_queue_longer_than_its_cars_room_gets_a_second_car(monkeypatch):
+    """Car 0 has room for 8 of the 12: car 1 is sent down too, and the last four board it 60 s
+    into their wait. Without the rule car 1 stays at 12 until car 0 has left the four behind,
+    and they wait for its run down from there: 80 s."""
+    first, waits = _lobby_queue(monkeypatch, True)
+    assert first.targets[1] == 0
+    assert len(waits) == 12 and waits[-1] <= 66, waits
+    first, waits = _lobby_queue(monkeypatch, False)
+    assert first.targets[1] == 12
+    assert len(waits) < 12 or waits[-1] >= 76, waits

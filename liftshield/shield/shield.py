@@ -105,6 +105,8 @@ class Shield(DecisionModule):
         self._planned: tuple[int, float] | None = None
         self.calls: dict[tuple[int, int], Commitment] = {}
         self.floors: dict[int, Commitment] = {}
+        # A second car for a call whose queue outgrows its car's room (20 x 5, `_plan_overflow`).
+        self.overflow: dict[tuple[int, int], Commitment] = {}
         self._call_since = [[None] * c.n_floors for _ in range(c.n_elevators)]
         self._last_service = [-math.inf] * c.n_floors
         self._loads = [0] * c.n_elevators
@@ -171,7 +173,7 @@ class Shield(DecisionModule):
         return self.max_wait_s if b is None else b
 
     def commitments(self) -> list[Commitment]:
-        return [*self.calls.values(), *self.floors.values()]
+        return [*self.calls.values(), *self.floors.values(), *self.overflow.values()]
 
     def _by_car(self) -> dict[int, list[Commitment]]:
         """Each car holding commitments (in car order) -> its commitments, calls first."""
@@ -193,6 +195,15 @@ class Shield(DecisionModule):
         for f, c in list(self.floors.items()):
             if state.waiting[f] == 0 or self._last_service[f] > c.since_s:
                 del self.floors[f]
+        for (f, d), c in list(self.overflow.items()):
+            lit = state.hall_up[f] if d == UP else state.hall_down[f]
+            if not lit:
+                del self.overflow[(f, d)]
+            elif (f, d) not in self.calls:
+                # Its call's car has boarded whom it could: the overflow car holds the call now.
+                del self.overflow[(f, d)]
+                self.calls[(f, d)] = replace(c, arrival_step=self._oldest_arrival(state, f, d),
+                                             since_s=state.time_s)
 
     def _floor_gap(self, state: BuildingState, f: int) -> float:
         """Seconds floor f has had waiting demand without a stop with room (0 without demand)."""
@@ -395,6 +406,8 @@ class Shield(DecisionModule):
                     f, d, best, self._oldest_arrival(state, f, d), state.time_s,
                     f"call {f} {way} waited {w:.0f} s, car {best} boards it in ~{w + e * step_s:.0f} s")
                 busy.add(best)
+            if self.stacking:
+                self._plan_overflow(state, busy, out)
             # A call the controller leaves waiting while a car stands idle (empty, parked where it
             # is told to stay) is given that car early: waiting for the guard would only let a
             # capture (a new call the other way at the floor) or a fill make it late.
@@ -544,6 +557,44 @@ class Shield(DecisionModule):
                         f"floor {f} without a stop for {gap:.0f} s, car {best} stops in ~{e * step_s:.0f} s{why}",
                         early=not late and gap < self.service_guard_s)
                     busy.add(best)
+
+    def _plan_overflow(self, state: BuildingState, busy: set[int], out: set[int]) -> None:
+        """A call whose queue, with the arrivals expected before its car gets there, outgrows the
+        room that car will have gets a second car, the free one with the fewest steps of waits and
+        rides (as a new call), driven as a call: those the first car leaves behind start over with
+        their wait spent, and the car then nearest may be a round trip away (seen: a lobby queue of
+        21 at a morning rush, boarded 8 at a time, its oldest left 134 s). Dropped once the room
+        suffices; it takes over the call when the first car has boarded."""
+        c, n = self.config, len(state.cars)
+        up, down = self.arrival_rates()
+        for (f, d), k in self.calls.items():
+            car = state.cars[k.car]
+            if can_board(car, f, d, state.capacity):
+                dropped = sum(1 for g in car_call_floors(car) if (g - car.position) * (f - car.position) >= 0
+                              and abs(g - car.position) <= abs(f - car.position))
+                room = state.capacity - (car.load - dropped)
+            else:
+                room = state.capacity  # it delivers its riders first
+            rate = (up if d == UP else down)[f]
+            coming = queue_share(state, f, d) + rate * self._eta(state, k.car, f, d)
+            held = self.overflow.get((f, d))
+            if coming <= room:
+                if held is not None:
+                    del self.overflow[(f, d)]
+                continue
+            if held is not None and state.cars[held.car].mode == "normal":
+                continue
+            free = [(self._eta(state, i, f, d) + detour_steps(state, c, i, f), i) for i in range(n)
+                    if i not in busy and i not in out and state.cars[i].mode == "normal"
+                    and can_board(state.cars[i], f, d, state.capacity)]
+            if not free:
+                continue
+            _cost, j = min(free)
+            way = "up" if d == UP else "down"
+            self.overflow[(f, d)] = Commitment(
+                f, d, j, self._oldest_arrival(state, f, d), state.time_s,
+                f"call {f} {way}: {coming:.0f} waiting for car {k.car}'s room of {room}, car {j} takes the rest")
+            busy.add(j)
 
     def _freed(self, state: BuildingState, f: int, gap: float):
         """A car j holding a single call k, able to stop at floor f with room in time for f's
