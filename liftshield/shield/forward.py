@@ -154,8 +154,9 @@ class ForwardModel:
         """Apply `first` for hold_steps, then nearest-car, until every passenger waiting now has
         boarded (or horizon_s, default 1.5 x limit_s, has passed); report the longest wait seen,
         counting new arrivals too. ok when it stays within limit_s. `keep`: car -> (floor,
-        express) for cars the shield drives (its commitments), driven there throughout (express
-        as flagged) until they stand at it, with nearest-car working around them."""
+        express[, then]) for cars the shield drives (its commitments), driven there throughout
+        (express as flagged) until they stand at it, then on to `then` if given (a car that
+        delivers its riders before its call), with nearest-car working around them."""
         self._load(state)
         up, down = rates or ([0.0] * state.n_floors, [0.0] * state.n_floors)
         self.arrivals.set(up, down, state.step)
@@ -173,12 +174,15 @@ class ForwardModel:
                 break
             if keep:
                 tpf = self.sim.tpf
-                keep = {i: k for i, k in keep.items() if b.cars[i].tick != k[0] * tpf}
-                express = [i for i, (_f, x) in keep.items() if x]
+                # A car standing at its floor is released, or sent on to its next one (a car
+                # delivering its riders before its call: `(floor, express, call)`).
+                keep = {i: (k if b.cars[i].tick != k[0] * tpf else (k[2], k[1])) for i, k in keep.items()
+                        if b.cars[i].tick != k[0] * tpf or (len(k) > 2 and k[2] is not None)}
+                express = [i for i, k in keep.items() if k[1]]
                 if steps < hold_steps:
                     advance(Command(first, express))
                 else:
-                    advance(Command(nearest_car_targets(snapshot(), {i: f for i, (f, _x) in keep.items()}),
+                    advance(Command(nearest_car_targets(snapshot(), {i: k[0] for i, k in keep.items()}),
                                     express))
             else:
                 advance(first if steps < hold_steps else nearest_car_targets(snapshot()))

@@ -13,7 +13,7 @@ from .records import FALLBACK_MODE, MODE, Intervention
 
 def _around(state: BuildingState, keep: dict[int, tuple[int, bool]] | None) -> list[int]:
     """Nearest-car's targets with the cars in `keep` held to their floors."""
-    return nearest_car_targets(state, {i: f for i, (f, _x) in (keep or {}).items()})
+    return nearest_car_targets(state, {i: k[0] for i, k in (keep or {}).items()})
 
 
 class DecisionModule:

@@ -122,6 +122,7 @@ class Shield(DecisionModule):
         self._last_check: tuple[int, float] = (-10**9, 0.0)
         self._rescue_check: tuple[int, float] = (-10**9, 0.0)  # the same for `_rescue`
         self._pickups: dict[tuple[int, int], int] = {}  # calls picked up on a car's way (`_pickup_on`)
+        self._then: dict[int, int] = {}  # set by `forced`
         # While the backup window keeps failing in policy mode: nearest-car-from-now's predicted
         # worst wait when it first failed (None while it passes).
         self._anchor: float | None = None
@@ -1232,6 +1233,7 @@ class Shield(DecisionModule):
         now, s = state.time_s, self.settings
         self._delivering = set()  # express cars sent to their riders' floors first: they board nobody
         self._ways: dict[int, int] = {}  # express cars stopping on a sweep: the way they serve there
+        self._then: dict[int, int] = {}  # cars delivering their riders before their call: the call's floor
         if self.settings.enable_ride_guard:
             for i, since in enumerate(self._call_since):
                 if state.cars[i].mode != "normal":
@@ -1361,6 +1363,7 @@ class Shield(DecisionModule):
                         and (e_df - e_ca) * queue_share(state, k.floor, k.direction)
                         < detour_steps(state, self.config, k.car, k.floor)):
                     to = next_car_call(state.cars[k.car])
+                    self._then[k.car] = k.floor  # the backup window drives it on there
             # Where the promise needs express runs, every drive the shield makes is one; elsewhere
             # only the drives that plain stops could make late or fill (needs_express).
             express = (self.promise.express and base is None) or needs_express(
@@ -1396,7 +1399,7 @@ class Shield(DecisionModule):
         def judge(keep: dict[int, tuple[int, bool]]) -> float:
             return self._from_now(state, limit, rates, keep).worst_wait_s
 
-        now = {i: (f, x) for i, (f, _r, _w, x) in forced.items()}
+        now = {i: (f, x, self._then.get(i)) for i, (f, _r, _w, x) in forced.items()}
         held = {key: self._stack_eta(state, k) for key, k in self.calls.items()}  # ETAs as it stands
         late = [k for key, k in self.calls.items()
                 if held[key] * step_s + s.guard_margin_s > self._budget(state, k)]
@@ -1496,7 +1499,7 @@ class Shield(DecisionModule):
         # Where committed cars run express the window models them (docs/shield.md): the forward
         # model's plain nearest-car would otherwise stop them for every call and predict the
         # captures that express runs rule out.
-        keep = ({i: (f, x) for i, (f, _r, _w, x) in forced.items()}
+        keep = ({i: (f, x, self._then.get(i)) for i, (f, _r, _w, x) in forced.items()}
                 if self.promise.express or any(x for *_a, x in forced.values()) else None)
         if s.enable_fallback:
             if self.mode == POLICY_MODE:
