@@ -55,16 +55,17 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
     (20, 5): "measured at the default rates: not held, a fixed panel of the falsifier's families"
-             " 3 of 2,500 fresh episodes over 120 s against this shield, worst 138 s (seeds"
-             " 636,000,000.., session 18; session 17's shield 3 of the same 2,500, 156 s); the search"
-             " 144 s, 8 of 3,096 fresh episodes against this shield (635,000,000..), 148 s, 5 of"
+             " 4 of 2,500 fresh episodes over 120 s against this shield, worst 130 s (seeds"
+             " 638,000,000.., session 19; session 18's shield 2 of the same 2,500, 136 s); session 18:"
+             " 3 of 2,500 on 636,000,000.. (138 s; session 17's shield 3, 156 s); the search:"
+             " 144 s, 8 of 3,096 fresh episodes against session 18's shield (635,000,000..), 148 s, 5 of"
              " 5,000 against session 17's shield (633,000,000..;"
              " session 16's shield 1 of the same 5,000, 136 s, each holding the other's finds); on 629,000,000.."
              " 9 of 5,000 against an earlier version of it (170 s), 17 against session 16's shield;"
              " session 16's shield 27 of 5,000 on 626,000,000.. (146 s); session 9: 73 of 5,000;"
              " adversaries 154 s, 11 of 640 episodes on holdout seeds 13000..13019; nor below them"
-             " (0.6 x the rates, tuning seeds: 4 of 1,000 against session 16's shield, 144 s; this"
-             " shield still breaks 1 of them, 138 s) (docs/shield.md)",
+             " (0.6 x the rates, tuning seeds: 4 of 1,000 against session 16's shield, 144 s;"
+             " session 18's shield still broke 1 of them, 138 s) (docs/shield.md)",
 }
 # Shapes in scope where the falsifier found counterexamples on fresh seeds, against this shield or
 # the ones before it: the promise is stated with them, never as if it were proven (docs/shield.md,
