@@ -87,11 +87,15 @@ def reference_check(config, state, first, limit_s, rates=None, hold_steps=2, hor
     steps = 0
     keep = dict(keep or {})
     while steps < horizon and not all(p.board >= 0 for p in b.passengers[:known]):
-        for i in [i for i, (f, _x) in keep.items() if b.cars[i].tick == f * b.tpf]:
-            del keep[i]  # a driven car is released once it stands at its floor
+        for i in [i for i, k in keep.items() if b.cars[i].tick == k[0] * b.tpf]:
+            # A driven car is released once it stands at its floor, or sent on to its next one.
+            if len(keep[i]) > 2 and keep[i][2] is not None:
+                keep[i] = (keep[i][2], keep[i][1])
+            else:
+                del keep[i]
         targets = first if steps < hold_steps else nearest_car_targets(
-            b.state(), {i: f for i, (f, _x) in keep.items()} if keep else None)
-        b.step(Command(targets, [i for i, (_f, x) in keep.items() if x]))
+            b.state(), {i: k[0] for i, k in keep.items()} if keep else None)
+        b.step(Command(targets, [i for i, k in keep.items() if k[1]]))
         steps += 1
     worst = 0.0
     heads = [q[0].arrival for floor in b.queues for q in floor.values() if q]
