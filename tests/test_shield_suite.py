@@ -66,7 +66,8 @@ def shape_marks(shape: tuple[int, int]) -> list:
     promise = Shield(shape_config(shape)).promise
     if promise.in_scope:
         return []
-    return [pytest.mark.xfail(strict=False, raises=AssertionError,
+    # Hypothesis reports two distinct failures as an ExceptionGroup of AssertionErrors.
+    return [pytest.mark.xfail(strict=False, raises=(AssertionError, ExceptionGroup),
                               reason=f"{shape[0]}x{shape[1]}: out of scope: {promise.why_not}")]
 
 
