@@ -45,11 +45,17 @@ def can_board(car: CarState, floor: int, direction: int, capacity: int) -> bool:
     (IDLE: any): every rider not dropped on the way is bound beyond the floor in that direction,
     and there is room (each car call dropped on the way frees at least one place)."""
     calls = car_call_floors(car)
-    dropped = sum(1 for g in calls if _between(g, car.position, floor))
-    if car.load - dropped >= capacity:
+    if room_at(car, floor, capacity) <= 0:
         return False
     return direction == IDLE or all(_between(g, car.position, floor) or (g - floor) * direction > 0
                                     for g in calls)
+
+
+def room_at(car: CarState, floor: int, capacity: int) -> int:
+    """Places the car has on reaching `floor` straight (at least: each car call dropped on the way,
+    the floor's own included, frees one)."""
+    dropped = sum(1 for g in car_call_floors(car) if _between(g, car.position, floor))
+    return capacity - (car.load - dropped)
 
 
 def eta_steps(state: BuildingState, config: BuildingConfig, i: int, floor: int, direction: int,

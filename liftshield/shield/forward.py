@@ -166,6 +166,7 @@ class ForwardModel:
         worst = 0.0
         steps = 0
         passengers, advance, snapshot = b.passengers, b.advance, b.scratch_state
+        keep = dict(keep) if keep else keep  # released below as cars arrive: the caller's stays
         pending = 0  # passengers[:pending] have boarded (a boarded passenger stays boarded)
         while steps < horizon:
             while pending < known and passengers[pending].board >= 0:
@@ -176,8 +177,12 @@ class ForwardModel:
                 tpf = self.sim.tpf
                 # A car standing at its floor is released, or sent on to its next one (a car
                 # delivering its riders before its call: `(floor, express, call)`).
-                keep = {i: (k if b.cars[i].tick != k[0] * tpf else (k[2], k[1])) for i, k in keep.items()
-                        if b.cars[i].tick != k[0] * tpf or (len(k) > 2 and k[2] is not None)}
+                for i, k in list(keep.items()):
+                    if b.cars[i].tick == k[0] * tpf:
+                        if len(k) > 2 and k[2] is not None:
+                            keep[i] = (k[2], k[1])
+                        else:
+                            del keep[i]
                 express = [i for i, k in keep.items() if k[1]]
                 if steps < hold_steps:
                     advance(Command(first, express))

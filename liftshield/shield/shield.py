@@ -32,7 +32,7 @@ from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import IDLE, UP, BuildingState
 from ..sim.targets import Command
 from .commitments import (REASSIGN_GAIN_STEPS, Commitment, can_board, delivered_eta, detour_steps,
-                          drive_target, eta_steps, needs_express, room_along, room_on_sweep,
+                          drive_target, eta_steps, needs_express, room_along, room_at, room_on_sweep,
                           route_eta, route_holds)
 from .config import ShieldConfig
 from .forward import ForwardModel, queue_share
@@ -377,9 +377,7 @@ class Shield(DecisionModule):
                 pool = sent or free
                 if self.shares:  # a car sent there late comes after a free car in time
                     pool = [i for i in pool if self._eta(state, i, f, d) * step_s <= budget] or free
-                if at_call and not sent:  # a car that would carry its riders away comes last
-                    pool = [i for i in free if not _carries_away(state.cars[i], f)] or free
-                e, best = min((self._eta(state, i, f, d), i) for i in pool)
+                timely = []
                 if self.stacking and not sent:
                     # At 20 x 5, among the cars in time, the fewest steps of waits and rides
                     # together: the ETA plus the steps it adds to the trips of riders it carries
@@ -389,8 +387,12 @@ class Shield(DecisionModule):
                     slack = self.max_wait_s - w - s.guard_margin_s
                     timely = [(e_i + detour_steps(state, c, i, f), e_i, i) for i in free
                               if (e_i := self._eta(state, i, f, d)) * step_s <= slack]
-                    if timely:
-                        _cost, e, best = min(timely)
+                if timely:
+                    _cost, e, best = min(timely)
+                else:
+                    if at_call and not sent:  # a car that would carry its riders away comes last
+                        pool = [i for i in free if not _carries_away(state.cars[i], f)] or free
+                    e, best = min((self._eta(state, i, f, d), i) for i in pool)
                 if self.strict and e * step_s > budget:
                     # Late on the car left: a car holding one commitment that boards this call in
                     # time hands that commitment to it, where that one stays in time (seen: every
@@ -570,12 +572,8 @@ class Shield(DecisionModule):
         up, down = self.arrival_rates()
         for (f, d), k in self.calls.items():
             car = state.cars[k.car]
-            if can_board(car, f, d, state.capacity):
-                dropped = sum(1 for g in car_call_floors(car) if (g - car.position) * (f - car.position) >= 0
-                              and abs(g - car.position) <= abs(f - car.position))
-                room = state.capacity - (car.load - dropped)
-            else:
-                room = state.capacity  # it delivers its riders first
+            # Else it delivers its riders first.
+            room = room_at(car, f, state.capacity) if can_board(car, f, d, state.capacity) else state.capacity
             rate = (up if d == UP else down)[f]
             coming = queue_share(state, f, d) + rate * self._eta(state, k.car, f, d)
             held = self.overflow.get((f, d))
