@@ -116,6 +116,7 @@ class Shield(DecisionModule):
         self._waits: deque[float] = deque(maxlen=s.red_flag_window)
         self._repairs: deque[bool] = deque(maxlen=s.red_flag_window)
         self.fallback_steps = 0
+        self.plain_steps = 0  # fallback steps run by nearest-car alone (`_drives_help`)
         self.switches = 0
         self._entries = 0
         self._last_entry = 0
@@ -1515,6 +1516,13 @@ class Shield(DecisionModule):
 
         if self.mode == FALLBACK_MODE:
             targets = fallback
+            ride = {i: v for i, v in forced.items() if v[1] == RIDE}
+            if (self.stacking and len(forced) > len(ride) and self._waits[-1] >= s.check_wait_s
+                    and not self._drives_help(state, keep or {}, {i: (v[0], False) for i, v in ride.items()})):
+                # Nearest-car alone does as well from here: it runs as it is, rule 3 kept.
+                targets = nearest_car_targets(state, {i: v[0] for i, v in ride.items()})
+                forced, self._delivering = ride, set()
+                self.plain_steps += 1
             for i in range(n):
                 if targets[i] != raw[i] and not (i in why and targets[i] == cand[i]) \
                         and state.cars[i].mode == "normal":  # the building drives the others
