@@ -378,3 +378,20 @@ def test_a_queue_longer_than_its_cars_room_gets_a_second_car(monkeypatch):
     first, waits = _lobby_queue(monkeypatch, False)
     assert first.targets[1] == 12
     assert len(waits) < 12 or waits[-1] >= 76, waits
+
+
+def test_in_fallback_mode_nearest_car_runs_alone_where_the_drives_do_not_help(monkeypatch):
+    """Session 20 (docs/shield.md): the falsifier's fresh find 638001625, a white-box policy under
+    lobby bursts, the shield in fallback mode throughout. Nearest-car alone keeps the promise on
+    these arrivals; with the shield's drives of committed cars kept every step the oldest lobby
+    passenger waited 124 s. Where the window predicts nearest-car alone no worse, it runs alone."""
+    from liftshield.falsify.case import load_case
+    from liftshield.falsify.judge import run_case
+    from tests.test_falsify import CASES
+
+    case = load_case(CASES / "20x5-white_box-bursts-638001625.json")
+    kept = run_case(case)
+    assert kept.ok, kept.where
+    monkeypatch.setattr(Shield, "_drives_help", lambda self, *a: True)
+    always = run_case(case)
+    assert not always.ok and always.max_wait_s > 120, always.max_wait_s
