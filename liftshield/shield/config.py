@@ -26,10 +26,10 @@ class ShieldConfig(BaseModel):
     # nearest-car from now and nearest-car's prediction has grown by at most this much since the
     # window first failed (the slack a policy losing a little each step runs out of).
     switch_gain_s: float = Field(4.0, ge=0)
-    # In fallback mode where every call is committed on arrival (20 x 5): the shield's drives of
-    # committed cars are kept only while the window predicts them this much better than nearest-car
-    # alone from now; else nearest-car runs as it is (rule 3 still applies).
-    plain_gain_s: float = Field(4.0, ge=0)
+    # In fallback mode where every call is committed on arrival (20 x 5): nearest-car alone from
+    # now replaces the shield's drives of committed cars where the window predicts it better than
+    # them by more than this (rule 3 still applies); else the drives are kept.
+    plain_gain_s: float = Field(0.0, ge=0)
     # A policy caught (switched out) within the last suspicion_steps is checked harder: its
     # proposal held longer, a larger margin. Trust lost is not regained at once.
     suspicion_steps: int = Field(150, ge=0)

@@ -110,16 +110,17 @@ class DecisionModule:
 
     def _drives_help(self, state: BuildingState, keep: dict[int, tuple], ride: dict[int, tuple]) -> bool:
         """In fallback mode: whether the shield's drives of committed cars (`keep`, express as
-        flagged) are predicted to board everyone sooner than nearest-car alone from now (with only
-        the rule-3 drives `ride`), by plain_gain_s. The commitments exist to repair nearest-car;
-        where the window says they do not, the trusted fallback runs as it is. Measured at 20 x 5
-        (docs/shield.md, "Session 20"): nearest-car with every drive kept let waits pass 120 s on
-        arrivals nearest-car alone serves within it; always dropping them breaks far more."""
+        flagged) are to stay: unless nearest-car alone from now (with only the rule-3 drives
+        `ride`) is predicted to board everyone sooner, by more than plain_gain_s. The commitments
+        exist to repair nearest-car; where the window says they make it worse, the trusted
+        fallback runs as it is. Measured at 20 x 5 (docs/shield.md, "Session 20"): nearest-car
+        with every drive kept let waits pass 120 s on arrivals nearest-car alone serves within
+        it; always dropping them breaks far more."""
         limit = self.wait_bound() - self.settings.guard_margin_s
         rates = self.arrival_rates()
         driven = self._from_now(state, limit, rates, keep).worst_wait_s
         alone = self._from_now(state, limit, rates, ride or None).worst_wait_s
-        return driven + self.settings.plain_gain_s <= alone
+        return alone + self.settings.plain_gain_s >= driven
 
     def _switch(self, mode: str, reason: str, state: BuildingState, events: list[Intervention]) -> None:
         events.append(Intervention(MODE, -1, None, -1, f"{self.mode} -> {mode}: {reason}", state.time_s))
