@@ -55,8 +55,9 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
     (20, 5): "measured at the default rates: not held, a fixed panel of the falsifier's families"
-             " 4 of 2,500 fresh episodes over 120 s against this shield, worst 130 s (seeds"
-             " 638,000,000.., session 19; session 18's shield 2 of the same 2,500, 136 s); session 18:"
+             " 3 of 2,500 fresh episodes over 120 s against this shield, worst 158 s (seeds"
+             " 640,000,000.., session 20); session 19: 4 of 2,500 on 638,000,000.. (130 s; session 18's"
+             " shield 2 of the same 2,500, 136 s); session 18:"
              " 3 of 2,500 on 636,000,000.. (138 s; session 17's shield 3, 156 s); the search:"
              " 144 s, 8 of 3,096 fresh episodes against session 18's shield (635,000,000..), 148 s, 5 of"
              " 5,000 against session 17's shield (633,000,000..;"
