@@ -1519,7 +1519,7 @@ class Shield(DecisionModule):
             ride = {i: v for i, v in forced.items() if v[1] == RIDE}
             if (self.stacking and len(forced) > len(ride) and self._waits[-1] >= s.check_wait_s
                     and not self._drives_help(state, keep or {}, {i: (v[0], False) for i, v in ride.items()})):
-                # Nearest-car alone does as well from here: it runs as it is, rule 3 kept.
+                # Nearest-car alone is predicted better from here: it runs as it is, rule 3 kept.
                 targets = nearest_car_targets(state, {i: v[0] for i, v in ride.items()})
                 forced, self._delivering = ride, set()
                 self.plain_steps += 1
