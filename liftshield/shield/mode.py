@@ -108,10 +108,10 @@ class DecisionModule:
         ones rules 3-5 drive, express as flagged)."""
         return self.forward.check(state, _around(state, keep), limit, rates, hold_steps=0, keep=keep)
 
-    def _drives_help(self, state: BuildingState, keep: dict[int, tuple], ride: dict[int, tuple]) -> bool:
+    def _drives_help(self, state: BuildingState, keep: dict[int, tuple], ride: dict[int, int]) -> bool:
         """In fallback mode: whether the shield's drives of committed cars (`keep`, express as
         flagged) are to stay: unless nearest-car alone from now (with only the rule-3 drives
-        `ride`) is predicted to board everyone sooner, by more than plain_gain_s. The commitments
+        `ride`, car -> floor, plain) is predicted to board everyone sooner, by more than plain_gain_s. The commitments
         exist to repair nearest-car; where the window says they make it worse, the trusted
         fallback runs as it is. Measured at 20 x 5 (docs/shield.md, "Session 20"): nearest-car
         with every drive kept let waits pass 120 s on arrivals nearest-car alone serves within
@@ -119,7 +119,7 @@ class DecisionModule:
         limit = self.wait_bound() - self.settings.guard_margin_s
         rates = self.arrival_rates()
         driven = self._from_now(state, limit, rates, keep).worst_wait_s
-        alone = self._from_now(state, limit, rates, ride or None).worst_wait_s
+        alone = self._from_now(state, limit, rates, {i: (f, False) for i, f in ride.items()} or None).worst_wait_s
         return alone + self.settings.plain_gain_s >= driven
 
     def _switch(self, mode: str, reason: str, state: BuildingState, events: list[Intervention]) -> None:

@@ -1516,12 +1516,12 @@ class Shield(DecisionModule):
 
         if self.mode == FALLBACK_MODE:
             targets = fallback
-            ride = {i: v for i, v in forced.items() if v[1] == RIDE}
+            ride = {i: v[0] for i, v in forced.items() if v[1] == RIDE}  # rule 3's drives: car -> floor
             if (self.stacking and len(forced) > len(ride) and self._waits[-1] >= s.check_wait_s
-                    and not self._drives_help(state, keep or {}, {i: (v[0], False) for i, v in ride.items()})):
+                    and not self._drives_help(state, keep or {}, ride)):
                 # Nearest-car alone is predicted better from here: it runs as it is, rule 3 kept.
-                targets = nearest_car_targets(state, {i: v[0] for i, v in ride.items()})
-                forced, self._delivering = ride, set()
+                targets = nearest_car_targets(state, ride)
+                forced, self._delivering = {i: forced[i] for i in ride}, set()
                 self.plain_steps += 1
             for i in range(n):
                 if targets[i] != raw[i] and not (i in why and targets[i] == cand[i]) \

@@ -1,0 +1,36 @@
+"""Per kept case: the share of the episode's steps the shield spent in fallback mode, and whether
+nearest-car alone keeps the promise on the same arrivals (docs/shield.md, "Session 20"):
+
+    PYTHONPATH=$PWD .venv/bin/python tests/case_fallback.py tests/cases/20x5-fixed-bursts-627000577.json ...
+
+Run it from a tree of the shield to judge (session 20's figures were taken from 98c4131's)."""
+
+from __future__ import annotations
+
+import sys
+
+from liftshield.falsify import judge
+from liftshield.falsify.case import load_case
+from liftshield.falsify.search import fallback_alone
+from liftshield.shield import ShieldConfig, ShieldedDispatcher
+
+
+def main(paths: list[str]) -> None:
+    for path in paths:
+        case = load_case(path)
+        settings = ShieldConfig(**case.shield)
+        config, building = judge.building_for(case)
+        shielded = ShieldedDispatcher(judge.make_opponent(case, config, settings), config, settings)
+        state = building.reset(case.seed)
+        shielded.reset(case.seed)
+        for _ in range(config.episode_steps):
+            building.step(shielded.decide(state))
+            state = building.state()
+        alone = judge.run_case(fallback_alone(case), shielded=False)
+        print(f"{path.rsplit('/', 1)[-1]}: fallback {shielded.shield.fallback_steps / config.episode_steps:.0%}"
+              f" of the episode's steps; nearest-car alone {'keeps' if alone.ok else 'breaks'} the promise"
+              f" ({alone.max_wait_s:.0f} s)")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
