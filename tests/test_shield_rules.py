@@ -201,9 +201,9 @@ def test_shielded_dispatcher_wrapper():
     assert "policy crashed" in sd.last_error
     assert sd.decide_with(state, [1, 2, 3]) == sd.last_decision.targets
     stats = sd.stats()
-    assert set(stats) == {"interventions", "fallback_steps"} and stats["interventions"] == 3
+    assert set(stats) == {"interventions", "fallback_steps", "plain_steps"} and stats["interventions"] == 3
     sd.reset(1)
-    assert sd.stats() == {"interventions": 0, "fallback_steps": 0} and sd.last_decision is None
+    assert sd.stats() == {"interventions": 0, "fallback_steps": 0, "plain_steps": 0} and sd.last_decision is None
 
 
 def test_adversaries_fixed_and_well_formed():

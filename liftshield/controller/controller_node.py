@@ -75,6 +75,7 @@ class Served:
     commands: int = 0
     interventions: int = 0
     shield_fallback_steps: int = 0
+    shield_plain_steps: int = 0  # of those, the steps nearest-car ran alone (Shield._drives_help)
     policy_errors: int = 0
     lost: int = 0
     rules: set = field(default_factory=set)  # intervention rules seen (metric labels to remove)
@@ -421,7 +422,7 @@ class ControllerNode:
                 except Exception:  # the session may be closing
                     pass
             m = self.metrics
-            for metric in (m.commands, m.shield_fallback, m.mode, m.policy_errors,
+            for metric in (m.commands, m.shield_fallback, m.shield_plain, m.mode, m.policy_errors,
                            self.lease_metrics.holder, self.lease_metrics.grants,
                            self.lease_metrics.refused):
                 _forget(metric, b.building_id)
@@ -473,6 +474,7 @@ class ControllerNode:
         after = shield.stats()
         n_int = after.get("interventions", 0) - before.get("interventions", 0)
         fell_back = after.get("fallback_steps", 0) > before.get("fallback_steps", 0)
+        plain = after.get("plain_steps", 0) > before.get("plain_steps", 0)
         b.context.update(state)
         elapsed = time.perf_counter() - received
         cmd = P.CommandMsg(building_id=b.building_id, run_id=msg.run_id, seq=msg.seq,
@@ -490,9 +492,12 @@ class ControllerNode:
         b.commands += b.lease.holds
         b.interventions += n_int
         b.shield_fallback_steps += fell_back
+        b.shield_plain_steps += plain
         b.last_decision_us = elapsed * 1e6
         if fell_back:
             self.metrics.shield_fallback.labels(b.building_id).inc()
+        if plain:
+            self.metrics.shield_plain.labels(b.building_id).inc()
         if decision.interventions and b.lease.holds:  # a standby's decisions are not applied
             for i in decision.interventions:
                 self.metrics.interventions.labels(b.building_id, i.rule).inc()
@@ -573,7 +578,8 @@ class ControllerNode:
                 "promise_now": None if (st := _standing(b)) is None else st.to_dict(),
                 "mode": b.mode, "run_id": b.run_id,
                 "last_seq": b.last_seq, "commands": b.commands, "interventions": b.interventions,
-                "shield_fallback_steps": b.shield_fallback_steps, "policy_errors": b.policy_errors,
+                "shield_fallback_steps": b.shield_fallback_steps,
+                "shield_plain_steps": b.shield_plain_steps, "policy_errors": b.policy_errors,
                 "refused": list(b.refused_configs.values()), "rejected": dict(b.rejected),
                 "rejected_all_buildings": dict(self.rejected), "dropped": self.dropped,
                 "superseded": self.superseded, "internal_errors": self.internal_errors,

@@ -102,6 +102,9 @@ class ControllerMetrics:
         self.shield_fallback = Counter("liftshield_controller_shield_fallback_steps_total",
                                        "steps the shield spent in nearest-car fallback",
                                        ["building"], registry=r)
+        self.shield_plain = Counter("liftshield_controller_shield_plain_steps_total",
+                                    "fallback steps nearest-car ran alone, the shield's drives of "
+                                    "committed cars dropped (20 x 5)", ["building"], registry=r)
         self.mode = Gauge("liftshield_controller_fallback_mode",
                           "1 while the red-flag monitor holds a building in nearest-car fallback",
                           ["building"], registry=r)

@@ -32,6 +32,7 @@ class EpisodeMetrics:
     violations: int  # passengers whose wait exceeded 120 s
     interventions: int = 0  # shield interventions
     fallback_steps: int = 0  # steps the shield spent in nearest-car fallback mode
+    plain_steps: int = 0  # of those, steps nearest-car ran alone (20 x 5, Shield._drives_help)
     drain_steps: int = 0  # steps run past the episode's end until everyone had boarded
     censored: int = 0  # passengers still waiting when the run stopped (wait counts as it stands)
     undelivered: int = 0  # passengers still in the building when the run stopped (trip counts so far)
@@ -51,7 +52,7 @@ def passenger_waits(building: Building) -> np.ndarray:
 
 
 def episode_metrics(building: Building, interventions: int = 0, fallback_steps: int = 0,
-                    drain_steps: int = 0) -> EpisodeMetrics:
+                    drain_steps: int = 0, plain_steps: int = 0) -> EpisodeMetrics:
     """The figures of the run so far; `drain_steps` of its last steps were a drain (so the
     episode ended drain_steps before building.t)."""
     waits = passenger_waits(building)
@@ -76,6 +77,7 @@ def episode_metrics(building: Building, interventions: int = 0, fallback_steps: 
         violations=int((waits > VIOLATION_S).sum()),
         interventions=interventions,
         fallback_steps=fallback_steps,
+        plain_steps=plain_steps,
         drain_steps=drain_steps,
         censored=sum(1 for p in building.passengers if p.board < 0 and p.left < 0),
         undelivered=sum(1 for p in building.passengers if p.alight < 0 and p.left < 0),
@@ -154,6 +156,6 @@ def aggregate(episodes: list[EpisodeMetrics]) -> dict:
     out["episode_avg_wait_s"] = [float(r["avg_wait_s"]) for r in rows]
     # Totals over all episodes: a violation anywhere must show, not average away.
     for key in ("served", "spawned", "starvation", "violations", "interventions", "fallback_steps",
-                "drain_steps", "censored", "undelivered", "refused", "evacuated"):
+                "plain_steps", "drain_steps", "censored", "undelivered", "refused", "evacuated"):
         out[key + "_total"] = int(sum(r[key] for r in rows))
     return out
