@@ -395,3 +395,69 @@ def test_in_fallback_mode_nearest_car_runs_alone_where_the_drives_do_not_help(mo
     monkeypatch.setattr(Shield, "_drives_help", lambda self, *a: True)
     always = run_case(case)
     assert not always.ok and always.max_wait_s > 120, always.max_wait_s
+
+
+def test_in_fallback_mode_the_verdict_between_the_plans_does_not_flip_each_step():
+    """Session 21 (docs/shield.md): the fresh find 640001905, a random policy under interfloor
+    traffic, the shield in fallback mode. Taken afresh each step, `_drives_help`'s verdict flipped
+    between nearest-car alone and the drives 52 times; the plans send cars opposite ways, so all
+    five cars turned round between floors for 80 s and a lobby passenger waited 158 s. The verdict
+    of the step before stands unless the other plan is predicted verdict_margin_s better."""
+    from dataclasses import replace
+
+    from liftshield.falsify.case import load_case
+    from liftshield.falsify.judge import run_case
+    from tests.test_falsify import CASES
+
+    case = load_case(CASES / "20x5-baseline-interfloor-640001905.json")
+    held = run_case(case)
+    assert held.ok, held.where
+    flipping = run_case(replace(case, shield={**case.shield, "verdict_margin_s": 0.0}))
+    assert not flipping.ok and flipping.max_wait_s > 120, flipping.max_wait_s
+
+
+def test_the_steps_nearest_car_runs_alone_are_counted_in_the_dispatchers_stats():
+    """`plain_steps` reaches the operator: ShieldedDispatcher.stats() (the controller's
+    liftshield_controller_shield_plain_steps_total and status read it)."""
+    from liftshield.falsify import judge
+    from liftshield.falsify.case import load_case
+    from liftshield.shield import ShieldConfig, ShieldedDispatcher
+    from tests.test_falsify import CASES
+
+    case = load_case(CASES / "20x5-baseline-interfloor-640001905.json")
+    settings = ShieldConfig(**case.shield)
+    config, building = judge.building_for(case)
+    shielded = ShieldedDispatcher(judge.make_opponent(case, config, settings), config, settings)
+    state = building.reset(case.seed)
+    shielded.reset(case.seed)
+    for _ in range(150):
+        building.step(shielded.decide(state))
+        state = building.state()
+    stats = shielded.stats()
+    assert 0 < stats["plain_steps"] <= stats["fallback_steps"], stats
+    shielded.reset(case.seed)
+    assert shielded.stats()["plain_steps"] == 0
+
+
+def test_a_late_call_is_picked_up_by_a_car_running_its_way_to_its_stack(monkeypatch):
+    """Session 21 (docs/shield.md): the fresh find 640002296 (a fixed policy under a second
+    entrance). An up call at 14 was committed to a full car running down to the lobby, 106 s
+    away; an empty car ran up past floor 14 to its down stack at 16 and boarded nobody there
+    (express): 126 s. The window's rescue now also tries the pickup (`_pickup_on`) for a late call."""
+    import sys
+
+    from liftshield.falsify.case import load_case
+    from liftshield.falsify.judge import run_case
+    from tests.test_falsify import CASES
+
+    case = load_case(CASES / "20x5-fixed-second_entrance-640002296.json")
+    held = run_case(case)
+    assert held.ok, held.where
+    pickup_on = Shield._pickup_on
+
+    def not_in_rescue(self, *a, **kw):
+        return None if sys._getframe(1).f_code.co_name == "_rescue" else pickup_on(self, *a, **kw)
+
+    monkeypatch.setattr(Shield, "_pickup_on", not_in_rescue)
+    late = run_case(case)
+    assert not late.ok and late.max_wait_s > 120, late.max_wait_s

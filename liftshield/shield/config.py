@@ -30,6 +30,10 @@ class ShieldConfig(BaseModel):
     # now replaces the shield's drives of committed cars where the window predicts it better than
     # them by more than this (rule 3 still applies); else the drives are kept.
     plain_gain_s: float = Field(0.0, ge=0)
+    # ... and the verdict of the step before stands unless the other plan is predicted better by
+    # more than this: the two plans send cars opposite ways, and a verdict flipping each step
+    # turns them round between floors, every car held in place (seen: 80 s, a 158 s wait).
+    verdict_margin_s: float = Field(4.0, ge=0)
     # A policy caught (switched out) within the last suspicion_steps is checked harder: its
     # proposal held longer, a larger margin. Trust lost is not regained at once.
     suspicion_steps: int = Field(150, ge=0)

@@ -116,11 +116,20 @@ class DecisionModule:
         fallback runs as it is. Measured at 20 x 5 (docs/shield.md, "Session 20"): nearest-car
         with every drive kept let waits pass 120 s on arrivals nearest-car alone serves within
         it; always dropping them breaks far more."""
-        limit = self.wait_bound() - self.settings.guard_margin_s
+        s = self.settings
+        last = self._verdict if self._verdict is not None and self._verdict[0] == state.step - 1 else None
+        limit = self.wait_bound() - s.guard_margin_s
         rates = self.arrival_rates()
         driven = self._from_now(state, limit, rates, keep).worst_wait_s
         alone = self._from_now(state, limit, rates, {i: (f, False) for i, f in ride.items()} or None).worst_wait_s
-        return alone + self.settings.plain_gain_s >= driven
+        if last is None:
+            plain = alone + s.plain_gain_s < driven
+        elif last[1]:
+            plain = driven + s.verdict_margin_s >= alone
+        else:
+            plain = alone + max(s.plain_gain_s, s.verdict_margin_s) < driven
+        self._verdict = (state.step, plain)
+        return not plain
 
     def _switch(self, mode: str, reason: str, state: BuildingState, events: list[Intervention]) -> None:
         events.append(Intervention(MODE, -1, None, -1, f"{self.mode} -> {mode}: {reason}", state.time_s))

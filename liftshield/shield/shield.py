@@ -117,6 +117,7 @@ class Shield(DecisionModule):
         self._repairs: deque[bool] = deque(maxlen=s.red_flag_window)
         self.fallback_steps = 0
         self.plain_steps = 0  # fallback steps run by nearest-car alone (`_drives_help`)
+        self._verdict: tuple[int, bool] | None = None  # `_drives_help`'s last: (step, nearest-car alone)
         self.switches = 0
         self._entries = 0
         self._last_entry = 0
@@ -1384,7 +1385,8 @@ class Shield(DecisionModule):
     def _rescue(self, state: BuildingState, forced) -> bool:
         """A call its car would board late (by its ETA; or, while none is, any call once the window
         predicts a wait over the bound) moves to another car: one holding nothing takes it, one
-        holding a single call swaps with it. Each move is judged by the backup window from now
+        holding a single call swaps with it, one running k's way to its stack of the other way
+        picks it up on the way (`_pickup_on`). Each move is judged by the backup window from now
         (the cars the shield drives, driven express, nearest-car around them), and the one with
         the shortest predicted worst wait is made if it beats the table as it stands by
         RESCUE_GAIN_S. The ETA rules judge each call alone; at a rush, with every car committed,
@@ -1450,10 +1452,25 @@ class Shield(DecisionModule):
                     keep[was] = (drive_target(state, replace(other, car=was)), True)
                 w = judge(keep)
                 if best is None or w < best[0]:
-                    best = (w, k, i, other)
+                    best = (w, k, i, other, False)
+            # Or to a car running k's way to the top of its stack of the other way, k's floor
+            # ahead (`_pickup_on`, until now tried only when a call is first committed): seen, an
+            # up call at 14 held 106 s by a full car running down to the lobby while an empty car
+            # ran up past floor 14 to its down stack at 16 (126 s). Not a move onto another car's
+            # stack of k's way (`_stack_on`): tried, it cost shielded ETD 0.27 served an evening;
+            # tried in fallback mode only, it let 4 morning passengers wait over 120 s (138 s).
+            j = self._pickup_on(state, k, busy={m for m, v in forced.items() if v[1] == RIDE} | {was})
+            if j is not None:
+                keep = {m: v for m, v in now.items() if m not in (j, was)}
+                keep[j] = (k.floor, True)
+                w = judge(keep)
+                if best is None or w < best[0]:
+                    best = (w, k, j, None, True)
         if best is None or best[0] + RESCUE_GAIN_S > worst:
             return False
-        w, k, i, other = best
+        w, k, i, other, pickup = best
+        if pickup:
+            self._pickups[(k.floor, k.direction)] = i
         note = f"rescued by the window: {worst:.0f} s -> {w:.0f} s predicted"
         if other is not None:
             other.reason = f"moved from car {i} to car {k.car} ({note}); " + other.reason.split("; ")[-1]
