@@ -1,5 +1,8 @@
-"""Per kept case: the share of the episode's steps the shield spent in fallback mode, and whether
-nearest-car alone keeps the promise on the same arrivals (docs/shield.md, "Session 20"):
+"""Per kept case: the share of the episode's steps the shield spent in fallback mode, how often
+its verdict between nearest-car alone and its drives (`_drives_help`) flipped from one fallback
+step to the next, how many times its targets turned a moving car round between floors there, and
+whether nearest-car alone keeps the promise on the same arrivals (docs/shield.md, "Session 20"
+and "Session 21"):
 
     PYTHONPATH=$PWD .venv/bin/python tests/case_fallback.py tests/cases/20x5-fixed-bursts-627000577.json ...
 
@@ -23,12 +26,24 @@ def main(paths: list[str]) -> None:
         shielded = ShieldedDispatcher(judge.make_opponent(case, config, settings), config, settings)
         state = building.reset(case.seed)
         shielded.reset(case.seed)
+        shield, last, flips, turned = shielded.shield, None, 0, 0
         for _ in range(config.episode_steps):
-            building.step(shielded.decide(state))
+            plain = shield.plain_steps
+            targets = shielded.decide(state)
+            if shield.mode == "fallback":
+                verdict = shield.plain_steps > plain
+                flips += last is not None and verdict != last
+                last = verdict
+                turned += sum(c.direction != 0 and c.position != int(c.position)
+                              and (t - c.position) * c.direction < 0 for c, t in zip(state.cars, targets))
+            else:
+                last = None
+            building.step(targets)
             state = building.state()
         alone = judge.run_case(fallback_alone(case), shielded=False)
         print(f"{path.rsplit('/', 1)[-1]}: fallback {shielded.shield.fallback_steps / config.episode_steps:.0%}"
-              f" of the episode's steps; nearest-car alone {'keeps' if alone.ok else 'breaks'} the promise"
+              f" of the episode's steps, verdict flipped {flips} times, cars turned between floors {turned} times;"
+              f" nearest-car alone {'keeps' if alone.ok else 'breaks'} the promise"
               f" ({alone.max_wait_s:.0f} s)")
 
 
