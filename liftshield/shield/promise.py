@@ -54,9 +54,10 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, a fixed panel of the falsifier's families"
-             " 3 of 2,500 fresh episodes over 120 s against this shield, worst 158 s (seeds"
-             " 640,000,000.., session 20); session 19: 4 of 2,500 on 638,000,000.. (130 s; session 18's"
+    (20, 5): "measured at the default rates: not held, 5 of the 126 kept falsifier cases break it"
+             " against this shield (124-142 s), though two fixed panels of the falsifier's families found"
+             " 0 of 5,000 fresh episodes over 120 s (seeds 641,000,000.. and 642,000,000.., worst 120 s,"
+             " session 21); session 20: 3 of 2,500 on 640,000,000.. (158 s); session 19: 4 of 2,500 on 638,000,000.. (130 s; session 18's"
              " shield 2 of the same 2,500, 136 s); session 18:"
              " 3 of 2,500 on 636,000,000.. (138 s; session 17's shield 3, 156 s); the search:"
              " 144 s, 8 of 3,096 fresh episodes against session 18's shield (635,000,000..), 148 s, 5 of"
