@@ -16,6 +16,8 @@ from liftshield.falsify import judge
 from liftshield.falsify.case import load_case
 from liftshield.falsify.search import fallback_alone
 from liftshield.shield import ShieldConfig, ShieldedDispatcher
+from liftshield.shield.records import FALLBACK_MODE
+from liftshield.shield.shield import _no_progress
 
 
 def main(paths: list[str]) -> None:
@@ -30,12 +32,11 @@ def main(paths: list[str]) -> None:
         for _ in range(config.episode_steps):
             plain = shield.plain_steps
             targets = shielded.decide(state)
-            if shield.mode == "fallback":
+            if shield.mode == FALLBACK_MODE:
                 verdict = shield.plain_steps > plain
                 flips += last is not None and verdict != last
                 last = verdict
-                turned += sum(c.direction != 0 and c.position != int(c.position)
-                              and (t - c.position) * c.direction < 0 for c, t in zip(state.cars, targets))
+                turned += sum(_no_progress(c, t, strict=False) for c, t in zip(state.cars, targets))
             else:
                 last = None
             building.step(targets)

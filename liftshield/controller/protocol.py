@@ -251,7 +251,6 @@ class StatusView(BaseModel):
     commands: int = Field(0, ge=0, le=L.MAX_COUNT)
     interventions: int = Field(0, ge=0, le=L.MAX_COUNT)
     shield_fallback_steps: int = Field(0, ge=0, le=L.MAX_COUNT)
-    shield_plain_steps: int = Field(0, ge=0, le=L.MAX_COUNT)
     policy_errors: int = Field(0, ge=0, le=L.MAX_COUNT)
     lost: int = Field(0, ge=0, le=L.MAX_COUNT)
     last_decision_us: float = Field(0.0, ge=0, le=L.MAX_DECISION_US)

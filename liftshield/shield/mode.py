@@ -115,7 +115,9 @@ class DecisionModule:
         exist to repair nearest-car; where the window says they make it worse, the trusted
         fallback runs as it is. Measured at 20 x 5 (docs/shield.md, "Session 20"): nearest-car
         with every drive kept let waits pass 120 s on arrivals nearest-car alone serves within
-        it; always dropping them breaks far more."""
+        it; always dropping them breaks far more. The verdict of the step before (`_verdict`)
+        stands unless the other plan is predicted verdict_margin_s better: flipping each step
+        turned every car round between floors ("Session 21")."""
         s = self.settings
         last = self._verdict if self._verdict is not None and self._verdict[0] == state.step - 1 else None
         limit = self.wait_bound() - s.guard_margin_s
