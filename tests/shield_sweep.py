@@ -82,6 +82,15 @@ def compare(job: tuple) -> tuple:
             sum(w > 120 for w in w_off), sum(w > 120 for w in w_on), dict(shielded.by_rule))
 
 
+def _paired_se(diffs: list[float]) -> float:
+    """The standard error of the mean of per-seed differences (shielded minus unshielded)."""
+    n = len(diffs)
+    if n < 2:
+        return 0.0
+    mean = sum(diffs) / n
+    return (sum((x - mean) ** 2 for x in diffs) / (n - 1) / n) ** 0.5
+
+
 def main_compare(a, overrides, patterns) -> int:
     shape = (a.n_floors, a.n_elevators)
     jobs = [(a.compare, t, s, overrides, shape, a.drain or 300, a.rate_scale) for t in patterns
@@ -95,14 +104,13 @@ def main_compare(a, overrides, patterns) -> int:
         n = len(rows)
         aw0, aw1 = sum(r[2] for r in rows) / n, sum(r[3] for r in rows) / n
         sv0, sv1 = sum(r[4] for r in rows) / n, sum(r[5] for r in rows) / n
-        # The change's standard error over the seeds (paired: each seed's shielded minus unshielded
-        # wait): how far another seed set of this size may move the percentage.
-        diffs = [r[3] - r[2] for r in rows]
-        mean = sum(diffs) / n
-        se = (sum((x - mean) ** 2 for x in diffs) / (n - 1) / n) ** 0.5 if n > 1 else 0.0
+        # The changes' standard errors over the seeds (paired: each seed's shielded minus
+        # unshielded): how far another seed set of this size may move them.
+        se = _paired_se([r[3] - r[2] for r in rows])
+        sv_se = _paired_se([r[5] - r[4] for r in rows])
         print(f"{t:13s} avg wait {aw0:7.3f} -> {aw1:7.3f} s ({100 * (aw1 - aw0) / aw0:+.2f}%"
               f" ± {100 * se / aw0:.2f})  served"
-              f" {sv0:6.2f} -> {sv1:6.2f}  interv/ep {sum(r[6] for r in rows) / n:5.1f}  fallback"
+              f" {sv0:6.2f} -> {sv1:6.2f} ({sv1 - sv0:+.2f} ± {sv_se:.2f})  interv/ep {sum(r[6] for r in rows) / n:5.1f}  fallback"
               f" {sum(r[7] for r in rows) / (n * BuildingConfig().episode_steps):5.1%}  worst"
               f" {max(r[8] for r in rows):4.0f} -> {max(r[9] for r in rows):4.0f} s  >120 s"
               f" {sum(r[10] for r in rows)} -> {sum(r[11] for r in rows)}")
