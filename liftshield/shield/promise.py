@@ -54,10 +54,13 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, 5 of the 126 kept falsifier cases break it"
-             " against this shield (124-142 s), though two fixed panels of the falsifier's families found"
-             " 0 of 5,000 fresh episodes over 120 s (seeds 641,000,000.. and 642,000,000.., worst 120 s,"
-             " session 21; session 20's shield 0 of the same 5,000); session 20: 3 of 2,500 on 640,000,000.."
+    (20, 5): "measured at the default rates: not held, the falsifier's search found 5 of 2,184 fresh"
+             " episodes over 120 s against this shield (643,000,000.., worst 146 s, all under a second"
+             " entrance floor; session 22), and 11 of the 132 kept falsifier cases break it (122-146 s;"
+             " shielded ETD among them, 122 s where ETD alone keeps 96 s), though two fixed panels of the"
+             " falsifier's families found 0 of 5,000 fresh episodes over 120 s (seeds 641,000,000.. and"
+             " 642,000,000.., worst 120 s, session 21; session 20's shield 0 of the same 5,000); session"
+             " 20: 3 of 2,500 on 640,000,000.."
              " (158 s); session 19: 4 of 2,500 on 638,000,000.. (130 s; session 18's"
              " shield 2 of the same 2,500, 136 s); session 18:"
              " 3 of 2,500 on 636,000,000.. (138 s; session 17's shield 3, 156 s); the search:"
