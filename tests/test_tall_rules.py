@@ -461,3 +461,20 @@ def test_a_late_call_is_picked_up_by_a_car_running_its_way_to_its_stack(monkeypa
     monkeypatch.setattr(Shield, "_pickup_on", not_in_rescue)
     late = run_case(case)
     assert not late.ok and late.max_wait_s > 120, late.max_wait_s
+
+
+def test_in_plain_steps_a_committed_car_is_not_filled_before_its_call(monkeypatch):
+    """Session 22 (docs/shield.md): the fresh find 643002110 (a fixed policy under a second
+    entrance, 130 s). In fallback mode's plain steps nearest-car ran alone, and a car committed
+    to a call on its route stopped at every queue before it and arrived full. Such a car is now
+    sent to its call first, express (`Shield._protected`); with that disabled the case breaks."""
+    from liftshield.falsify.case import load_case
+    from liftshield.falsify.judge import run_case
+    from tests.test_falsify import CASES
+
+    case = load_case(CASES / "20x5-fixed-second_entrance-643002110.json")
+    held = run_case(case)
+    assert held.ok, held.where
+    monkeypatch.setattr(Shield, "_protected", lambda self, *a, **kw: {})
+    late = run_case(case)
+    assert not late.ok and late.max_wait_s > 120, late.max_wait_s

@@ -1381,6 +1381,32 @@ class Shield(DecisionModule):
                 self._ways[k.car] = self._onward(k, stops[k.car])
         return out
 
+    def _protected(self, state: BuildingState, targets: list[int], forced) -> dict[int, tuple[int, str, str, bool]]:
+        """In fallback mode's plain steps (nearest-car alone, `_drives_help`; 20 x 5): the cars
+        whose nearest-car target runs them through a call committed to them, that call's way,
+        where the queues before it could fill them (`needs_express`, the call's whole queue): sent
+        to the call's floor first, express, as `forced` does a car the controller sends through
+        its call; nearest-car then takes them on. Plain, nearest-car stops them at every queue
+        on the way (seen: a car committed to a down call at 14, running down from the top with 2
+        riders, filled at 16 and 15 and passed 14 full: 126 s; 106 s with this). The window's verdict
+        does not model it (its plain plan is nearest-car alone). -> car -> (floor, rule, reason,
+        express), cars in `forced` (rule 3) left out."""
+        s, c = self.settings, self.config
+        out: dict[int, tuple[int, str, str, bool]] = {}
+        for i, ks in self._by_car().items():
+            car = state.cars[i]
+            if i in forced or car.mode != "normal":
+                continue
+            p, t = car.position, targets[i]
+            ahead = [k for k in ks if k.direction != IDLE and can_board(car, k.floor, k.direction, state.capacity)
+                     and (k.floor == t or (t - k.floor) * k.direction > 0 < (k.floor - p) * k.direction)]
+            if not ahead:
+                continue
+            k = min(ahead, key=lambda x: abs(x.floor - p))
+            if needs_express(state, c, k, k.floor, self._budget(state, k) - s.guard_margin_s, True, whole_queue=True):
+                out[i] = (k.floor, MAX_WAIT, k.reason, True)
+        return out
+
     # -- the window's rescue: a late call moved where the forward model says it helps (20 x 5) --
     def _rescue(self, state: BuildingState, forced) -> bool:
         """A call its car would board late (by its ETA; or, while none is, any call once the window
@@ -1539,8 +1565,12 @@ class Shield(DecisionModule):
                 # Nearest-car alone is predicted better from here: it runs as it is, rule 3 kept.
                 targets = nearest_car_targets(state, ride)
                 forced, self._delivering = {i: forced[i] for i in ride}, set()
+                for i, drive in self._protected(state, targets, forced).items():
+                    forced[i], targets[i], why[i] = drive, drive[0], (drive[1], drive[2])
                 self.plain_steps += 1
             for i in range(n):
+                if i in forced and forced[i][1] == MAX_WAIT:
+                    continue  # a plain step's protected drive (`_protected`), recorded as rule 4
                 if targets[i] != raw[i] and not (i in why and targets[i] == cand[i]) \
                         and state.cars[i].mode == "normal":  # the building drives the others
                     why[i] = (FALLBACK, "nearest-car fallback mode")
