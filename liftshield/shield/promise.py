@@ -54,10 +54,11 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, the falsifier's search found 5 of 2,184 fresh"
-             " episodes over 120 s against this shield (643,000,000.., worst 146 s, all under a second"
-             " entrance floor; session 22), and 11 of the 132 kept falsifier cases break it (122-146 s;"
-             " shielded ETD among them, 122 s where ETD alone keeps 96 s), though two fixed panels of the"
+    (20, 5): "measured at the default rates: not held, the falsifier's search found 5 of 1,680 fresh"
+             " episodes over 120 s against this shield (644,000,000.., worst 134 s, under bursts;"
+             " session 22) and 5 of 2,184 against session 21's (643,000,000.., 146 s, each shield holding"
+             " 3 of the other's finds), and 13 of the 137 kept falsifier cases break it (122-142 s;"
+             " shielded ETD among them, 126 s where ETD alone keeps 96 s), though two fixed panels of the"
              " falsifier's families found 0 of 5,000 fresh episodes over 120 s (seeds 641,000,000.. and"
              " 642,000,000.., worst 120 s, session 21; session 20's shield 0 of the same 5,000); session"
              " 20: 3 of 2,500 on 640,000,000.."
