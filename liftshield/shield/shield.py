@@ -990,7 +990,10 @@ class Shield(DecisionModule):
         if not moved:
             return True
         held = self._held_eta(state, k)
-        return (held is None or e <= held) and not (self.strict and self._rides_out(state, i, k.floor, e))
+        # At 20 x 5 too: `_eta` counts the ride guard's round trip, so without this a call moved
+        # off such a car by its ETA came back to it the same step, as the controller's target
+        # (seen: a white-box policy kept floor 19's down call swinging between two cars, 128 s).
+        return (held is None or e <= held) and not ((self.strict or self.stacking) and self._rides_out(state, i, k.floor, e))
 
     def _held_eta(self, state: BuildingState, k: Commitment) -> float | None:
         """Where every call is committed on arrival and committed cars run express (20 x 5): the
@@ -1389,10 +1392,15 @@ class Shield(DecisionModule):
         its call; nearest-car then takes them on. Plain, nearest-car stops them at every queue
         on the way (seen: a car committed to a down call at 14, running down from the top with 2
         riders, filled at 16 and 15 and passed 14 full: 126 s; 106 s with this). The window's verdict
-        does not model it (its plain plan is nearest-car alone). -> car -> (floor, rule, reason,
-        express), cars in `forced` (rule 3) left out."""
+        does not model it (its plain plan is nearest-car alone). Likewise a car whose nearest-car
+        target turns it back short of its call, to board the other way (`_turns_short`; seen: a
+        car committed to 15 up, running up empty, turned back at 9 for a down call three steps
+        running: 134 s; 78 s with this), but only where the window predicts the drive to the call
+        better than the turn (session 23). -> car -> (floor, rule, reason, express), cars in
+        `forced` (rule 3) left out."""
         s, c = self.settings, self.config
         out: dict[int, tuple[int, str, str, bool]] = {}
+        back: dict[int, tuple[int, str, str, bool]] = {}
         for i, ks in self._by_car().items():
             car = state.cars[i]
             if i in forced or car.mode != "normal":
@@ -1400,12 +1408,29 @@ class Shield(DecisionModule):
             p, t = car.position, targets[i]
             ahead = [k for k in ks if k.direction != IDLE and can_board(car, k.floor, k.direction, state.capacity)
                      and (k.floor == t or (t - k.floor) * k.direction > 0 < (k.floor - p) * k.direction)]
-            if not ahead:
+            if ahead:
+                k = min(ahead, key=lambda x: abs(x.floor - p))
+                if needs_express(state, c, k, k.floor, self._budget(state, k) - s.guard_margin_s, True, whole_queue=True):
+                    out[i] = (k.floor, MAX_WAIT, k.reason, True)
                 continue
-            k = min(ahead, key=lambda x: abs(x.floor - p))
-            if needs_express(state, c, k, k.floor, self._budget(state, k) - s.guard_margin_s, True, whole_queue=True):
-                out[i] = (k.floor, MAX_WAIT, k.reason, True)
-        return out
+            turned = [k for k in ks if k.direction != IDLE and _turns_short(state, car, t, k.floor)
+                      and can_board(car, k.floor, k.direction, state.capacity)]
+            if turned:
+                k = min(turned, key=lambda x: abs(x.floor - p))
+                x = needs_express(state, c, k, k.floor, self._budget(state, k) - s.guard_margin_s, True, whole_queue=True)
+                back[i] = (k.floor, MAX_WAIT, k.reason, x)
+        if back:
+            # Kept only where the window predicts them better than nearest-car turning the cars
+            # back: kept on every such step they broke 4 kept cases that held.
+            limit = self.wait_bound() - s.guard_margin_s
+            rates = self.arrival_rates()
+            base = {i: (f, x) for i, (f, _r, _w, x) in out.items()}
+            base.update({i: (f, False) for i, (f, _r, _w, _x) in forced.items()})
+            turned_back = self._from_now(state, limit, rates, base or None).worst_wait_s
+            kept = self._from_now(state, limit, rates, {**base, **{i: (d[0], d[3]) for i, d in back.items()}})
+            if kept.worst_wait_s >= turned_back:
+                back = {}
+        return {**out, **back}
 
     # -- the window's rescue: a late call moved where the forward model says it helps (20 x 5) --
     def _rescue(self, state: BuildingState, forced) -> bool:
@@ -1677,6 +1702,16 @@ def _all_lost(state: BuildingState, f: int, free: list[int], away: dict[int, boo
 def _wait(state: BuildingState, f: int, d: int) -> float:
     """The oldest wait of floor f's call of way d (up, else down)."""
     return (state.wait_up if d == UP else state.wait_down)[f]
+
+
+def _turns_short(state: BuildingState, car, t: int, f: int) -> bool:
+    """Target t turns the car back short of floor f (on its run there or behind it) for no rider
+    of its own and no call of the run's way: the car boards the other way and its call at f waits."""
+    way = 1 if f > car.position else -1
+    if car.position == f or car.direction == -way or (t - f) * way >= 0 or t in car_call_floors(car):
+        return False
+    ahead = _on_way(car, t, f) or (t == car.position and car.direction == way)  # or stopping there now
+    return not (ahead and _wait(state, t, way) > 0)
 
 
 def _on_way(car, g: int, f: int) -> bool:
