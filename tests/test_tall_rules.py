@@ -478,3 +478,38 @@ def test_in_plain_steps_a_committed_car_is_not_filled_before_its_call(monkeypatc
     monkeypatch.setattr(Shield, "_protected", lambda self, *a, **kw: {})
     late = run_case(case)
     assert not late.ok and late.max_wait_s > 120, late.max_wait_s
+
+
+def test_in_plain_steps_a_committed_car_is_not_turned_back_short_of_its_call(monkeypatch):
+    """Session 23 (docs/shield.md): the fresh find 644001657 (nearest-car itself as the policy,
+    under bursts, 134 s). In plain steps nearest-car turned the car committed to floor 15's up
+    call back at floor 9 for a down call, step after step. Such a car is now sent on to its call
+    where the window predicts that better (`_turns_short`); with that disabled the case breaks."""
+    import liftshield.shield.shield as shield_module
+    from liftshield.falsify.case import load_case
+    from liftshield.falsify.judge import run_case
+    from tests.test_falsify import CASES
+
+    case = load_case(CASES / "20x5-baseline-bursts-644001657.json")
+    held = run_case(case)
+    assert held.ok, held.where
+    monkeypatch.setattr(shield_module, "_turns_short", lambda *a: False)
+    late = run_case(case)
+    assert not late.ok and late.max_wait_s > 120, late.max_wait_s
+
+
+def test_a_call_is_not_moved_back_to_a_car_the_ride_guard_turns(monkeypatch):
+    """Session 23: the fresh find 644000505 (white box under bursts, 128 s): floor 19's down call
+    was moved by its ETA off a car whose riders the ride guard would take back first, and the
+    same step moved back to it as the controller's target. `_follows` now refuses such a car at
+    20 x 5 too (`_turned_by_guard`); with that disabled the case breaks."""
+    from liftshield.falsify.case import load_case
+    from liftshield.falsify.judge import run_case
+    from tests.test_falsify import CASES
+
+    case = load_case(CASES / "20x5-white_box-bursts-644000505.json")
+    held = run_case(case)
+    assert held.ok, held.where
+    monkeypatch.setattr(Shield, "_turned_by_guard", lambda self, state, i, k, e: self.strict and self._rides_out(state, i, k.floor, e))
+    late = run_case(case)
+    assert not late.ok and late.max_wait_s > 120, late.max_wait_s

@@ -990,10 +990,15 @@ class Shield(DecisionModule):
         if not moved:
             return True
         held = self._held_eta(state, k)
-        # At 20 x 5 too: `_eta` counts the ride guard's round trip, so without this a call moved
-        # off such a car by its ETA came back to it the same step, as the controller's target
-        # (seen: a white-box policy kept floor 19's down call swinging between two cars, 128 s).
-        return (held is None or e <= held) and not ((self.strict or self.stacking) and self._rides_out(state, i, k.floor, e))
+        return (held is None or e <= held) and not self._turned_by_guard(state, i, k, e)
+
+    def _turned_by_guard(self, state: BuildingState, i: int, k: Commitment, e: float) -> bool:
+        """k, moved to car i (there in `e` steps), would be left behind: the ride guard turns the
+        car back to its riders first (`_rides_out`). At 20 x 5 too, since `_eta` counts that round
+        trip: without it a call moved off such a car by its ETA came back to it the same step, as
+        the controller's target (seen: a white-box policy kept floor 19's down call swinging
+        between two cars, 128 s; 80 s with this)."""
+        return (self.strict or self.stacking) and self._rides_out(state, i, k.floor, e)
 
     def _held_eta(self, state: BuildingState, k: Commitment) -> float | None:
         """Where every call is committed on arrival and committed cars run express (20 x 5): the
