@@ -1710,13 +1710,18 @@ def _wait(state: BuildingState, f: int, d: int) -> float:
 
 
 def _turns_short(state: BuildingState, car, t: int, f: int) -> bool:
-    """Target t turns the car back short of floor f (on its run there or behind it) for no rider
-    of its own and no call of the run's way: the car boards the other way and its call at f waits."""
+    """Target t turns the car back short of floor f: on its run there where no call of the run's
+    way waits (its riders for t are dropped on the way to f all the same; seen: a car committed
+    to 16 up stopped at 14 for a rider and boarded the down call there, 172 s, a case the
+    window's verdict still leaves open: it predicts the same worst wait either way), or behind
+    it for no rider of its own. The car boards the other way and its call at f waits."""
     way = 1 if f > car.position else -1
-    if car.position == f or car.direction == -way or (t - f) * way >= 0 or t in car_call_floors(car):
+    if car.position == f or car.direction == -way or (t - f) * way >= 0:
         return False
     ahead = _on_way(car, t, f) or (t == car.position and car.direction == way)  # or stopping there now
-    return not (ahead and _wait(state, t, way) > 0)
+    if not ahead:
+        return t not in car_call_floors(car)  # back to a rider's floor: rule 3's business
+    return _wait(state, t, way) <= 0  # a rider's floor on the run too: it is dropped on the way
 
 
 def _on_way(car, g: int, f: int) -> bool:
