@@ -510,6 +510,6 @@ def test_a_call_is_not_moved_back_to_a_car_the_ride_guard_turns(monkeypatch):
     case = load_case(CASES / "20x5-white_box-bursts-644000505.json")
     held = run_case(case)
     assert held.ok, held.where
-    monkeypatch.setattr(Shield, "_turned_by_guard", lambda self, state, i, k, e: self.strict and self._rides_out(state, i, k.floor, e))
+    monkeypatch.setattr(Shield, "_turned_by_guard", lambda *a: False)  # as before: 10 x 3 only
     late = run_case(case)
     assert not late.ok and late.max_wait_s > 120, late.max_wait_s

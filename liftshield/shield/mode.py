@@ -130,7 +130,7 @@ class DecisionModule:
             plain = driven + s.verdict_margin_s >= alone
         else:
             plain = alone + max(s.plain_gain_s, s.verdict_margin_s) < driven
-        self._verdict = (state.step, plain)
+        self._verdict = (state.step, plain, alone)
         return not plain
 
     def _switch(self, mode: str, reason: str, state: BuildingState, events: list[Intervention]) -> None:

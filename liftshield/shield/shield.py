@@ -117,7 +117,8 @@ class Shield(DecisionModule):
         self._repairs: deque[bool] = deque(maxlen=s.red_flag_window)
         self.fallback_steps = 0
         self.plain_steps = 0  # fallback steps run by nearest-car alone (`_drives_help`)
-        self._verdict: tuple[int, bool] | None = None  # `_drives_help`'s last: (step, nearest-car alone)
+        # `_drives_help`'s last: (step, nearest-car alone, that plan's predicted worst wait)
+        self._verdict: tuple[int, bool, float] | None = None
         self.switches = 0
         self._entries = 0
         self._last_entry = 0
@@ -1400,7 +1401,7 @@ class Shield(DecisionModule):
         does not model it (its plain plan is nearest-car alone). Likewise a car whose nearest-car
         target turns it back short of its call, to board the other way (`_turns_short`; seen: a
         car committed to 15 up, running up empty, turned back at 9 for a down call three steps
-        running: 134 s; 78 s with this), but only where the window predicts the drive to the call
+        running: 134 s; 72 s with this), but only where the window predicts the drive to the call
         better than the turn (session 23). -> car -> (floor, rule, reason, express), cars in
         `forced` (rule 3) left out."""
         s, c = self.settings, self.config
@@ -1413,17 +1414,16 @@ class Shield(DecisionModule):
             p, t = car.position, targets[i]
             ahead = [k for k in ks if k.direction != IDLE and can_board(car, k.floor, k.direction, state.capacity)
                      and (k.floor == t or (t - k.floor) * k.direction > 0 < (k.floor - p) * k.direction)]
-            if ahead:
-                k = min(ahead, key=lambda x: abs(x.floor - p))
-                if needs_express(state, c, k, k.floor, self._budget(state, k) - s.guard_margin_s, True, whole_queue=True):
-                    out[i] = (k.floor, MAX_WAIT, k.reason, True)
+            turned = [] if ahead else [k for k in ks if k.direction != IDLE and _turns_short(state, car, t, k.floor)
+                                       and can_board(car, k.floor, k.direction, state.capacity)]
+            if not (ahead or turned):
                 continue
-            turned = [k for k in ks if k.direction != IDLE and _turns_short(state, car, t, k.floor)
-                      and can_board(car, k.floor, k.direction, state.capacity)]
+            k = min(ahead or turned, key=lambda x: abs(x.floor - p))
+            x = needs_express(state, c, k, k.floor, self._budget(state, k) - s.guard_margin_s, True, whole_queue=True)
             if turned:
-                k = min(turned, key=lambda x: abs(x.floor - p))
-                x = needs_express(state, c, k, k.floor, self._budget(state, k) - s.guard_margin_s, True, whole_queue=True)
                 back[i] = (k.floor, MAX_WAIT, k.reason, x)
+            elif x:
+                out[i] = (k.floor, MAX_WAIT, k.reason, True)
         if back:
             # Kept only where the window predicts them better than nearest-car turning the cars
             # back: kept on every such step they broke 4 kept cases that held.
@@ -1431,7 +1431,10 @@ class Shield(DecisionModule):
             rates = self.arrival_rates()
             base = {i: (f, x) for i, (f, _r, _w, x) in out.items()}
             base.update({i: (f, False) for i, (f, _r, _w, _x) in forced.items()})
-            turned_back = self._from_now(state, limit, rates, base or None).worst_wait_s
+            # With no other protected drive, the turn is nearest-car alone with rule 3's drives,
+            # which `_drives_help` has just predicted this step.
+            turned_back = (self._verdict[2] if not out and self._verdict and self._verdict[0] == state.step
+                           else self._from_now(state, limit, rates, base or None).worst_wait_s)
             kept = self._from_now(state, limit, rates, {**base, **{i: (d[0], d[3]) for i, d in back.items()}})
             if kept.worst_wait_s >= turned_back:
                 back = {}
