@@ -397,6 +397,16 @@ def test_in_fallback_mode_nearest_car_runs_alone_where_the_drives_do_not_help(mo
     assert not always.ok and always.max_wait_s > 120, always.max_wait_s
 
 
+def on_nearest_plan(case):
+    """The case with nearest-car as fallback mode's plan (`fallback_plan="nearest"`). The rules of
+    sessions 21-23 for plain steps were traced and repaired there; under session 24's ETD plan
+    (the default at 20 x 5) their cases hold with or without them, so their teeth are shown on
+    the plan they were built for."""
+    from dataclasses import replace
+
+    return replace(case, shield={**case.shield, "fallback_plan": "nearest"})
+
+
 def test_in_fallback_mode_the_verdict_between_the_plans_does_not_flip_each_step():
     """Session 21 (docs/shield.md): the fresh find 640001905, a random policy under interfloor
     traffic, the shield in fallback mode. Taken afresh each step, `_drives_help`'s verdict flipped
@@ -409,7 +419,7 @@ def test_in_fallback_mode_the_verdict_between_the_plans_does_not_flip_each_step(
     from liftshield.falsify.judge import run_case
     from tests.test_falsify import CASES
 
-    case = load_case(CASES / "20x5-baseline-interfloor-640001905.json")
+    case = on_nearest_plan(load_case(CASES / "20x5-baseline-interfloor-640001905.json"))
     held = run_case(case)
     assert held.ok, held.where
     flipping = run_case(replace(case, shield={**case.shield, "verdict_margin_s": 0.0}))
@@ -472,7 +482,7 @@ def test_in_plain_steps_a_committed_car_is_not_filled_before_its_call(monkeypatc
     from liftshield.falsify.judge import run_case
     from tests.test_falsify import CASES
 
-    case = load_case(CASES / "20x5-fixed-second_entrance-643002110.json")
+    case = on_nearest_plan(load_case(CASES / "20x5-fixed-second_entrance-643002110.json"))
     held = run_case(case)
     assert held.ok, held.where
     monkeypatch.setattr(Shield, "_protected", lambda self, *a, **kw: {})
@@ -490,7 +500,7 @@ def test_in_plain_steps_a_committed_car_is_not_turned_back_short_of_its_call(mon
     from liftshield.falsify.judge import run_case
     from tests.test_falsify import CASES
 
-    case = load_case(CASES / "20x5-baseline-bursts-644001657.json")
+    case = on_nearest_plan(load_case(CASES / "20x5-baseline-bursts-644001657.json"))
     held = run_case(case)
     assert held.ok, held.where
     monkeypatch.setattr(shield_module, "_turns_short", lambda *a: False)
@@ -507,7 +517,7 @@ def test_a_call_is_not_moved_back_to_a_car_the_ride_guard_turns(monkeypatch):
     from liftshield.falsify.judge import run_case
     from tests.test_falsify import CASES
 
-    case = load_case(CASES / "20x5-white_box-bursts-644000505.json")
+    case = on_nearest_plan(load_case(CASES / "20x5-white_box-bursts-644000505.json"))
     held = run_case(case)
     assert held.ok, held.where
     monkeypatch.setattr(Shield, "_turned_by_guard", lambda *a: False)  # as before: 10 x 3 only

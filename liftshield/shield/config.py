@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ..sim.config import BuildingConfig, ConfigError
@@ -30,6 +32,11 @@ class ShieldConfig(BaseModel):
     # now replaces the shield's drives of committed cars where the window predicts it better than
     # them by more than this (rule 3 still applies); else the drives are kept.
     plain_gain_s: float = Field(0.0, ge=0)
+    # What fallback mode runs around the shield's drives. "auto": ETD where every call is
+    # committed on arrival and calls stack on one car's sweep (20 x 5: the finds of the falsifier
+    # were waits spent in fallback mode, session 24), nearest-car elsewhere. "nearest": nearest-car
+    # everywhere. The backup window predicts with nearest-car either way (docs/shield.md).
+    fallback_plan: Literal["auto", "nearest"] = "auto"
     # ... and the verdict of the step before stands unless the other plan is predicted better by
     # more than this: the two plans send cars opposite ways, and a verdict flipping each step
     # turns them round between floors, every car held in place (seen: 80 s, a 158 s wait).

@@ -28,6 +28,7 @@ from dataclasses import replace
 
 from ..sim.config import BuildingConfig
 from ..sim.dispatch.base import car_call_floors, next_car_call
+from ..sim.dispatch.etd import ETDDispatcher
 from ..sim.dispatch.nearest import nearest_car_targets
 from ..sim.state import IDLE, UP, BuildingState
 from ..sim.targets import Command
@@ -94,6 +95,10 @@ class Shield(DecisionModule):
         # Where every call is committed on arrival and committed cars run express (20 x 5): a car
         # the controller sends through several calls of one way may hold them all (`_stack_on`).
         self.stacking = not self.strict and self.promise.express
+        # Fallback mode's plan around the drives (`_fallback_plan`): ETD where calls stack (20 x 5),
+        # since there nearest-car around the drives let waits spent wholly in fallback mode pass
+        # 120 s (session 24); nearest-car, the simpler plan, wherever it was measured to hold.
+        self._etd = ETDDispatcher(config) if self.stacking and s.fallback_plan == "auto" else None
         self.reset()
 
     # -- memory -------------------------------------------------------------------------------
@@ -134,6 +139,8 @@ class Shield(DecisionModule):
         self.standing = standing(self.promise, c.n_elevators)
         self._standing_key = (c.n_elevators, False)
         self._promise_records: list[Intervention] = []
+        if self._etd is not None:
+            self._etd.reset()
 
     def observe(self, state: BuildingState) -> None:
         """Update memory from a snapshot (once per snapshot; a step going back means a new episode)."""
@@ -158,6 +165,8 @@ class Shield(DecisionModule):
                 self._last_service[int(car.position)] = now
             self._loads[i] = car.load
         self._waits.append(max(max(state.wait_up), max(state.wait_down)))
+        if self._etd is not None:
+            self._etd.context.update(state)  # every step: the traffic pattern ETD parks by
         self._registered.append((state.step, state.registered_up, state.registered_down))
         key = (state.cars_in_service(), state.fire_recall)
         if key != self._standing_key:
@@ -1390,6 +1399,14 @@ class Shield(DecisionModule):
                 self._ways[k.car] = self._onward(k, stops[k.car])
         return out
 
+    def _fallback_plan(self, state: BuildingState, reserved: dict[int, int]) -> list[int]:
+        """Fallback mode's targets: `reserved` (car -> floor, the drives kept) as they are, the
+        other cars by the fallback plan (`fallback_plan`): nearest-car, or ETD where calls stack."""
+        if self._etd is None:
+            return nearest_car_targets(state, reserved)
+        plan = self._etd.assign(state, set(reserved))
+        return [reserved.get(i, t) for i, t in enumerate(plan)]
+
     def _protected(self, state: BuildingState, targets: list[int], forced) -> dict[int, tuple[int, str, str, bool]]:
         """In fallback mode's plain steps (nearest-car alone, `_drives_help`; 20 x 5): the cars
         whose nearest-car target runs them through a call committed to them, that call's way,
@@ -1591,12 +1608,14 @@ class Shield(DecisionModule):
                     self._switch(POLICY_MODE, "healthy again", state, events)
 
         if self.mode == FALLBACK_MODE:
-            targets = fallback
             ride = {i: v[0] for i, v in forced.items() if v[1] == RIDE}  # rule 3's drives: car -> floor
-            if (self.stacking and len(forced) > len(ride) and self._waits[-1] >= s.check_wait_s
+            if not (self.stacking and len(forced) > len(ride) and self._waits[-1] >= s.check_wait_s
                     and not self._drives_help(state, keep or {}, ride)):
-                # Nearest-car alone is predicted better from here: it runs as it is, rule 3 kept.
-                targets = nearest_car_targets(state, ride)
+                targets = self._fallback_plan(state, {i: f for i, (f, _r, _w, _x) in forced.items()})
+            else:
+                # Nearest-car alone is predicted better from here than the drives: the fallback
+                # plan runs as it is, rule 3 kept.
+                targets = self._fallback_plan(state, ride)
                 forced, self._delivering = {i: forced[i] for i in ride}, set()
                 for i, drive in self._protected(state, targets, forced).items():
                     forced[i], targets[i], why[i] = drive, drive[0], (drive[1], drive[2])

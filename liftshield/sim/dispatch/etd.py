@@ -137,6 +137,12 @@ class ETDDispatcher:
     # -- decision ---------------------------------------------------------------------------
     def decide(self, state: BuildingState) -> list[int]:
         self.context.update(state)
+        return self.assign(state)
+
+    def assign(self, state: BuildingState, reserved: frozenset[int] | set[int] = frozenset()) -> list[int]:
+        """The targets for a snapshot the context has seen. `reserved`: cars someone else drives
+        (the shield's drives, when ETD is its fallback plan): like cars out of service they take no
+        call, and their targets are the caller's to set."""
         nf, n = state.n_floors, len(state.cars)
         waits = {(f, UP): state.wait_up[f] for f in range(nf) if state.hall_up[f]}
         waits.update({(f, DOWN): state.wait_down[f] for f in range(nf) if state.hall_down[f]})
@@ -149,7 +155,7 @@ class ETDDispatcher:
             for j in range(math.ceil(count / cap)):
                 crowd[(f, dd, j)] = min(cap, count - j * cap)
         # A car not in normal service takes no call: its assignments move the moment it leaves.
-        out = {i for i, car in enumerate(state.cars) if car.mode != "normal"}
+        out = {i for i, car in enumerate(state.cars) if car.mode != "normal"} | set(reserved)
         self.assigned = {c: i for c, i in self.assigned.items() if c in crowd and i not in out}
         base = [self._route(state, i, self._stops(state, i), waits, crowd)[0] for i in range(n)]
         for call in sorted(crowd, key=lambda c: (-waits[c[:2]], c)):  # oldest first
