@@ -75,6 +75,17 @@ def test_etd_assigns_one_car_per_call():
     assert sorted(targets[cars[0]] for cars in calls.values()) == [3, 7]
 
 
+def test_etd_leaves_reserved_cars_to_their_driver():
+    """`assign(state, reserved)`: the shield's fallback plan at 20 x 5. A car the shield drives
+    takes no call, so the call goes to a free car even when the reserved one is nearer."""
+    s = snapshot([car(3), car(0), car(9)], up=[4])
+    etd = ETDDispatcher(CFG)
+    etd.context.update(s)
+    assert etd.assign(s)[0] == 4 and etd.assigned_calls() == {(4, UP): [0]}
+    targets = etd.assign(s, {0})
+    assert etd.assigned_calls()[(4, UP)] != [0] and 4 in targets[1:]
+
+
 def test_etd_sends_a_car_per_carload_to_a_crowd():
     s = snapshot([car(5), car(6), car(7)], up=[0])
     s = BuildingState(**{**{k: getattr(s, k) for k in s.__slots__}, "waiting": (20,) + (0,) * (NF - 1)})

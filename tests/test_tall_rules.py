@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 
-from liftshield.shield import Shield
+from liftshield.shield import Shield, ShieldConfig
 from liftshield.shield.commitments import Commitment, room_on_sweep
 from liftshield.shield.shield import _carries_away
 from liftshield.sim.building import Building
@@ -523,3 +523,30 @@ def test_a_call_is_not_moved_back_to_a_car_the_ride_guard_turns(monkeypatch):
     monkeypatch.setattr(Shield, "_turned_by_guard", lambda *a: False)  # as before: 10 x 3 only
     late = run_case(case)
     assert not late.ok and late.max_wait_s > 120, late.max_wait_s
+
+
+def test_at_20x5_fallback_mode_runs_etds_plan_around_the_drives():
+    """Session 24 (docs/shield.md, "The trusted fallback"): the fresh find 646000190 (calls
+    abandoned before the guard, the evening rush), whose worst wait was spent wholly in fallback
+    mode bar its first 10 steps. With nearest-car as the plan around the shield's drives a floor
+    16 passenger waited 168 s; with ETD's plan (the default at 20 x 5) the case holds."""
+    from liftshield.falsify.case import load_case
+    from liftshield.falsify.judge import run_case
+    from tests.test_falsify import CASES
+
+    case = load_case(CASES / "20x5-abandon_before_guard-pattern-646000190.json")
+    held = run_case(case)
+    assert held.ok, held.where
+    nearest = run_case(on_nearest_plan(case))
+    assert not nearest.ok and nearest.max_wait_s > 120, nearest.max_wait_s
+
+
+def test_the_fallback_plan_is_nearest_car_where_calls_do_not_stack():
+    """ETD's plan is for 20 x 5 only: the default building and 50 x 10 keep nearest-car, as
+    measured there; `fallback_plan="nearest"` keeps it at 20 x 5 too."""
+    from liftshield.falsify.scenarios import standard_config
+
+    assert Shield(standard_config(10, 3))._etd is None
+    assert Shield(standard_config(50, 10))._etd is None
+    assert Shield(standard_config(20, 5), ShieldConfig(fallback_plan="nearest"))._etd is None
+    assert Shield(standard_config(20, 5))._etd is not None

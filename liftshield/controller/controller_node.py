@@ -75,7 +75,7 @@ class Served:
     commands: int = 0
     interventions: int = 0
     shield_fallback_steps: int = 0
-    shield_plain_steps: int = 0  # of those, the steps nearest-car ran alone (Shield._drives_help)
+    shield_plain_steps: int = 0  # of those, the steps the fallback plan ran alone (Shield._drives_help)
     policy_errors: int = 0
     lost: int = 0
     rules: set = field(default_factory=set)  # intervention rules seen (metric labels to remove)

@@ -38,7 +38,7 @@ class Gateway:
                             "cars whose commanded target the gateway shield changed", ["rule"],
                             registry=registry),
                 Gauge("liftshield_building_gateway_fallback_mode",
-                      "1 while the gateway shield holds the building in nearest-car fallback",
+                      "1 while the gateway shield holds the building in fallback mode",
                       registry=registry))
 
     def reset(self) -> None:

@@ -133,7 +133,7 @@ class CommandMsg(_Msg):
     shielded: bool = True  # False only for a `--shield off` comparison run
     model_id: str = Field(max_length=128)
     interventions: int = Field(0, ge=0, le=L.MAX_INTERVENTIONS)  # shield repairs in this decision
-    shield_fallback: bool = False  # the shield spent this step in its nearest-car fallback
+    shield_fallback: bool = False  # the shield spent this step in fallback mode
     decision_us: float = Field(0.0, ge=0, le=L.MAX_DECISION_US)
     controller_id: str = Field("", max_length=64)  # the lease holder it comes from (see LeaseMsg)
     epoch: int = Field(0, ge=0, le=L.MAX_COUNT)  # the lease epoch it was sent under

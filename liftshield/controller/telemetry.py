@@ -100,13 +100,13 @@ class ControllerMetrics:
         self.interventions = Counter("liftshield_controller_interventions_total",
                                      "shield interventions", ["building", "rule"], registry=r)
         self.shield_fallback = Counter("liftshield_controller_shield_fallback_steps_total",
-                                       "steps the shield spent in nearest-car fallback",
+                                       "steps the shield spent in fallback mode",
                                        ["building"], registry=r)
         self.shield_plain = Counter("liftshield_controller_shield_plain_steps_total",
-                                    "fallback steps nearest-car ran alone, the shield's drives of "
+                                    "fallback steps its plan ran alone, the shield's drives of "
                                     "committed cars dropped (20 x 5)", ["building"], registry=r)
         self.mode = Gauge("liftshield_controller_fallback_mode",
-                          "1 while the red-flag monitor holds a building in nearest-car fallback",
+                          "1 while the red-flag monitor holds a building in fallback mode",
                           ["building"], registry=r)
         self.rejected = Counter("liftshield_controller_rejected_total", "messages refused",
                                 ["reason"], registry=r)

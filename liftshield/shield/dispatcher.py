@@ -48,7 +48,7 @@ class ShieldedDispatcher:
         return Command(t, t.express, t.deliver, t.ways)  # a copy, express cars kept
 
     def stats(self) -> dict[str, int]:
-        # plain_steps: fallback steps nearest-car ran alone, the shield's drives of committed cars
+        # plain_steps: fallback steps the fallback plan ran alone, the shield's drives of committed cars
         # dropped where the window predicted them worse (20 x 5, `Shield._drives_help`).
         return {"interventions": self.interventions, "fallback_steps": self.shield.fallback_steps,
                 "plain_steps": self.shield.plain_steps}

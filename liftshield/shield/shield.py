@@ -121,7 +121,7 @@ class Shield(DecisionModule):
         self._waits: deque[float] = deque(maxlen=s.red_flag_window)
         self._repairs: deque[bool] = deque(maxlen=s.red_flag_window)
         self.fallback_steps = 0
-        self.plain_steps = 0  # fallback steps run by nearest-car alone (`_drives_help`)
+        self.plain_steps = 0  # fallback steps run by the fallback plan alone (`_drives_help`)
         # `_drives_help`'s last: (step, nearest-car alone, that plan's predicted worst wait)
         self._verdict: tuple[int, bool, float] | None = None
         self.switches = 0
@@ -1625,7 +1625,7 @@ class Shield(DecisionModule):
                     continue  # a plain step's protected drive (`_protected`), recorded as rule 4
                 if targets[i] != raw[i] and not (i in why and targets[i] == cand[i]) \
                         and state.cars[i].mode == "normal":  # the building drives the others
-                    why[i] = (FALLBACK, "nearest-car fallback mode")
+                    why[i] = (FALLBACK, "fallback mode (nearest-car)" if self._etd is None else "fallback mode (ETD plan)")
             self.fallback_steps += 1
         else:
             targets = cand

@@ -31,7 +31,7 @@ class EpisodeMetrics:
     starvation: int  # passengers whose wait exceeded 60 s
     violations: int  # passengers whose wait exceeded 120 s
     interventions: int = 0  # shield interventions
-    fallback_steps: int = 0  # steps the shield spent in nearest-car fallback mode
+    fallback_steps: int = 0  # steps the shield spent in fallback mode (nearest-car; ETD's plan at 20 x 5)
     plain_steps: int = 0  # of those, steps nearest-car ran alone (20 x 5, Shield._drives_help)
     drain_steps: int = 0  # steps run past the episode's end until everyone had boarded
     censored: int = 0  # passengers still waiting when the run stopped (wait counts as it stands)
