@@ -381,8 +381,29 @@ def test_refresh_check_replays_every_case_and_writes_nothing(tmp_path, monkeypat
         (tmp_path / src.name).write_text(src.read_text())
     before = {p.name: p.read_text() for p in tmp_path.glob("*.json")}
     broken = Outcome(130.0, 40.0, 50.0, 1, 0, False, 100, 10, True, "floor 1 up", (120.0, 212.0, 90.0))
-    monkeypatch.setattr(refresh_mod, "run_case", lambda case: broken)
+    monkeypatch.setattr(refresh_mod, "run_case", lambda case, shielded=True: broken)
     lines = refresh_mod.check(tmp_path)
     assert lines[-1] == f"broken {len(before)} of {len(before)}"
     assert all("BROKEN" in line for line in lines[:-1]) and len(lines) == len(before) + 1
     assert {p.name: p.read_text() for p in tmp_path.glob("*.json")} == before
+
+
+def test_refresh_check_puts_a_heuristic_in_place_of_the_opponent_and_reads_the_modes(tmp_path):
+    """`refresh --check --policy NAME [--unshielded] --modes`: the same arrivals under a
+    heuristic, shielded or alone (the fallback-alone figure the search records), and how much of
+    the worst wait the shield spent in fallback mode."""
+    from liftshield.falsify import refresh as refresh_mod
+    src = next(p for p in KEPT if load_case(p).family != "baseline" and load_case(p).shape == (10, 3))
+    (tmp_path / src.name).write_text(src.read_text())
+    case = load_case(src)
+    alone = run_case(replace(case, family="baseline", params={"name": "nearest"}), shielded=False)
+    line = refresh_mod.check(tmp_path, "nearest", shielded=False)[0]
+    assert f"wait {alone.max_wait_s:.0f} s" in line and "fallback mode" not in line
+    line = refresh_mod.check(tmp_path, modes=True)[0]
+    words = line.split("worst wait in fallback mode ")[1].split()  # "N of its M steps"
+    in_fallback, steps = int(words[0]), int(words[3])
+    assert 0 <= in_fallback <= steps
+    assert steps * standard_config(*case.shape).step_s == run_case(case).max_wait_s  # the worst wait's steps
+    bad = subprocess.run([sys.executable, "-m", "liftshield.falsify.refresh", str(tmp_path), "--modes"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "go with --check" in bad.stderr

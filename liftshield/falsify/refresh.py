@@ -2,6 +2,7 @@
 
     python -m liftshield.falsify.refresh tests/cases [--label TEXT] [--fixed]
     python -m liftshield.falsify.refresh runs/finds --check   # replay only, write nothing
+    python -m liftshield.falsify.refresh DIR --check --modes [--policy etd [--unshielded]]
 
 A case that now holds becomes `fixed` (its old figures stay in `found`, the note says since when);
 an open case that still fails gets the current figures in `found`, so that its replay test
@@ -18,8 +19,14 @@ import argparse
 import sys
 from pathlib import Path
 
+from dataclasses import replace
+
+from ..shield import ShieldConfig, ShieldedDispatcher
+from ..shield.records import FALLBACK_MODE
+from ..sim.dispatch import HEURISTICS
+from ..sim.evaluate import drain_building
 from .case import load_case
-from .judge import run_case
+from .judge import DRAIN_S, building_for, make_opponent, run_case
 
 
 def refresh(directory: Path, label: str, fixed: bool = False) -> list[str]:
@@ -46,19 +53,50 @@ def refresh(directory: Path, label: str, fixed: bool = False) -> list[str]:
     return lines
 
 
-def check(directory: Path) -> list[str]:
+def check(directory: Path, policy: str | None = None, shielded: bool = True,
+          modes: bool = False) -> list[str]:
     """Replay every case in `directory` against the current shield, whatever its status; write
-    nothing. -> a line per case, then `broken N of M`."""
+    nothing. -> a line per case, then `broken N of M`. `policy`: a heuristic's name, put in
+    place of the case's opponent on the same arrivals (`shielded=False`: that heuristic alone);
+    `modes`: also how many steps of the worst wait were spent in fallback mode."""
     lines, broken = [], 0
     paths = sorted(directory.glob("*.json"))
     for path in paths:
         case = load_case(path)
-        out = run_case(case)
+        if policy:
+            case = replace(case, family="baseline", params={"name": policy})
+        out = run_case(case, shielded)
         broken += not out.ok
         lines.append(f"{path.name}: {case.status}, wait {out.max_wait_s:.0f} s, gap {out.max_gap_s:.0f} s"
-                     + ("" if out.ok else f", BROKEN: {'; '.join(out.broken())}"))
+                     + ("" if out.ok else f", BROKEN: {'; '.join(out.broken())}")
+                     + (f", {fallback_share(case)}" if modes and shielded else ""))
     lines.append(f"broken {broken} of {len(paths)}")
     return lines
+
+
+def fallback_share(case) -> str:
+    """Of the worst wait's steps (arrival to boarding), how many the shield spent in fallback
+    mode: the episode and its drain replayed with the mode read each step."""
+    settings = ShieldConfig(**case.shield)
+    config, building = building_for(case)
+    dispatcher = ShieldedDispatcher(make_opponent(case, config, settings), config, settings)
+    state = building.reset(case.seed)
+    dispatcher.reset(case.seed)
+    fallback: list[bool] = []
+
+    def decide(state):
+        command = dispatcher.decide(state)
+        fallback.append(dispatcher.shield.mode == FALLBACK_MODE)
+        return command
+
+    for _ in range(config.episode_steps):
+        building.step(decide(state))
+        state = building.state()
+    drain_building(building, decide, DRAIN_S)
+    end = lambda p: p.board if p.board >= 0 else building.t  # noqa: E731
+    worst = max(building.passengers, key=lambda p: (end(p) - p.arrival, -p.pid))
+    steps = fallback[worst.arrival:end(worst)]
+    return f"worst wait in fallback mode {sum(steps)} of its {len(steps)} steps"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,8 +105,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--label", default="the current shield", help="what to call the shield in notes")
     p.add_argument("--fixed", action="store_true", help="replay the fixed cases too, naming regressions")
     p.add_argument("--check", action="store_true", help="replay every case, write nothing")
+    p.add_argument("--policy", help="with --check: this heuristic in place of each case's opponent")
+    p.add_argument("--unshielded", action="store_true", help="with --check --policy: the heuristic alone")
+    p.add_argument("--modes", action="store_true", help="with --check: the worst wait's steps in fallback mode")
     args = p.parse_args(argv)
-    for line in check(args.directory) if args.check else refresh(args.directory, args.label, args.fixed):
+    if (args.policy or args.unshielded or args.modes) and not args.check:
+        p.error("--policy, --unshielded and --modes go with --check")
+    if args.unshielded and not args.policy:
+        p.error("--unshielded needs --policy")
+    if args.policy and args.policy not in HEURISTICS:
+        p.error(f"--policy: one of {', '.join(HEURISTICS)}")
+    lines = (check(args.directory, args.policy, not args.unshielded, args.modes) if args.check
+             else refresh(args.directory, args.label, args.fixed))
+    for line in lines:
         print(line)
     return 0
 

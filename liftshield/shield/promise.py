@@ -54,13 +54,15 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, the falsifier's search found 7 of 2,136 fresh"
-             " episodes over 120 s against this shield (646,000,000.., worst 168 s, at the evening rush,"
-             " where nearest-car alone breaks 5 of the 7; session 23) and 13 of 2,256 against an earlier"
+    (20, 5): "measured at the default rates: not held, the falsifier's search found 8 of 2,328 fresh"
+             " episodes over 120 s against this shield (647,000,000.., worst 150 s, at the evening rush,"
+             " where nearest-car alone keeps all 8; session 24: fallback mode runs ETD's plan), and 17 of"
+             " the 164 kept falsifier cases break it (122-150 s); session 23's shield: 7 of 2,136"
+             " (646,000,000.., worst 168 s, where nearest-car alone breaks 5 of the 7) and 13 of 2,256 against an earlier"
              " version of it (645,000,000.., 172 s, under bursts; session 22's shield breaks 12 of them);"
              " session 22: 5 of 1,680 (644,000,000.., 134 s, under bursts)"
              " and 5 of 2,184 against session 21's (643,000,000.., 146 s, each shield holding"
-             " 3 of the other's finds), and 26 of the 156 kept falsifier cases break it (122-172 s), as does"
+             " 3 of the other's finds), and in session 23 26 of the 156 kept falsifier cases broke it (122-172 s), as does"
              " shielded ETD on a fresh comparison seed (126 s where ETD alone keeps 96 s), though two fixed panels of the"
              " falsifier's families found 0 of 5,000 fresh episodes over 120 s (seeds 641,000,000.. and"
              " 642,000,000.., worst 120 s, session 21; session 20's shield 0 of the same 5,000); session"
