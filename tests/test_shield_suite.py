@@ -131,7 +131,12 @@ FIXED = dict(derandomize=True, database=None) if CI_FIXED else {}
 @pytest.mark.parametrize("machine", [pytest.param(ShieldMachine, id="10x3"),
                                      pytest.param(ShieldMachine20x5, id="20x5", marks=shape_marks((20, 5)))])
 def test_suite_holds_against_adversaries(machine):
-    run_state_machine_as_test(machine, settings=settings(**FIXED, **MACHINE_SETTINGS))
+    extra = {}
+    if CI_FIXED and not Shield(shape_config(machine.shape)).promise.in_scope:
+        # An out-of-scope shape is an xfail: CI runs its examples but does not shrink the failure
+        # they meet (shrinking it took 3 of the suite's 17 minutes); the thorough profile does.
+        extra["phases"] = (Phase.explicit, Phase.reuse, Phase.generate, Phase.target)
+    run_state_machine_as_test(machine, settings=settings(**FIXED, **MACHINE_SETTINGS, **extra))
 
 
 @pytest.mark.skipif(CI_FIXED, reason="G3 is known not to hold on every generated example at 10x3 "
