@@ -144,14 +144,16 @@ def main(argv=None) -> int:
         p.error(f"--rate-scale: must lie in (0, {MAX_RATE_SCALE:g}], got {a.rate_scale:g}")
     policies, patterns = a.policy.split(","), a.traffic.split(",")
     fields = ShieldConfig.model_fields
-    overrides = {}
+    raw = {}
     for item in a.set:
         key, _, value = item.partition("=")
         if key not in fields:
             p.error(f"--set: no ShieldConfig field {key!r}")
-        overrides[key] = fields[key].annotation(value) if fields[key].annotation is not bool \
-            else value.lower() in ("1", "true", "yes", "on")
-    ShieldConfig(**overrides)  # fail fast on a bad value
+        raw[key] = value
+    try:  # ShieldConfig parses each value to its field's type (numbers, booleans, fallback_plan)
+        overrides = ShieldConfig(**raw).model_dump(include=set(raw))
+    except ValueError as err:
+        p.error(f"--set: {err}")
     if a.compare:
         return main_compare(a, overrides, patterns)
     shape = (a.n_floors, a.n_elevators)
