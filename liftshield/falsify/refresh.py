@@ -17,16 +17,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
-
 from dataclasses import replace
+from pathlib import Path
 
 from ..shield import ShieldConfig, ShieldedDispatcher
 from ..shield.records import FALLBACK_MODE
 from ..sim.dispatch import HEURISTICS
-from ..sim.evaluate import drain_building
 from .case import load_case
-from .judge import DRAIN_S, building_for, make_opponent, run_case
+from .judge import Outcome, building_for, make_opponent, run_case, run_drained
 
 
 def refresh(directory: Path, label: str, fixed: bool = False) -> list[str]:
@@ -65,38 +63,40 @@ def check(directory: Path, policy: str | None = None, shielded: bool = True,
         case = load_case(path)
         if policy:
             case = replace(case, family="baseline", params={"name": policy})
-        out = run_case(case, shielded)
+        out, share = run_with_modes(case) if modes and shielded else (run_case(case, shielded), "")
         broken += not out.ok
         lines.append(f"{path.name}: {case.status}, wait {out.max_wait_s:.0f} s, gap {out.max_gap_s:.0f} s"
-                     + ("" if out.ok else f", BROKEN: {'; '.join(out.broken())}")
-                     + (f", {fallback_share(case)}" if modes and shielded else ""))
+                     + ("" if out.ok else f", BROKEN: {'; '.join(out.broken())}") + share)
     lines.append(f"broken {broken} of {len(paths)}")
     return lines
 
 
-def fallback_share(case) -> str:
-    """Of the worst wait's steps (arrival to boarding), how many the shield spent in fallback
-    mode: the episode and its drain replayed with the mode read each step."""
-    settings = ShieldConfig(**case.shield)
-    config, building = building_for(case)
-    dispatcher = ShieldedDispatcher(make_opponent(case, config, settings), config, settings)
-    state = building.reset(case.seed)
-    dispatcher.reset(case.seed)
-    fallback: list[bool] = []
+class _ModeLog:
+    """The shielded dispatcher, recording each step whether its shield was in fallback mode."""
 
-    def decide(state):
-        command = dispatcher.decide(state)
-        fallback.append(dispatcher.shield.mode == FALLBACK_MODE)
+    def __init__(self, dispatcher: ShieldedDispatcher):
+        self.dispatcher, self.shield, self.fallback = dispatcher, dispatcher.shield, []
+
+    def reset(self, seed: int) -> None:
+        self.dispatcher.reset(seed)
+
+    def decide(self, state):
+        command = self.dispatcher.decide(state)
+        self.fallback.append(self.shield.mode == FALLBACK_MODE)
         return command
 
-    for _ in range(config.episode_steps):
-        building.step(decide(state))
-        state = building.state()
-    drain_building(building, decide, DRAIN_S)
+
+def run_with_modes(case) -> tuple[Outcome, str]:
+    """run_case's shielded replay (the same judge), and of the worst wait's steps (arrival to
+    boarding) how many the shield spent in fallback mode."""
+    settings = ShieldConfig(**case.shield)
+    config, building = building_for(case)
+    log = _ModeLog(ShieldedDispatcher(make_opponent(case, config, settings), config, settings))
+    out = run_drained(building, case.seed, log, settings)
     end = lambda p: p.board if p.board >= 0 else building.t  # noqa: E731
     worst = max(building.passengers, key=lambda p: (end(p) - p.arrival, -p.pid))
-    steps = fallback[worst.arrival:end(worst)]
-    return f"worst wait in fallback mode {sum(steps)} of its {len(steps)} steps"
+    steps = log.fallback[worst.arrival:end(worst)]
+    return out, f", worst wait in fallback mode {sum(steps)} of its {len(steps)} steps"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1570,7 +1570,8 @@ class Shield(DecisionModule):
         forced = self.forced(state, base)
         if self.stacking and s.enable_max_wait and self._rescue(state, forced):
             forced = self.forced(state, base)  # the moved calls driven as any
-        fallback = nearest_car_targets(state, {i: f for i, (f, _r, _w, _x) in forced.items()})
+        drives = {i: f for i, (f, _r, _w, _x) in forced.items()}  # car -> floor, rules 3-5
+        fallback = nearest_car_targets(state, drives)
         self._bad.append(bool(problems))
         # A car turned round between floors makes no progress (a policy flipping targets each step
         # parks it mid-shaft, riders and all, while the backup window sees a steady target).
@@ -1611,7 +1612,7 @@ class Shield(DecisionModule):
             ride = {i: v[0] for i, v in forced.items() if v[1] == RIDE}  # rule 3's drives: car -> floor
             if not (self.stacking and len(forced) > len(ride) and self._waits[-1] >= s.check_wait_s
                     and not self._drives_help(state, keep or {}, ride)):
-                targets = self._fallback_plan(state, {i: f for i, (f, _r, _w, _x) in forced.items()})
+                targets = self._fallback_plan(state, drives)
             else:
                 # Nearest-car alone is predicted better from here than the drives: the fallback
                 # plan runs as it is, rule 3 kept.
