@@ -86,6 +86,24 @@ def test_etd_leaves_reserved_cars_to_their_driver():
     assert etd.assigned_calls()[(4, UP)] != [0] and 4 in targets[1:]
 
 
+def test_etds_planner_is_a_copy_that_keeps_its_assignments():
+    """`planner()`: the backup window's ETD (shield, 20 x 5). It starts from the dispatcher's
+    assignments and parks by the pattern it reads now, changes nothing of the dispatcher, and
+    keeps each call on its car (a rollout costs each call once, when it is new)."""
+    s = snapshot([car(3), car(0), car(9)], up=[4])
+    etd = ETDDispatcher(CFG)
+    etd.context.update(s)
+    etd.assign(s)
+    p = etd.planner()
+    assert p.assigned == etd.assigned and p.assigned is not etd.assigned
+    assert p.context.pattern_index() == etd.context.pattern_index()
+    # Car 0 drives off: the plain dispatcher moves the call to the car now nearest, the copy keeps it.
+    moved = snapshot([car(8, UP), car(3), car(9)], up=[4])
+    assert p.assign(moved)[0] == 4 and p.assigned_calls() == {(4, UP): [0]}
+    assert etd.assigned_calls() == {(4, UP): [0]}  # the dispatcher's own are as they were
+    assert etd.assign(moved)[1] == 4 and etd.assigned_calls() == {(4, UP): [1]}
+
+
 def test_etd_sends_a_car_per_carload_to_a_crowd():
     s = snapshot([car(5), car(6), car(7)], up=[0])
     s = BuildingState(**{**{k: getattr(s, k) for k in s.__slots__}, "waiting": (20,) + (0,) * (NF - 1)})

@@ -152,7 +152,7 @@ def test_the_rescue_moves_no_call_to_a_car_the_ride_guard_will_turn_back(monkeyp
     assert shield.calls[(15, DOWN)].car == 1
 
 
-def _evening_up_call(monkeypatch=None):
+def _evening_up_call(settings=None):
     """Two cars at 20 floors, both committed, as at an evening rush: car 0 runs up empty from
     floor 6 to the down calls it holds at 16 and 13; car 1 stands at the top holding floor 2's
     down call. An up call at 10 (for 12) lights up. -> the shield, the building, the waits after
@@ -161,7 +161,8 @@ def _evening_up_call(monkeypatch=None):
     cars = [(6 * tpf, UP, 0, False, []), (19 * tpf, IDLE, 0, False, [])]
     waiting = sorted([(T - 3, 16, DOWN, 0), (T - 3, 13, DOWN, 0), (T - 8, 2, DOWN, 0), (T, 10, UP, 12)])
     b = Building.from_snapshot(CONFIG, T, cars, waiting)
-    shield, state = snapshot_shield([(6, UP, []), (19, IDLE, [])], waiting, CONFIG, strict=False)
+    shield, state = snapshot_shield([(6, UP, []), (19, IDLE, [])], waiting, CONFIG, strict=False,
+                                    settings=settings)
     shield.calls.clear()
     for f, j, age in ((16, 0, 3), (13, 0, 3), (2, 1, 8)):
         shield.calls[(f, DOWN)] = Commitment(f, DOWN, j, T - age, state.time_s, "test")
@@ -177,15 +178,20 @@ def test_an_up_call_on_a_cars_way_up_to_its_down_calls_is_picked_up(monkeypatch)
     call at 15 uncommitted 48 s while two empty cars ran up past it, then 148 s). Car 0 runs up
     through 10 to its calls: it picks the call up on the way (driven there express, serving up),
     takes the rider to 12 and sweeps down through 16 and 13, every call in time. Without the
-    pickup the call waits for a car to free up: 34 s here against 14 s."""
+    pickup the call waits for a car to free up: 34 s here against 14 s, where the backup window
+    predicts with nearest-car (session 24's `window_plan="nearest"`, the window this rule was
+    built against). Predicting with ETD's plan (the default since session 25) the window's
+    rescue serves it in 14 s without the pickup too."""
     shield, first, waits = _evening_up_call()
     assert shield.calls.get((10, UP)) is None  # boarded and released
     assert first.targets[0] == 10 and 0 in first.targets.express and first.targets.ways.get(0) == UP
     assert waits[10] <= 20
     assert all(waits[f] <= shield.max_wait_s for f in (16, 13, 2))
     monkeypatch.setattr(Shield, "_pickup_on", lambda self, state, k, busy: None)
-    _shield, first, waits = _evening_up_call()
+    _shield, first, waits = _evening_up_call(ShieldConfig(window_plan="nearest"))
     assert waits.get(10, math.inf) >= 30
+    _shield, first, waits = _evening_up_call()
+    assert waits[10] <= 20
 
 
 def test_an_express_car_at_its_call_serves_the_calls_way():
@@ -453,8 +459,12 @@ def test_a_late_call_is_picked_up_by_a_car_running_its_way_to_its_stack(monkeypa
     """Session 21 (docs/shield.md): the fresh find 640002296 (a fixed policy under a second
     entrance). An up call at 14 was committed to a full car running down to the lobby, 106 s
     away; an empty car ran up past floor 14 to its down stack at 16 and boarded nobody there
-    (express): 126 s. The window's rescue now also tries the pickup (`_pickup_on`) for a late call."""
+    (express): 126 s. The window's rescue now also tries the pickup (`_pickup_on`) for a late call.
+    Its teeth are shown where the window predicts with nearest-car (`window_plan="nearest"`, the
+    window it was built against): predicting with ETD's plan (session 25) the case holds without
+    the pickup too."""
     import sys
+    from dataclasses import replace
 
     from liftshield.falsify.case import load_case
     from liftshield.falsify.judge import run_case
@@ -468,8 +478,10 @@ def test_a_late_call_is_picked_up_by_a_car_running_its_way_to_its_stack(monkeypa
     def not_in_rescue(self, *a, **kw):
         return None if sys._getframe(1).f_code.co_name == "_rescue" else pickup_on(self, *a, **kw)
 
+    on_nearest = replace(case, shield={**case.shield, "window_plan": "nearest"})
+    assert run_case(on_nearest).ok
     monkeypatch.setattr(Shield, "_pickup_on", not_in_rescue)
-    late = run_case(case)
+    late = run_case(on_nearest)
     assert not late.ok and late.max_wait_s > 120, late.max_wait_s
 
 
@@ -538,6 +550,24 @@ def test_at_20x5_fallback_mode_runs_etds_plan_around_the_drives():
     held = run_case(case)
     assert held.ok, held.where
     nearest = run_case(on_nearest_plan(case))
+    assert not nearest.ok and nearest.max_wait_s > 120, nearest.max_wait_s
+
+
+def test_at_20x5_the_window_predicts_with_the_plan_that_runs():
+    """Session 25 (docs/shield.md, "The trusted fallback"): fallback mode runs ETD's plan at 20 x 5,
+    and the backup window predicts it with ETD too (`window_plan="auto"`), a copy per rollout.
+    The fresh find 647001038 (a random policy, the evening rush) was judged with nearest-car's
+    predictions while ETD ran: a passenger waited 150 s. With the plan that runs, it holds."""
+    from dataclasses import replace
+
+    from liftshield.falsify.case import load_case
+    from liftshield.falsify.judge import run_case
+    from tests.test_falsify import CASES
+
+    case = load_case(CASES / "20x5-fixed-pattern-647001038.json")
+    held = run_case(case)
+    assert held.ok, held.where
+    nearest = run_case(replace(case, shield={**case.shield, "window_plan": "nearest"}))
     assert not nearest.ok and nearest.max_wait_s > 120, nearest.max_wait_s
 
 

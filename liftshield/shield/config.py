@@ -35,8 +35,11 @@ class ShieldConfig(BaseModel):
     # What fallback mode runs around the shield's drives. "auto": ETD where every call is
     # committed on arrival and calls stack on one car's sweep (20 x 5: the finds of the falsifier
     # were waits spent in fallback mode, session 24), nearest-car elsewhere. "nearest": nearest-car
-    # everywhere. The backup window predicts with nearest-car either way (docs/shield.md).
+    # everywhere.
     fallback_plan: Literal["auto", "nearest"] = "auto"
+    # What the backup window predicts fallback mode with: "auto", the plan it runs (above);
+    # "nearest", nearest-car whatever runs (session 24's shield).
+    window_plan: Literal["auto", "nearest"] = "auto"
     # ... and the verdict of the step before stands unless the other plan is predicted better by
     # more than this: the two plans send cars opposite ways, and a verdict flipping each step
     # turns them round between floors, every car held in place (seen: 80 s, a 158 s wait).

@@ -19,6 +19,7 @@ test_forward_equivalence.py holds it to a plain reference, check by check.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from ..sim.building import Building
@@ -150,7 +151,8 @@ class ForwardModel:
 
     def check(self, state: BuildingState, first: list[int], limit_s: float,
               rates: tuple[list[float], list[float]] | None = None, hold_steps: int = 2,
-              horizon_s: float | None = None, keep: dict[int, tuple[int, bool]] | None = None) -> ForwardResult:
+              horizon_s: float | None = None, keep: dict[int, tuple[int, bool]] | None = None,
+              plan: Callable[..., list[int]] | None = None) -> ForwardResult:
         """Apply `first` for hold_steps, then nearest-car, until every passenger waiting now has
         boarded (or horizon_s, default 1.5 x limit_s, has passed); report the longest wait seen,
         counting new arrivals too. ok when it stays within limit_s. `keep`: car -> (floor,
@@ -166,6 +168,7 @@ class ForwardModel:
         worst = 0.0
         steps = 0
         passengers, advance, snapshot = b.passengers, b.advance, b.scratch_state
+        plan = plan or nearest_car_targets
         keep = dict(keep) if keep else keep  # released below as cars arrive: the caller's stays
         pending = 0  # passengers[:pending] have boarded (a boarded passenger stays boarded)
         while steps < horizon:
@@ -187,10 +190,9 @@ class ForwardModel:
                 if steps < hold_steps:
                     advance(Command(first, express))
                 else:
-                    advance(Command(nearest_car_targets(snapshot(), {i: k[0] for i, k in keep.items()}),
-                                    express))
+                    advance(Command(plan(snapshot(), {i: k[0] for i, k in keep.items()}), express))
             else:
-                advance(first if steps < hold_steps else nearest_car_targets(snapshot()))
+                advance(first if steps < hold_steps else plan(snapshot()))
             steps += 1
         heads = [q[0].arrival for floor in b.queues for q in floor.values() if q]
         if heads:

@@ -11,12 +11,24 @@ from .forward import ForwardResult
 from .records import FALLBACK_MODE, MODE, Intervention
 
 
-def _around(state: BuildingState, keep: dict[int, tuple[int, bool]] | None) -> list[int]:
-    """Nearest-car's targets with the cars in `keep` held to their floors."""
-    return nearest_car_targets(state, {i: k[0] for i, k in (keep or {}).items()})
-
-
 class DecisionModule:
+    def _window_plan(self):
+        """The plan the backup window predicts fallback mode with, `(snapshot, reserved) ->
+        targets`: the fallback plan that runs (`window_plan`), so ETD where it runs (20 x 5), a
+        fresh copy for each rollout; else nearest-car."""
+        if self._etd is None or self.settings.window_plan == "nearest":
+            return nearest_car_targets
+        etd = self._etd.planner()
+
+        def plan(state: BuildingState, reserved=None) -> list[int]:
+            reserved = reserved or {}
+            return [reserved.get(i, t) for i, t in enumerate(etd.assign(state, set(reserved)))]
+        return plan
+
+    def _around(self, state: BuildingState, keep: dict[int, tuple[int, bool]] | None) -> list[int]:
+        """The window's fallback targets with the cars in `keep` held to their floors."""
+        return self._window_plan()(state, {i: k[0] for i, k in (keep or {}).items()})
+
     def _red_flag(self, strict: bool = False) -> str:
         s = self.settings
         bad = sum(self._bad)
@@ -74,7 +86,7 @@ class DecisionModule:
             return ""
         rates = self.arrival_rates()
         hold = self.settings.suspect_hold_steps if suspect else self.settings.hold_steps
-        res = self.forward.check(state, cand, limit, rates, hold_steps=hold, keep=keep)
+        res = self.forward.check(state, cand, limit, rates, hold_steps=hold, keep=keep, plan=self._window_plan())
         self._last_check = (state.step, limit - res.worst_wait_s)
         if res.ok:
             if entering:
@@ -82,7 +94,7 @@ class DecisionModule:
             return ""
         if not entering:
             return f"backup window: this proposal leads to a {res.worst_wait_s:.0f} s wait"
-        plain = _around(state, keep)
+        plain = self._around(state, keep)
         alt = res if cand == plain else self._from_now(state, limit, rates, keep)
         # The window failed: the shield acts. The policy keeps control only while its plan is
         # predicted no worse than the fallback's from now AND the fallback's prospect is no worse
@@ -106,7 +118,7 @@ class DecisionModule:
                   keep: dict[int, tuple[int, bool]] | None) -> ForwardResult:
         """The backup window for nearest-car from now, working around the cars in `keep` (the
         ones rules 3-5 drive, express as flagged)."""
-        return self.forward.check(state, _around(state, keep), limit, rates, hold_steps=0, keep=keep)
+        return self.forward.check(state, [], limit, rates, hold_steps=0, keep=keep, plan=self._window_plan())
 
     def _drives_help(self, state: BuildingState, keep: dict[int, tuple], ride: dict[int, int]) -> bool:
         """In fallback mode: whether the shield's drives of committed cars (`keep`, express as

@@ -53,6 +53,8 @@ def sweep(position: float, direction: int, stops: list[Call], n_floors: int) -> 
         d = UP if f0 >= position else DOWN
 
     def group(members: list[Call], sign: int) -> list[Call]:
+        if not members:
+            return members
         real = {s[0] for s in members}
         implied = {implied_destination(s[0], s[1], n_floors) for s in members if s[1] in (UP, DOWN)}
         members = members + [(f, VIRTUAL, 0) for f in implied - real]
@@ -92,7 +94,19 @@ def turning_point(position: float, route: list[Call]) -> int | None:
     return int(last)
 
 
+class _FixedContext:
+    """A traffic context held at one pattern (`ETDDispatcher.planner`)."""
+
+    def __init__(self, pattern: int):
+        self.pattern = pattern
+
+    def pattern_index(self) -> int:
+        return self.pattern
+
+
 class ETDDispatcher:
+    sticky = False  # a call keeps the car it is assigned to (`planner`'s copies)
+
     def __init__(self, config: BuildingConfig | None = None):
         self.config = config or BuildingConfig()
         self.stop_cost = 1.0 + self.config.dwell_steps  # the stop step plus the dwell
@@ -100,7 +114,19 @@ class ETDDispatcher:
 
     def reset(self, seed: int = 0) -> None:
         self.assigned: dict[Call, int] = {}
+        self._calls_of = None
         self.context = ContextEstimator(self.config)
+
+    def planner(self) -> "ETDDispatcher":
+        """A copy to plan a forward rollout with (the shield's backup window, where ETD is its
+        fallback plan): the same assignments, the context fixed at the pattern it reads now (a
+        rollout's arrivals are the model's, not the kiosks'). This dispatcher is left as it is."""
+        p = ETDDispatcher.__new__(ETDDispatcher)
+        p.config, p.stop_cost = self.config, self.stop_cost
+        p.assigned, p._calls_of = dict(self.assigned), None
+        p.context = _FixedContext(self.context.pattern_index())
+        p.sticky = True  # each call costed once, when it is new: reconsidering every call each
+        return p         # rollout step made a check ten times the cost of nearest-car's
 
     # -- cost model -------------------------------------------------------------------------
     def _route(self, state: BuildingState, i: int, stops: list[Call], waits: dict[Call, float],
@@ -114,25 +140,29 @@ class ETDDispatcher:
         step_s, tpf = self.config.step_s, self.config.ticks_per_floor
         rider_w = RIDER_WEIGHT * car.load / max(1, sum(car.car_calls))
         full = car.load >= self.config.capacity - 1
+        late = FULL_PENALTY_S if full else 0.0
         for d in dirs:
             route = sweep(car.position, d, stops, state.n_floors)
             cost = 0.0
             for stop, eta in zip(route, etas(car.position, route, tpf, self.stop_cost)):
-                t = eta * step_s
-                if stop[1] == VIRTUAL:
+                kind = stop[1]
+                if kind == VIRTUAL:
                     continue
-                if stop[1] == IDLE:
+                t = eta * step_s
+                if kind == IDLE:
                     cost += rider_w * t * t
                 else:
-                    t += waits[stop[:2]] + (FULL_PENALTY_S if full else 0.0)
+                    t += waits[stop[0], kind] + late
                     cost += crowd[stop] * t * t
             if best is None or cost < best[0]:
                 best = (cost, route)
         return best  # type: ignore[return-value]
 
     def _stops(self, state: BuildingState, i: int) -> list[Call]:
-        stops: list[Call] = [(f, IDLE, 0) for f in car_call_floors(state.cars[i])]
-        return stops + [c for c, k in self.assigned.items() if k == i]
+        # The riders' stops are read once per snapshot (`assign` asks for them per call and car).
+        if self._calls_of is not state:
+            self._calls_of, self._calls = state, [[(f, IDLE, 0) for f in car_call_floors(c)] for c in state.cars]
+        return self._calls[i] + [c for c, k in self.assigned.items() if k == i]
 
     # -- decision ---------------------------------------------------------------------------
     def decide(self, state: BuildingState) -> list[int]:
@@ -157,16 +187,19 @@ class ETDDispatcher:
         # A car not in normal service takes no call: its assignments move the moment it leaves.
         out = {i for i, car in enumerate(state.cars) if car.mode != "normal"} | set(reserved)
         self.assigned = {c: i for c, i in self.assigned.items() if c in crowd and i not in out}
-        base = [self._route(state, i, self._stops(state, i), waits, crowd)[0] for i in range(n)]
+        # Each car's route cost and route for its stops as they stand, kept as calls move.
+        base, routes = map(list, zip(*(self._route(state, i, self._stops(state, i), waits, crowd) for i in range(n))))
         for call in sorted(crowd, key=lambda c: (-waits[c[:2]], c)):  # oldest first
+            if self.sticky and call in self.assigned:
+                continue
             current = self.assigned.pop(call, None)
             if current is not None:
-                base[current] = self._route(state, current, self._stops(state, current), waits, crowd)[0]
+                base[current], routes[current] = self._route(state, current, self._stops(state, current), waits, crowd)
             # A car takes one carload of a call: slots of the same call go to different cars.
             holding = {k for c, k in self.assigned.items() if c[:2] == call[:2]}
-            costs = [math.inf if i in holding or i in out else
-                     self._route(state, i, self._stops(state, i) + [call], waits, crowd)[0] - base[i]
-                     for i in range(n)]
+            tried = [None if i in holding or i in out else
+                     self._route(state, i, self._stops(state, i) + [call], waits, crowd) for i in range(n)]
+            costs = [math.inf if t is None else t[0] - base[i] for i, t in enumerate(tried)]
             best = min(range(n), key=lambda i: (costs[i], i))
             if math.isinf(costs[best]):
                 continue  # more carloads than cars: the next free car takes it next step
@@ -174,13 +207,9 @@ class ETDDispatcher:
                 best = current
             self.assigned[call] = best
             base[best] += costs[best]
-        targets: list[int | None] = []
-        for i in range(n):
-            if i in out:
-                targets.append(hold_floor(state.cars[i]))
-                continue
-            route = self._route(state, i, self._stops(state, i), waits, crowd)[1]
-            targets.append(turning_point(state.cars[i].position, route))
+            routes[best] = tried[best][1]
+        targets = [hold_floor(car) if i in out else turning_point(car.position, routes[i])
+                   for i, car in enumerate(state.cars)]
         return self._park(state, targets)
 
     def assigned_calls(self) -> dict[tuple[int, int], list[int]]:
