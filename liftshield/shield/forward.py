@@ -1,4 +1,5 @@
-"""The backup window: simulate the nearest-car fallback forward from a snapshot (implicit Simplex).
+"""The backup window: simulate the fallback forward from a snapshot (implicit Simplex): nearest-car,
+or the plan fallback mode runs where that is another (`check(plan=...)`: ETD at 20 x 5).
 
 The snapshot holds no passenger list, so the model rebuilds one from what the snapshot does hold,
 under these stated assumptions (docs/shield.md):
