@@ -251,6 +251,12 @@ def test_bench_shield_runs_another_shape(capsys):
     args = ["bench", "shield", "--episodes", "1", "--policy", "nearest", "--traffic", "quiet"]
     assert cli.main([*args, "--n-floors", "20", "--n-elevators", "5"]) == 0
     assert "(20 floors, 5 cars)" in capsys.readouterr().out
+    # The window's plan to time (session 25): the default is the plan that runs.
+    assert cli.main([*args, "--n-floors", "20", "--n-elevators", "5", "--window-plan", "nearest"]) == 0
+    assert "window plan nearest" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_:  # argparse's usage error
+        cli.main([*args, "--window-plan", "etd"])
+    assert exit_.value.code == 2 and "--window-plan" in capsys.readouterr().err
 
 
 def test_shield_imports_only_the_simulator():

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import UsageError
 from ..policies import make_policy
-from ..shield import Shield
+from ..shield import Shield, ShieldConfig
 from ..sim.building import Building
 from ..sim.config import PATTERNS, BuildingConfig
 
@@ -32,9 +32,10 @@ def _pcts(values: list[float]) -> str:
     return f"{np.percentile(a, 50):7.1f} µs {np.percentile(a, 99):8.1f} µs"
 
 
-def measure(config: BuildingConfig, policy: str, traffic: str, episodes: int) -> dict:
+def measure(config: BuildingConfig, policy: str, traffic: str, episodes: int,
+            settings: ShieldConfig | None = None) -> dict:
     make = make_policy(policy, config)
-    shield = Shield(config)
+    shield = Shield(config, settings)
     forward_times: list[float] = []
     check = shield.forward.check
 
@@ -70,9 +71,10 @@ def measure(config: BuildingConfig, policy: str, traffic: str, episodes: int) ->
             "twice": twice}
 
 
-def measure_best(config: BuildingConfig, policy: str, traffic: str, episodes: int, repeat: int) -> dict:
+def measure_best(config: BuildingConfig, policy: str, traffic: str, episodes: int, repeat: int,
+                 settings: ShieldConfig | None = None) -> dict:
     """`measure` `repeat` times; per decision (and per forward run) the fastest time."""
-    runs = [measure(config, policy, traffic, episodes) for _ in range(repeat)]
+    runs = [measure(config, policy, traffic, episodes, settings) for _ in range(repeat)]
     best = dict(runs[0])
     for key in ("total", "cheap", "forward"):
         best[key] = [min(times) for times in zip(*(r[key] for r in runs))]
@@ -88,6 +90,9 @@ def main(argv: list[str]) -> int:
                    help="run each row N times, keep each decision's fastest time (shared machines)")
     p.add_argument("--n-floors", type=int, default=None, help="the shape (default: the default building's)")
     p.add_argument("--n-elevators", type=int, default=None)
+    p.add_argument("--window-plan", choices=("auto", "nearest"), default="auto",
+                   help="what the backup window predicts fallback mode with (ShieldConfig.window_plan): "
+                        "auto, the plan that runs (ETD at 20 x 5); nearest, nearest-car (session 24)")
     args = p.parse_args(argv)
     if args.episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
@@ -98,17 +103,19 @@ def main(argv: list[str]) -> int:
         if t not in PATTERNS:
             raise UsageError(f"--traffic: unknown pattern {t!r} (known: {', '.join(PATTERNS)})")
     config = BuildingConfig().with_shape(args.n_floors, args.n_elevators)  # ConfigError names a bad shape
+    settings = ShieldConfig(window_plan=args.window_plan)
     which = "default building" if config == BuildingConfig() else "building"
     print(f"Shield.filter per decision, {which} ({config.n_floors} floors, "
           f"{config.n_elevators} cars), {args.episodes} episodes each"
-          + (f", fastest of {args.repeat} runs per decision" if args.repeat > 1 else "") + "; p50 / p99")
+          + (f", fastest of {args.repeat} runs per decision" if args.repeat > 1 else "")
+          + f", window plan {args.window_plan}; p50 / p99")
     print(f"{'policy':<12} {'traffic':<13} {'filter (all)':>22} {'cheap rules':>22} "
           f"{'forward sim, per run':>22} {'runs/decision':>14}")
     everything: list[float] = []
     twice = 0
     for policy in [q.strip() for q in args.policy.split(",") if q.strip()]:
         for t in traffic:
-            r = measure_best(config, policy, t, args.episodes, args.repeat)
+            r = measure_best(config, policy, t, args.episodes, args.repeat, settings)
             everything += r["total"]
             twice += r["twice"]
             share = r["with_forward"] / r["decisions"]
