@@ -54,10 +54,12 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, the falsifier's search found 8 of 2,328 fresh"
-             " episodes over 120 s against this shield (647,000,000.., worst 150 s, at the evening rush,"
-             " where nearest-car alone keeps all 8; session 24: fallback mode runs ETD's plan), and 17 of"
-             " the 164 kept falsifier cases break it (122-150 s); session 23's shield: 7 of 2,136"
+    (20, 5): "measured at the default rates: not held, the falsifier's search found 5 of 2,500 fresh"
+             " episodes over 120 s against this shield (648,000,000.., worst 144 s, at the evening rush,"
+             " where nearest-car alone keeps all 5; session 25: the backup window predicts with ETD's plan,"
+             " which fallback mode runs), and 10 of the 169 kept falsifier cases break it (122-144 s);"
+             " session 24's shield: 8 of 2,328 (647,000,000.., worst 150 s; this shield keeps all 8),"
+             " 17 of 164 kept cases; session 23's shield: 7 of 2,136"
              " (646,000,000.., worst 168 s, where nearest-car alone breaks 5 of the 7) and 13 of 2,256 against an earlier"
              " version of it (645,000,000.., 172 s, under bursts; session 22's shield breaks 12 of them);"
              " session 22: 5 of 1,680 (644,000,000.., 134 s, under bursts)"

@@ -187,8 +187,11 @@ class ETDDispatcher:
         # A car not in normal service takes no call: its assignments move the moment it leaves.
         out = {i for i, car in enumerate(state.cars) if car.mode != "normal"} | set(reserved)
         self.assigned = {c: i for c, i in self.assigned.items() if c in crowd and i not in out}
-        # Each car's route cost and route for its stops as they stand, kept as calls move.
-        base, routes = map(list, zip(*(self._route(state, i, self._stops(state, i), waits, crowd) for i in range(n))))
+        # Each car's route cost and route for its stops as they stand, kept as calls move (none for
+        # the cars out: they take no call and hold where they are).
+        first = [(0.0, []) if i in out else self._route(state, i, self._stops(state, i), waits, crowd)
+                 for i in range(n)]
+        base, routes = [c for c, _r in first], [r for _c, r in first]
         for call in sorted(crowd, key=lambda c: (-waits[c[:2]], c)):  # oldest first
             if self.sticky and call in self.assigned:
                 continue
