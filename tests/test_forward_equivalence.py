@@ -48,7 +48,8 @@ class _ReferenceArrivals:
         return out
 
 
-def reference_check(config, state, first, limit_s, rates=None, hold_steps=2, horizon_s=None, keep=None):
+def reference_check(config, state, first, limit_s, rates=None, hold_steps=2, horizon_s=None, keep=None,
+                    plan=None):
     b, tpf, now = Building(config, "quiet"), config.ticks_per_floor, state.step
     b.t = now
     b.registered = {UP: list(state.registered_up), DOWN: list(state.registered_down)}
@@ -93,7 +94,7 @@ def reference_check(config, state, first, limit_s, rates=None, hold_steps=2, hor
                 keep[i] = (keep[i][2], keep[i][1])
             else:
                 del keep[i]
-        targets = first if steps < hold_steps else nearest_car_targets(
+        targets = first if steps < hold_steps else (plan or nearest_car_targets)(
             b.state(), {i: k[0] for i, k in keep.items()} if keep else None)
         b.step(Command(targets, [i for i, k in keep.items() if k[1]]))
         steps += 1
@@ -119,9 +120,11 @@ def test_forward_check_matches_reference(policy, traffic, config):
     fast = sd.shield.forward.check
     compared, kept = [], []
 
-    def both(state, first, limit_s, rates=None, hold_steps=2, horizon_s=None, keep=None):
-        got = fast(state, first, limit_s, rates, hold_steps=hold_steps, horizon_s=horizon_s, keep=keep)
-        want = reference_check(config, state, first, limit_s, rates, hold_steps, horizon_s, keep)
+    def both(state, first, limit_s, rates=None, hold_steps=2, horizon_s=None, keep=None, plan=None):
+        # The window's plan (ETD at 20 x 5) is a fresh copy per rollout: the reference takes its own.
+        got = fast(state, first, limit_s, rates, hold_steps=hold_steps, horizon_s=horizon_s, keep=keep, plan=plan)
+        want = reference_check(config, state, first, limit_s, rates, hold_steps, horizon_s, keep,
+                               None if plan is None else sd.shield._window_plan())
         kept.append(bool(keep))
         assert got == want, (state.step, hold_steps)
         compared.append(got)

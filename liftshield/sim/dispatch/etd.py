@@ -106,6 +106,7 @@ class _FixedContext:
 
 class ETDDispatcher:
     sticky = False  # a call keeps the car it is assigned to (`planner`'s copies)
+    _calls_of = None  # the snapshot `_calls` were read from; a class default, so copies made field by field have it
 
     def __init__(self, config: BuildingConfig | None = None):
         self.config = config or BuildingConfig()
@@ -114,7 +115,6 @@ class ETDDispatcher:
 
     def reset(self, seed: int = 0) -> None:
         self.assigned: dict[Call, int] = {}
-        self._calls_of = None
         self.context = ContextEstimator(self.config)
 
     def planner(self) -> "ETDDispatcher":
@@ -123,7 +123,7 @@ class ETDDispatcher:
         rollout's arrivals are the model's, not the kiosks'). This dispatcher is left as it is."""
         p = ETDDispatcher.__new__(ETDDispatcher)
         p.config, p.stop_cost = self.config, self.stop_cost
-        p.assigned, p._calls_of = dict(self.assigned), None
+        p.assigned = dict(self.assigned)
         p.context = _FixedContext(self.context.pattern_index())
         p.sticky = True  # each call costed once, when it is new: reconsidering every call each
         return p         # rollout step made a check ten times the cost of nearest-car's
