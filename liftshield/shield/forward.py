@@ -154,7 +154,7 @@ class ForwardModel:
               rates: tuple[list[float], list[float]] | None = None, hold_steps: int = 2,
               horizon_s: float | None = None, keep: dict[int, tuple[int, bool]] | None = None,
               plan: Callable[..., list[int]] | None = None) -> ForwardResult:
-        """Apply `first` for hold_steps, then nearest-car, until every passenger waiting now has
+        """Apply `first` for hold_steps, then nearest-car (or `plan`), until every passenger waiting now has
         boarded (or horizon_s, default 1.5 x limit_s, has passed); report the longest wait seen,
         counting new arrivals too. ok when it stays within limit_s. `keep`: car -> (floor,
         express[, then]) for cars the shield drives (its commitments), driven there throughout

@@ -18,12 +18,7 @@ class DecisionModule:
         fresh copy for each rollout; else nearest-car."""
         if self._etd is None or self.settings.window_plan == "nearest":
             return nearest_car_targets
-        etd = self._etd.planner()
-
-        def plan(state: BuildingState, reserved=None) -> list[int]:
-            reserved = reserved or {}
-            return [reserved.get(i, t) for i, t in enumerate(etd.assign(state, set(reserved)))]
-        return plan
+        return self._etd.planner().around
 
     def _around(self, state: BuildingState, keep: dict[int, tuple[int, bool]] | None) -> list[int]:
         """The window's fallback targets with the cars in `keep` held to their floors."""
@@ -116,8 +111,8 @@ class DecisionModule:
 
     def _from_now(self, state: BuildingState, limit: float, rates,
                   keep: dict[int, tuple[int, bool]] | None) -> ForwardResult:
-        """The backup window for nearest-car from now, working around the cars in `keep` (the
-        ones rules 3-5 drive, express as flagged)."""
+        """The backup window for the fallback plan from now (`_window_plan`), working around the
+        cars in `keep` (the ones rules 3-5 drive, express as flagged)."""
         return self.forward.check(state, [], limit, rates, hold_steps=0, keep=keep, plan=self._window_plan())
 
     def _drives_help(self, state: BuildingState, keep: dict[int, tuple], ride: dict[int, int]) -> bool:

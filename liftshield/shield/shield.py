@@ -1402,10 +1402,7 @@ class Shield(DecisionModule):
     def _fallback_plan(self, state: BuildingState, reserved: dict[int, int]) -> list[int]:
         """Fallback mode's targets: `reserved` (car -> floor, the drives kept) as they are, the
         other cars by the fallback plan (`fallback_plan`): nearest-car, or ETD where calls stack."""
-        if self._etd is None:
-            return nearest_car_targets(state, reserved)
-        plan = self._etd.assign(state, set(reserved))
-        return [reserved.get(i, t) for i, t in enumerate(plan)]
+        return nearest_car_targets(state, reserved) if self._etd is None else self._etd.around(state, reserved)
 
     def _protected(self, state: BuildingState, targets: list[int], forced) -> dict[int, tuple[int, str, str, bool]]:
         """In fallback mode's plain steps (nearest-car alone, `_drives_help`; 20 x 5): the cars

@@ -38,6 +38,13 @@ class ContextEstimator:
         self._sums = [0, 0, 0]  # running sums over the window, kept in step with it
         self._last_step = -1
 
+    def clone(self) -> "ContextEstimator":
+        """A copy of the window that evolves alone."""
+        k = ContextEstimator.__new__(ContextEstimator)
+        k.window_steps, k.quiet_rate, k._last = self.window_steps, self.quiet_rate, self._last
+        k._window, k._sums, k._last_step = deque(self._window), list(self._sums), self._last_step
+        return k
+
     def update(self, state: BuildingState) -> np.ndarray:
         if state.step <= self._last_step:  # a new episode on the same building object
             self.reset()

@@ -49,14 +49,12 @@ import argparse
 import json
 import sys
 import time
-from collections import deque
 from pathlib import Path
 
 import numpy as np
 
 from ..sim.building import Building
 from ..sim.config import PATTERNS, BuildingConfig
-from ..sim.context import ContextEstimator
 from ..sim.dispatch.etd import ETDDispatcher
 from ..sim.evaluate import run_episode
 from ..sim.metrics import ci95, episode_metrics, paired_difference
@@ -83,18 +81,6 @@ def clone_building(b: Building, future: list[list[tuple[int, int]]]) -> Building
     """A rollout copy of `b` at its current step (`Building.clone`: the real passengers are
     never touched), arrivals from `future[h]` for step `b.t + h`, none after."""
     return b.clone(_Future(future, b.t))
-
-
-def clone_etd(e: ETDDispatcher) -> ETDDispatcher:
-    """A copy of an ETD dispatcher's memory (assignments, context window) that evolves alone."""
-    n = ETDDispatcher.__new__(ETDDispatcher)
-    n.config, n.stop_cost = e.config, e.stop_cost
-    n.assigned = dict(e.assigned)
-    c, k = e.context, ContextEstimator.__new__(ContextEstimator)
-    k.quiet_rate, k._last, k._window = c.quiet_rate, c._last, deque(c._window)
-    k._sums, k._last_step = list(c._sums), c._last_step
-    n.context = k
-    return n
 
 
 # -- the teacher ------------------------------------------------------------------------------
@@ -180,7 +166,7 @@ class RolloutETD:
 
     def _rollout(self, building: Building, future, first: list[int], commits: dict, h: int) -> int:
         sim = clone_building(building, future)
-        etd = clone_etd(self.etd)
+        etd = self.etd.clone()
         commits = {i: list(v) for i, v in commits.items()}
         waiting, cost = building.waiting_count(), 0
         targets = _apply(first, commits)

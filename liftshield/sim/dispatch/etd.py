@@ -106,7 +106,7 @@ class _FixedContext:
 
 class ETDDispatcher:
     sticky = False  # a call keeps the car it is assigned to (`planner`'s copies)
-    _calls_of = None  # the snapshot `_calls` were read from; a class default, so copies made field by field have it
+    _calls_of = None  # the snapshot `_calls` were read from (none yet, in a new copy too)
 
     def __init__(self, config: BuildingConfig | None = None):
         self.config = config or BuildingConfig()
@@ -117,14 +117,20 @@ class ETDDispatcher:
         self.assigned: dict[Call, int] = {}
         self.context = ContextEstimator(self.config)
 
+    def clone(self, context=None) -> "ETDDispatcher":
+        """A copy of this dispatcher's memory (assignments, and the context unless `context` is
+        given) that evolves alone (the rollout teacher's, the shield's window's)."""
+        p = ETDDispatcher.__new__(ETDDispatcher)
+        p.config, p.stop_cost = self.config, self.stop_cost
+        p.assigned = dict(self.assigned)
+        p.context = context if context is not None else self.context.clone()
+        return p
+
     def planner(self) -> "ETDDispatcher":
         """A copy to plan a forward rollout with (the shield's backup window, where ETD is its
         fallback plan): the same assignments, the context fixed at the pattern it reads now (a
         rollout's arrivals are the model's, not the kiosks'). This dispatcher is left as it is."""
-        p = ETDDispatcher.__new__(ETDDispatcher)
-        p.config, p.stop_cost = self.config, self.stop_cost
-        p.assigned = dict(self.assigned)
-        p.context = _FixedContext(self.context.pattern_index())
+        p = self.clone(_FixedContext(self.context.pattern_index()))
         p.sticky = True  # each call costed once, when it is new: reconsidering every call each
         return p         # rollout step made a check ten times the cost of nearest-car's
 
@@ -168,6 +174,12 @@ class ETDDispatcher:
     def decide(self, state: BuildingState) -> list[int]:
         self.context.update(state)
         return self.assign(state)
+
+    def around(self, state: BuildingState, reserved: dict[int, int] | None = None) -> list[int]:
+        """`assign` with the `reserved` cars (car -> floor) sent to their floors: the signature of
+        `nearest_car_targets`, so the shield runs and predicts either plan the same way."""
+        reserved = reserved or {}
+        return [reserved.get(i, t) for i, t in enumerate(self.assign(state, set(reserved)))]
 
     def assign(self, state: BuildingState, reserved: frozenset[int] | set[int] = frozenset()) -> list[int]:
         """The targets for a snapshot the context has seen. `reserved`: cars someone else drives
