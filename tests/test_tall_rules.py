@@ -180,8 +180,8 @@ def test_an_up_call_on_a_cars_way_up_to_its_down_calls_is_picked_up(monkeypatch)
     takes the rider to 12 and sweeps down through 16 and 13, every call in time. Without the
     pickup the call waits for a car to free up: 34 s here against 14 s, where the backup window
     predicts with nearest-car (session 24's `window_plan="nearest"`, the window this rule was
-    built against). Predicting with ETD's plan (the default since session 25) the window's
-    rescue serves it in 14 s without the pickup too."""
+    built against). Predicting with ETD's plan (the default since session 25) the call is
+    boarded within 20 s without the pickup too (14 s; which rule serves it there is not traced)."""
     shield, first, waits = _evening_up_call()
     assert shield.calls.get((10, UP)) is None  # boarded and released
     assert first.targets[0] == 10 and 0 in first.targets.express and first.targets.ways.get(0) == UP
