@@ -41,8 +41,9 @@ $(CHROMIUM):
 
 browser: $(CHROMIUM)
 
+# The slowest tests are listed at the end, so a CI log says where the suite's time went.
 test: $(FULL) $(CHROMIUM)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --durations=15
 
 test-thorough: $(FULL)
 	$(BIN)/python -m pytest --hypothesis-profile=thorough

@@ -86,7 +86,7 @@ NOT_HELD: dict[tuple[int, int], str] = {
 # "Falsifier").
 FALSIFIED: dict[tuple[int, int], str] = {
     (10, 3): "not proven: no counterexample against this shield in session 14's 15,000 fresh falsifier"
-             " episodes (worst wait 116 s), while the shields before it were falsified (session 13's: a floor"
+             " episodes (worst wait 116 s) nor in 5,000 more at session 26 (649,000,000.., worst 110 s), while the shields before it were falsified (session 13's: a floor"
              " 94 s without a stop in 10,000 fresh episodes; session 14's tuning search found against it"
              " waits up to 126 s and gaps up to 108 s, repaired since)",
 }
