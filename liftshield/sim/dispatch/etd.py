@@ -115,6 +115,7 @@ class ETDDispatcher:
 
     def reset(self, seed: int = 0) -> None:
         self.assigned: dict[Call, int] = {}
+        self._calls_of = None  # the last episode's snapshot is not held
         self.context = ContextEstimator(self.config)
 
     def clone(self, context=None) -> "ETDDispatcher":
