@@ -51,29 +51,38 @@ def sweep(position: float, direction: int, stops: list[Call], n_floors: int) -> 
     if d == IDLE:  # idle: head for the nearest stop first
         f0 = min(stops, key=lambda s: (abs(s[0] - position), s[0]))[0]
         d = UP if f0 >= position else DOWN
+    # One pass (the shield's window plans with ETD every rollout step: this is its hot loop).
+    ahead: list[Call] = []
+    back: list[Call] = []
+    behind: list[Call] = []
+    for s in stops:
+        kind, forward = s[1], (s[0] - position) * d >= 0
+        if kind == IDLE:
+            (ahead if forward else back).append(s)
+        elif kind == d:
+            (ahead if forward else behind).append(s)
+        elif kind == -d:
+            back.append(s)
+    return _group(ahead, d, n_floors) + _group(back, -d, n_floors) + _group(behind, d, n_floors)
 
-    def group(members: list[Call], sign: int) -> list[Call]:
-        if not members:
-            return members
-        real = {s[0] for s in members}
-        implied = {implied_destination(s[0], s[1], n_floors) for s in members if s[1] in (UP, DOWN)}
-        members = members + [(f, VIRTUAL, 0) for f in implied - real]
-        return sorted(members, key=lambda s: s[0] * sign)
 
-    ahead = group([s for s in stops if (s[0] - position) * d >= 0 and s[1] in (d, IDLE)], d)
-    back = group([s for s in stops if s[1] == -d or (s[1] == IDLE and (s[0] - position) * d < 0)], -d)
-    behind = group([s for s in stops if s[1] == d and (s[0] - position) * d < 0], d)
-    return ahead + back + behind
+def _group(members: list[Call], sign: int, n_floors: int) -> list[Call]:
+    """One leg of a sweep, in travel order, with the VIRTUAL stops its calls imply."""
+    if not members:
+        return members
+    real = {s[0] for s in members}
+    for s in members[:]:
+        if s[1] == UP or s[1] == DOWN:
+            f = implied_destination(s[0], s[1], n_floors)
+            if f not in real:
+                real.add(f)
+                members.append((f, VIRTUAL, 0))
+    members.sort(key=_floor, reverse=sign < 0)  # stable either way: same-floor stops keep their order
+    return members
 
 
-def etas(position: float, stops: list[Call], tpf: int, stop_cost: float) -> list[float]:
-    """Steps until each stop of an ordered route is reached (travel plus earlier stops' doors)."""
-    out, p, t = [], position, 0.0
-    for i, (f, *_rest) in enumerate(stops):
-        t += abs(f - p) * tpf + (stop_cost if i else 0.0)
-        out.append(t)
-        p = f
-    return out
+def _floor(s: Call) -> int:
+    return s[0]
 
 
 def turning_point(position: float, route: list[Call]) -> int | None:
@@ -148,18 +157,21 @@ class ETDDispatcher:
         rider_w = RIDER_WEIGHT * car.load / max(1, sum(car.car_calls))
         full = car.load >= self.config.capacity - 1
         late = FULL_PENALTY_S if full else 0.0
+        stop_cost, position = self.stop_cost, car.position
         for d in dirs:
-            route = sweep(car.position, d, stops, state.n_floors)
-            cost = 0.0
-            for stop, eta in zip(route, etas(car.position, route, tpf, self.stop_cost)):
-                kind = stop[1]
+            route = sweep(position, d, stops, state.n_floors)
+            cost, p, eta = 0.0, position, 0.0
+            for j, stop in enumerate(route):  # eta: steps to the stop, travel and earlier stops' doors
+                f, kind = stop[0], stop[1]
+                eta += abs(f - p) * tpf + (stop_cost if j else 0.0)
+                p = f
                 if kind == VIRTUAL:
                     continue
                 t = eta * step_s
                 if kind == IDLE:
                     cost += rider_w * t * t
                 else:
-                    t += waits[stop[0], kind] + late
+                    t += waits[f, kind] + late
                     cost += crowd[stop] * t * t
             if best is None or cost < best[0]:
                 best = (cost, route)
@@ -201,20 +213,23 @@ class ETDDispatcher:
         out = {i for i, car in enumerate(state.cars) if car.mode != "normal"} | set(reserved)
         self.assigned = {c: i for c, i in self.assigned.items() if c in crowd and i not in out}
         # Each car's route cost and route for its stops as they stand, kept as calls move (none for
-        # the cars out: they take no call and hold where they are).
-        first = [(0.0, []) if i in out else self._route(state, i, self._stops(state, i), waits, crowd)
-                 for i in range(n)]
-        base, routes = [c for c, _r in first], [r for _c, r in first]
+        # the cars out: they take no call and hold where they are). Priced when a call is costed
+        # against it (None until then: a sticky planner's step with no new call prices nothing).
+        base: list[float | None] = [0.0 if i in out else None for i in range(n)]
+        routes: list[list[Call] | None] = [[] if i in out else None for i in range(n)]
         for call in sorted(crowd, key=lambda c: (-waits[c[:2]], c)):  # oldest first
             if self.sticky and call in self.assigned:
                 continue
             current = self.assigned.pop(call, None)
             if current is not None:
-                base[current], routes[current] = self._route(state, current, self._stops(state, current), waits, crowd)
+                base[current] = routes[current] = None  # its stops changed
             # A car takes one carload of a call: slots of the same call go to different cars.
             holding = {k for c, k in self.assigned.items() if c[:2] == call[:2]}
             tried = [None if i in holding or i in out else
                      self._route(state, i, self._stops(state, i) + [call], waits, crowd) for i in range(n)]
+            for i, t in enumerate(tried):
+                if t is not None and base[i] is None:
+                    base[i], routes[i] = self._route(state, i, self._stops(state, i), waits, crowd)
             costs = [math.inf if t is None else t[0] - base[i] for i, t in enumerate(tried)]
             best = min(range(n), key=lambda i: (costs[i], i))
             if math.isinf(costs[best]):
@@ -224,6 +239,12 @@ class ETDDispatcher:
             self.assigned[call] = best
             base[best] += costs[best]
             routes[best] = tried[best][1]
+        for i, route in enumerate(routes):
+            if route is None:  # unpriced: its stops are as they stood; an empty car's way needs the cost
+                stops = self._stops(state, i)
+                car = state.cars[i]
+                routes[i] = (self._route(state, i, stops, waits, crowd)[1] if car.load == 0
+                             else sweep(car.position, car.direction, stops, nf))
         targets = [hold_floor(car) if i in out else turning_point(car.position, routes[i])
                    for i, car in enumerate(state.cars)]
         return self._park(state, targets)
