@@ -14,7 +14,9 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 
+from liftshield.errors import UsageError
 from liftshield.falsify.case import MAX_RATE_SCALE, check_rate_scale
+from liftshield.falsify.commands import shield_overrides
 from liftshield.falsify.scenarios import scaled
 from liftshield.policies import make_policy
 from liftshield.shield import ShieldConfig, ShieldedDispatcher
@@ -143,17 +145,10 @@ def main(argv=None) -> int:
     if not check_rate_scale(a.rate_scale):
         p.error(f"--rate-scale: must lie in (0, {MAX_RATE_SCALE:g}], got {a.rate_scale:g}")
     policies, patterns = a.policy.split(","), a.traffic.split(",")
-    fields = ShieldConfig.model_fields
-    raw = {}
-    for item in a.set:
-        key, _, value = item.partition("=")
-        if key not in fields:
-            p.error(f"--set: no ShieldConfig field {key!r}")
-        raw[key] = value
-    try:  # ShieldConfig parses each value to its field's type (numbers, booleans, fallback_plan)
-        overrides = ShieldConfig(**raw).model_dump(include=set(raw))
-    except ValueError as err:
-        p.error(f"--set: {err}")
+    try:
+        overrides = shield_overrides(a.set)
+    except UsageError as err:
+        p.error(str(err))
     if a.compare:
         return main_compare(a, overrides, patterns)
     shape = (a.n_floors, a.n_elevators)

@@ -270,7 +270,8 @@ def _cli(*args):
 
 def test_cli_runs_and_reports(tmp_path):
     r = _cli("--budget-episodes", "3", "--population", "3", "--n-floors", "10", "--n-elevators", "3",
-             "--out", str(tmp_path / "cases"), "--set", "enable_fallback=false")
+             "--out", str(tmp_path / "cases"), "--set", "enable_fallback=false",
+             "--set", "fallback_plan=nearest")
     assert r.returncode == 0, r.stderr
     assert "10x3: 3 episodes" in r.stdout and "worst wait" in r.stdout and "counterexamples:" in r.stdout
 
@@ -281,6 +282,7 @@ def test_cli_runs_and_reports(tmp_path):
     (["--seed-base", "1000"], "--seed-base"),
     (["--set", "no_such=1"], "--set"),
     (["--set", "hold_steps=x"], "--set hold_steps"),
+    (["--set", "fallback_plan=bogus"], "--set fallback_plan"),  # a Literal field: parsed, not called
     (["--rate-scale", "0"], "--rate-scale"),
     (["--rate-scale", "5"], "--rate-scale"),
 ])

@@ -6,6 +6,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from ..errors import UsageError
 from ..shield import ShieldConfig
 from .case import MAX_RATE_SCALE, check_rate_scale, write_case
@@ -49,22 +51,22 @@ def register(sub) -> None:
 
 
 def shield_overrides(items: list[str]) -> dict:
+    """`--set KEY=VALUE` items -> ShieldConfig overrides, each value parsed to its field's type by
+    ShieldConfig itself (numbers, booleans, `fallback_plan`'s names). Used by `falsify` and
+    tests/shield_sweep.py alike; UsageError names the item that is wrong."""
     fields = ShieldConfig.model_fields
-    out = {}
+    raw = {}
     for item in items:
         key, eq, value = item.partition("=")
         if not eq or key not in fields:
             raise UsageError(f"--set: expected KEY=VALUE with a ShieldConfig field, got {item!r}")
-        ann = fields[key].annotation
-        try:
-            out[key] = value.lower() in ("1", "true", "yes", "on") if ann is bool else ann(value)
-        except ValueError:
-            raise UsageError(f"--set {key}: {value!r} is not a {ann.__name__}") from None
+        raw[key] = value
     try:
-        ShieldConfig(**out)
-    except ValueError as err:
-        raise UsageError(f"--set: {str(err).splitlines()[0]}") from None
-    return out
+        return ShieldConfig(**raw).model_dump(include=set(raw))
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(x) for x in first["loc"])
+        raise UsageError(f"--set {where}: {first['msg']} (got {raw.get(where, '?')!r})") from None
 
 
 def parse_shapes(args) -> list[tuple[int, int]]:
