@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 RUNTIME := $(VENV)/.installed-runtime
 FULL := $(VENV)/.installed-full
 
-.PHONY: demo dashboard test test-thorough bench falsify install model results clean browser
+.PHONY: demo dashboard test test-thorough bench falsify install model results clean browser screenshots
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -44,6 +44,11 @@ browser: $(CHROMIUM)
 # The slowest tests are listed at the end, so a CI log says where the suite's time went.
 test: $(FULL) $(CHROMIUM)
 	$(BIN)/python -m pytest --durations=15
+
+# The dashboard's screenshots in docs/img/, retaken by its browser tests (a plain `make test`
+# writes them to a temporary folder).
+screenshots: $(FULL) $(CHROMIUM)
+	LIFTSHIELD_SCREENSHOTS=docs/img $(BIN)/python -m pytest -q tests/test_dashboard_browser.py
 
 test-thorough: $(FULL)
 	$(BIN)/python -m pytest --hypothesis-profile=thorough

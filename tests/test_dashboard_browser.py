@@ -4,7 +4,9 @@
 The site: building A (12 floors, 4 cars) commanded by a controller running an adversary under
 the shield, so interventions happen; building B with no controller at all, so it serves itself.
 A test zenoh session follows A's metrics to check the page shows what the building published.
-The screenshots in docs/img/ are the ones these tests take.
+The screenshots in docs/img/ are the ones these tests take with `make screenshots`
+(LIFTSHIELD_SCREENSHOTS=docs/img); a plain run writes them to a temporary folder, so the suite
+leaves the checkout as it found it.
 """
 
 import os
@@ -29,7 +31,7 @@ from liftshield.sim.evaluate import run_episode
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-IMG = Path(__file__).resolve().parents[1] / "docs" / "img"
+IMG = Path(os.environ.get("LIFTSHIELD_SCREENSHOTS") or Path(tempfile.gettempdir()) / "liftshield-screenshots")
 FLOORS, CARS = 12, 4
 
 
