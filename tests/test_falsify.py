@@ -263,6 +263,19 @@ def test_a_rate_scale_thins_every_scenario_and_replays_exactly(scenario, tmp_pat
         load_case(bad)
 
 
+
+@pytest.mark.parametrize("shield,msg", [({"fallback_plan": "bogus"}, "case: shield: fallback_plan"),
+                                        ({"no_such": 1}, "case: shield: no_such")])
+def test_a_case_with_a_shield_this_version_lacks_is_refused_in_one_line(tmp_path, shield, msg):
+    """A case file written by another version (an option or a value this shield lacks) is a
+    usage error naming the field, not a traceback in the replay."""
+    case = Case("fixed", {"name": "hostage"}, "pattern", {"pattern": 0}, 10_000_004, (10, 3))
+    bad = tmp_path / "bad.json"
+    bad.write_text(replace(case, shield=shield).to_json())
+    with pytest.raises(UsageError, match=msg):
+        load_case(bad)
+
+
 def _cli(*args):
     return subprocess.run([sys.executable, "-m", "liftshield.cli", "falsify", *args],
                           capture_output=True, text=True, timeout=120)

@@ -571,6 +571,26 @@ def test_at_20x5_the_window_predicts_with_the_plan_that_runs():
     assert not nearest.ok and nearest.max_wait_s > 120, nearest.max_wait_s
 
 
+def test_the_better_of_two_plans_is_an_option_that_repairs_a_find_etd_alone_does_not():
+    """`fallback_plan="best"` (session 27, opt-in, docs/shield.md): each fallback step at 20 x 5
+    runs whichever of ETD and nearest-car the window predicts better from now. The fresh find
+    648002092 (nearest-car as the policy, the evening rush; open under the default) waits 122 s
+    with ETD's plan in fallback mode; with the better of the two it holds. At 10 x 3 the option
+    changes nothing: the plan there is nearest-car alone."""
+    from dataclasses import replace
+
+    from liftshield.falsify.case import load_case
+    from liftshield.falsify.judge import run_case
+    from liftshield.falsify.scenarios import standard_config
+    from tests.test_falsify import CASES
+
+    case = load_case(CASES / "20x5-baseline-pattern-648002092.json")
+    assert not run_case(case).ok
+    best = run_case(replace(case, shield={**case.shield, "fallback_plan": "best"}))
+    assert best.ok, best.where
+    assert Shield(standard_config(10, 3), ShieldConfig(fallback_plan="best"))._etd is None
+
+
 def test_the_fallback_plan_is_nearest_car_where_calls_do_not_stack():
     """ETD's plan is for 20 x 5 only: the default building and 50 x 10 keep nearest-car, as
     measured there; `fallback_plan="nearest"` keeps it at 20 x 5 too."""

@@ -98,10 +98,15 @@ def check(case: Case) -> None:
         raise UsageError(f"case: rate_scale must be a number in (0, {MAX_RATE_SCALE:g}], got {case.rate_scale!r}")
     if not (isinstance(case.seed, int) and case.seed >= 0):
         raise UsageError(f"case: seed must be an integer >= 0, got {case.seed!r}")
-    if case.faults:
-        from pydantic import ValidationError
+    from pydantic import ValidationError
 
-        from ..sim.config import one_line
+    from ..shield import ShieldConfig
+    from ..sim.config import one_line
+    try:  # a case written by another version (a field or a value this one lacks) says so
+        ShieldConfig(**case.shield)
+    except ValidationError as err:
+        raise UsageError(f"case: shield: {one_line(err)}") from None
+    if case.faults:
         try:
             case.fault_schedule().check(case.shape[0], case.shape[1], 2.0)
         except ValidationError as err:

@@ -35,8 +35,10 @@ class ShieldConfig(BaseModel):
     # What fallback mode runs around the shield's drives. "auto": ETD where every call is
     # committed on arrival and calls stack on one car's sweep (20 x 5: the finds of the falsifier
     # were waits spent in fallback mode, session 24), nearest-car elsewhere. "nearest": nearest-car
-    # everywhere.
-    fallback_plan: Literal["auto", "nearest"] = "auto"
+    # everywhere. "best": where "auto" runs ETD, each fallback step runs whichever of ETD and
+    # nearest-car (around the drives) the backup window predicts better from now, the choice of
+    # the step before standing unless the other is verdict_margin_s better.
+    fallback_plan: Literal["auto", "nearest", "best"] = "auto"
     # What the backup window predicts fallback mode with: "auto", the plan it runs (above);
     # "nearest", nearest-car whatever runs (session 24's shield).
     window_plan: Literal["auto", "nearest"] = "auto"

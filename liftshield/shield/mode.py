@@ -15,8 +15,8 @@ class DecisionModule:
     def _window_plan(self):
         """The plan the backup window predicts fallback mode with, `(snapshot, reserved) ->
         targets`: the fallback plan that runs (`window_plan`), so ETD where it runs (20 x 5), a
-        fresh copy for each rollout; else nearest-car."""
-        if self._etd is None or self.settings.window_plan == "nearest":
+        fresh copy for each rollout; else nearest-car (also while `fallback_plan="best"` runs it)."""
+        if self._etd is None or self.settings.window_plan == "nearest" or self._nearest_now:
             return nearest_car_targets
         return self._etd.planner().around
 
@@ -149,4 +149,5 @@ class DecisionModule:
             self._last_entry = state.step
         self._repairs.clear()
         self._anchor = None
+        self._nearest_now = False  # each stay in fallback mode starts on the plan "auto" runs
         self.switches += 1

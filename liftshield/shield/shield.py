@@ -98,7 +98,7 @@ class Shield(DecisionModule):
         # Fallback mode's plan around the drives (`_fallback_plan`): ETD where calls stack (20 x 5),
         # since there nearest-car around the drives let waits spent wholly in fallback mode pass
         # 120 s (session 24); nearest-car, the simpler plan, wherever it was measured to hold.
-        self._etd = ETDDispatcher(config) if self.stacking and s.fallback_plan == "auto" else None
+        self._etd = ETDDispatcher(config) if self.stacking and s.fallback_plan != "nearest" else None
         self.reset()
 
     # -- memory -------------------------------------------------------------------------------
@@ -124,6 +124,7 @@ class Shield(DecisionModule):
         self.plain_steps = 0  # fallback steps run by the fallback plan alone (`_drives_help`)
         # `_drives_help`'s last: (step, nearest-car alone, that plan's predicted worst wait)
         self._verdict: tuple[int, bool, float] | None = None
+        self._nearest_now = False  # fallback_plan "best": nearest-car is the plan that runs (`_choose_plan`)
         self.switches = 0
         self._entries = 0
         self._last_entry = 0
@@ -1402,7 +1403,26 @@ class Shield(DecisionModule):
     def _fallback_plan(self, state: BuildingState, reserved: dict[int, int]) -> list[int]:
         """Fallback mode's targets: `reserved` (car -> floor, the drives kept) as they are, the
         other cars by the fallback plan (`fallback_plan`): nearest-car, or ETD where calls stack."""
-        return nearest_car_targets(state, reserved) if self._etd is None else self._etd.around(state, reserved)
+        if self._etd is None or self._nearest_now:
+            return nearest_car_targets(state, reserved)
+        return self._etd.around(state, reserved)
+
+    def _choose_plan(self, state: BuildingState, keep: dict[int, tuple] | None) -> None:
+        """fallback_plan "best": which of ETD and nearest-car runs this fallback step (and so what
+        the window predicts with): the one the window predicts better from now, around the drives
+        in `keep`; the choice of the step before stands unless the other is verdict_margin_s better
+        (the two send cars opposite ways: flipping each step holds them in place). Each plan alone
+        was measured to fail where the other holds (docs/shield.md, "Session 27")."""
+        s = self.settings
+        if s.fallback_plan != "best" or self._etd is None or self._waits[-1] < s.check_wait_s:
+            return
+        limit, rates = self.wait_bound() - s.guard_margin_s, self.arrival_rates()
+        etd = self.forward.check(state, [], limit, rates, hold_steps=0, keep=keep,
+                                 plan=self._etd.planner().around).worst_wait_s
+        near = self.forward.check(state, [], limit, rates, hold_steps=0, keep=keep,
+                                  plan=nearest_car_targets).worst_wait_s
+        self._nearest_now = (etd + s.verdict_margin_s >= near if self._nearest_now
+                             else near + s.verdict_margin_s < etd)
 
     def _protected(self, state: BuildingState, targets: list[int], forced) -> dict[int, tuple[int, str, str, bool]]:
         """In fallback mode's plain steps (nearest-car alone, `_drives_help`; 20 x 5): the cars
@@ -1606,6 +1626,7 @@ class Shield(DecisionModule):
                     self._switch(POLICY_MODE, "healthy again", state, events)
 
         if self.mode == FALLBACK_MODE:
+            self._choose_plan(state, keep)
             ride = {i: v[0] for i, v in forced.items() if v[1] == RIDE}  # rule 3's drives: car -> floor
             if not (self.stacking and len(forced) > len(ride) and self._waits[-1] >= s.check_wait_s
                     and not self._drives_help(state, keep or {}, ride)):
@@ -1623,7 +1644,8 @@ class Shield(DecisionModule):
                     continue  # a plain step's protected drive (`_protected`), recorded as rule 4
                 if targets[i] != raw[i] and not (i in why and targets[i] == cand[i]) \
                         and state.cars[i].mode == "normal":  # the building drives the others
-                    why[i] = (FALLBACK, "fallback mode (nearest-car)" if self._etd is None else "fallback mode (ETD plan)")
+                    why[i] = (FALLBACK, "fallback mode (nearest-car)" if self._etd is None or self._nearest_now
+                              else "fallback mode (ETD plan)")
             self.fallback_steps += 1
         else:
             targets = cand
