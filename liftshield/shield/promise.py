@@ -60,6 +60,7 @@ NOT_HELD: dict[tuple[int, int], str] = {
              " which fallback mode runs), and 11 of the 170 kept falsifier cases break it (122-144 s);"
              " nor below them: session 26's search at 0.8 x the rates found 1 of 960 fresh episodes over 120 s"
              " (650,000,000.., 132 s, white box under bursts, where nearest-car alone keeps 76 s);"
+             " the option fallback_plan=\"best\" (not the default): 1 of 2,400 (651,000,000.., 126 s; session 27);"
              " session 24's shield: 8 of 2,328 (647,000,000.., worst 150 s; this shield keeps all 8),"
              " 17 of 164 kept cases; session 23's shield: 7 of 2,136"
              " (646,000,000.., worst 168 s, where nearest-car alone breaks 5 of the 7) and 13 of 2,256 against an earlier"
