@@ -15,8 +15,12 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from ..errors import UsageError
+from ..sim.config import one_line
 from ..sim.faults import FaultError, FaultSchedule
+from ..shield import ShieldConfig
 from ..shield.adversaries import ADVERSARIES, FAMILIES
 from .scenarios import SCENARIOS
 
@@ -98,10 +102,6 @@ def check(case: Case) -> None:
         raise UsageError(f"case: rate_scale must be a number in (0, {MAX_RATE_SCALE:g}], got {case.rate_scale!r}")
     if not (isinstance(case.seed, int) and case.seed >= 0):
         raise UsageError(f"case: seed must be an integer >= 0, got {case.seed!r}")
-    from pydantic import ValidationError
-
-    from ..shield import ShieldConfig
-    from ..sim.config import one_line
     try:  # a case written by another version (a field or a value this one lacks) says so
         ShieldConfig(**case.shield)
     except ValidationError as err:
