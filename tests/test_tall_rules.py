@@ -591,6 +591,38 @@ def test_the_better_of_two_plans_is_an_option_that_repairs_a_find_etd_alone_does
     assert Shield(standard_config(10, 3), ShieldConfig(fallback_plan="best"))._etd is None
 
 
+def test_the_option_hands_over_to_nearest_car_only_where_the_window_predicts_it_in_time(monkeypatch):
+    """`fallback_plan="best"` (session 28): nearest-car takes over from ETD's plan only where the
+    window predicts it verdict_margin_s better *and* within the limit. Where both plans are
+    predicted late the choice is within the window's error, and ETD's plan (the default's) runs:
+    kept case 627000577 waited 142 s when nearest-car was chosen there, 110 s on ETD's plan. Once
+    chosen, nearest-car stands until ETD is predicted verdict_margin_s better."""
+    from types import SimpleNamespace
+
+    from liftshield.falsify.scenarios import standard_config
+    from liftshield.sim.dispatch.nearest import nearest_car_targets
+
+    config = standard_config(20, 5)
+    shield = Shield(config, ShieldConfig(fallback_plan="best"))
+    state = Building(config).reset(seed=1)
+    shield.filter(state, [0] * 5)  # the monitors' windows filled once
+    shield._waits.append(shield.settings.check_wait_s)
+    limit = shield.wait_bound() - shield.settings.guard_margin_s
+
+    def chosen(etd: float, near: float) -> bool:
+        def check(_state, _first, _limit, _rates, plan, **_kw):
+            return SimpleNamespace(worst_wait_s=near if plan is nearest_car_targets else etd)
+        monkeypatch.setattr(shield.forward, "check", check)
+        shield._choose_plan(state, None)
+        return shield._nearest_now
+
+    assert not chosen(etd=limit + 20, near=limit + 10)  # both late: ETD's plan stays
+    assert not chosen(etd=limit, near=limit - 2)  # in time but not verdict_margin_s better
+    assert chosen(etd=limit + 20, near=limit - 2)
+    assert chosen(etd=limit + 20, near=limit + 10)  # stands, late or not
+    assert not chosen(etd=limit + 5, near=limit + 10)
+
+
 def test_the_fallback_plan_is_nearest_car_where_calls_do_not_stack():
     """ETD's plan is for 20 x 5 only: the default building and 50 x 10 keep nearest-car, as
     measured there; `fallback_plan="nearest"` keeps it at 20 x 5 too."""

@@ -1422,7 +1422,7 @@ class Shield(DecisionModule):
         near = self.forward.check(state, [], limit, rates, hold_steps=0, keep=keep,
                                   plan=nearest_car_targets).worst_wait_s
         self._nearest_now = (etd + s.verdict_margin_s >= near if self._nearest_now
-                             else near + s.verdict_margin_s < etd)
+                             else near + s.verdict_margin_s < etd and near <= limit)
 
     def _protected(self, state: BuildingState, targets: list[int], forced) -> dict[int, tuple[int, str, str, bool]]:
         """In fallback mode's plain steps (nearest-car alone, `_drives_help`; 20 x 5): the cars
