@@ -1412,7 +1412,10 @@ class Shield(DecisionModule):
         the window predicts with): the one the window predicts better from now, around the drives
         in `keep`; the choice of the step before stands unless the other is verdict_margin_s better
         (the two send cars opposite ways: flipping each step holds them in place). Each plan alone
-        was measured to fail where the other holds (docs/shield.md, "Session 27")."""
+        was measured to fail where the other holds (docs/shield.md, "Session 27"). Nearest-car
+        takes over only where it is predicted within the limit: where both plans are predicted
+        late the difference is within the window's error, and taking nearest-car there broke
+        kept cases ETD's plan holds ("Session 28")."""
         s = self.settings
         if s.fallback_plan != "best" or self._etd is None or self._waits[-1] < s.check_wait_s:
             return
