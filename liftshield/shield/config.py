@@ -37,7 +37,8 @@ class ShieldConfig(BaseModel):
     # were waits spent in fallback mode, session 24), nearest-car elsewhere. "nearest": nearest-car
     # everywhere. "best": where "auto" runs ETD, each fallback step runs whichever of ETD and
     # nearest-car (around the drives) the backup window predicts better from now, the choice of
-    # the step before standing unless the other is verdict_margin_s better.
+    # the step before standing unless the other is verdict_margin_s better; nearest-car takes
+    # over only where it is predicted within the limit (both late: ETD, as "auto").
     fallback_plan: Literal["auto", "nearest", "best"] = "auto"
     # What the backup window predicts fallback mode with: "auto", the plan it runs (above);
     # "nearest", nearest-car whatever runs (session 24's shield).
