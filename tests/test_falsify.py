@@ -387,6 +387,23 @@ def test_refresh_names_a_fixed_case_that_breaks_again_and_leaves_it(tmp_path, mo
     assert dst.read_text() == src.read_text()
 
 
+def test_refresh_check_sets_an_option_on_every_case(tmp_path, monkeypatch):
+    """`refresh --check --set KEY=VALUE` replays each case with the override on top of its own
+    `shield` (how an option's kept-case figures in docs/shield.md are rerun); a bad value is a
+    usage error."""
+    from liftshield.falsify import refresh as refresh_mod
+    src = next(p for p in KEPT if load_case(p).shape == (10, 3))
+    (tmp_path / src.name).write_text(src.read_text())
+    seen = []
+    ok = Outcome(80.0, 40.0, 50.0, 0, 0, False, 100, 10, True, "floor 1 up", (120.0, 212.0, 90.0))
+    monkeypatch.setattr(refresh_mod, "run_case", lambda case, shielded=True: seen.append(case.shield) or ok)
+    assert refresh_mod.main([str(tmp_path), "--check", "--set", "fallback_plan=best"]) == 0
+    assert seen == [{**load_case(src).shield, "fallback_plan": "best"}]
+    with pytest.raises(SystemExit) as exit_:
+        refresh_mod.main([str(tmp_path), "--check", "--set", "fallback_plan=bogus"])
+    assert exit_.value.code == 2
+
+
 def test_refresh_check_replays_every_case_and_writes_nothing(tmp_path, monkeypatch):
     """`refresh --check`: each case replayed whatever its status, the broken ones named and
     counted, no file touched (the crosswise figures: one shield's finds replayed against another)."""

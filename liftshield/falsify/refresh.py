@@ -23,7 +23,9 @@ from pathlib import Path
 from ..shield import ShieldConfig, ShieldedDispatcher
 from ..shield.records import FALLBACK_MODE
 from ..sim.dispatch import HEURISTICS
+from ..errors import UsageError
 from .case import load_case
+from .commands import shield_overrides
 from .judge import Outcome, building_for, make_opponent, run_case, run_drained
 
 
@@ -52,15 +54,18 @@ def refresh(directory: Path, label: str, fixed: bool = False) -> list[str]:
 
 
 def check(directory: Path, policy: str | None = None, shielded: bool = True,
-          modes: bool = False) -> list[str]:
+          modes: bool = False, overrides: dict | None = None) -> list[str]:
     """Replay every case in `directory` against the current shield, whatever its status; write
     nothing. -> a line per case, then `broken N of M`. `policy`: a heuristic's name, put in
     place of the case's opponent on the same arrivals (`shielded=False`: that heuristic alone);
-    `modes`: also how many steps of the worst wait were spent in fallback mode."""
+    `modes`: also how many steps of the worst wait were spent in fallback mode; `overrides`:
+    ShieldConfig fields set on top of each case's own `shield` (how an option is judged on them)."""
     lines, broken = [], 0
     paths = sorted(directory.glob("*.json"))
     for path in paths:
         case = load_case(path)
+        if overrides:
+            case = replace(case, shield={**case.shield, **overrides})
         if policy:
             case = replace(case, family="baseline", params={"name": policy})
         out, share = run_with_modes(case) if modes and shielded else (run_case(case, shielded), "")
@@ -108,14 +113,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--policy", help="with --check: this heuristic in place of each case's opponent")
     p.add_argument("--unshielded", action="store_true", help="with --check --policy: the heuristic alone")
     p.add_argument("--modes", action="store_true", help="with --check: the worst wait's steps in fallback mode")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --check: a ShieldConfig override on top of each case's shield (repeatable)")
     args = p.parse_args(argv)
-    if (args.policy or args.unshielded or args.modes) and not args.check:
-        p.error("--policy, --unshielded and --modes go with --check")
+    if (args.policy or args.unshielded or args.modes or args.set) and not args.check:
+        p.error("--policy, --unshielded, --modes and --set go with --check")
     if args.unshielded and not args.policy:
         p.error("--unshielded needs --policy")
     if args.policy and args.policy not in HEURISTICS:
         p.error(f"--policy: one of {', '.join(HEURISTICS)}")
-    lines = (check(args.directory, args.policy, not args.unshielded, args.modes) if args.check
+    try:
+        overrides = shield_overrides(args.set)
+    except UsageError as err:
+        p.error(str(err))
+    lines = (check(args.directory, args.policy, not args.unshielded, args.modes, overrides) if args.check
              else refresh(args.directory, args.label, args.fixed))
     for line in lines:
         print(line)
