@@ -432,6 +432,34 @@ def test_in_fallback_mode_the_verdict_between_the_plans_does_not_flip_each_step(
     assert not flipping.ok and flipping.max_wait_s > 120, flipping.max_wait_s
 
 
+def test_the_option_holds_a_flipped_verdict_for_its_dwell(monkeypatch):
+    """`verdict_dwell_steps` (session 29): once `_drives_help`'s verdict flips it stands that many
+    steps whatever the window predicts, then the margin rule decides again. On kept case 55638
+    (ETD at the evening rush) the margin alone let it flip every few steps and a car with a lobby
+    rider turned ten times in 80 s: 184 s, 88 s with a dwell of 5 (docs/shield.md)."""
+    from types import SimpleNamespace
+
+    from liftshield.falsify.scenarios import standard_config
+
+    def verdicts(dwell: int, script: list[tuple[float, float]]) -> list[bool]:
+        config = standard_config(20, 5)
+        shield = Shield(config, ShieldConfig(verdict_dwell_steps=dwell))
+        shield.filter(Building(config).reset(seed=1), [0] * 5)  # the monitors' windows filled once
+        out = []
+        for step, (driven, alone) in enumerate(script, start=10):
+            def from_now(_state, _limit, _rates, keep):
+                return SimpleNamespace(worst_wait_s=driven if keep == {"drives": 1} else alone)
+            monkeypatch.setattr(shield, "_from_now", from_now)
+            out.append(not shield._drives_help(SimpleNamespace(step=step), {"drives": 1}, {}))
+        return out  # True: nearest-car alone (a plain step)
+
+    # plain first, the drives predicted far better on the next two steps, plain again after
+    script = [(90, 60), (60, 90), (60, 90), (60, 90), (90, 60), (90, 60), (90, 60), (90, 60)]
+    assert verdicts(0, script) == [True, False, False, False, True, True, True, True]
+    assert verdicts(3, script) == [True, True, True, False, False, False, True, True]
+    assert verdicts(0, script[:1] + [(60, 62)]) == [True, True]  # inside the margin: it stands
+
+
 def test_the_steps_nearest_car_runs_alone_are_counted_in_the_dispatchers_stats():
     """`plain_steps` reaches the operator: ShieldedDispatcher.stats() (the controller's
     liftshield_controller_shield_plain_steps_total and status read it)."""

@@ -133,10 +133,14 @@ class DecisionModule:
         alone = self._from_now(state, limit, rates, {i: (f, False) for i, f in ride.items()} or None).worst_wait_s
         if last is None:
             plain = alone + s.plain_gain_s < driven
-        elif last[1]:
-            plain = driven + s.verdict_margin_s >= alone
+            self._verdict_since = state.step
+        elif state.step - self._verdict_since < s.verdict_dwell_steps:
+            plain = last[1]  # flipped lately: it stands (verdict_dwell_steps)
         else:
-            plain = alone + max(s.plain_gain_s, s.verdict_margin_s) < driven
+            plain = (driven + s.verdict_margin_s >= alone if last[1]
+                     else alone + max(s.plain_gain_s, s.verdict_margin_s) < driven)
+            if plain != last[1]:
+                self._verdict_since = state.step
         self._verdict = (state.step, plain, alone)
         return not plain
 

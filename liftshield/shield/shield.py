@@ -124,6 +124,7 @@ class Shield(DecisionModule):
         self.plain_steps = 0  # fallback steps run by the fallback plan alone (`_drives_help`)
         # `_drives_help`'s last: (step, nearest-car alone, that plan's predicted worst wait)
         self._verdict: tuple[int, bool, float] | None = None
+        self._verdict_since = 0  # the step `_drives_help`'s verdict last flipped (or was first taken)
         self._nearest_now = False  # fallback_plan "best": nearest-car is the plan that runs (`_choose_plan`)
         self.switches = 0
         self._entries = 0
