@@ -24,9 +24,12 @@ from liftshield.shield.adversaries import ADVERSARIES
 from liftshield.sim.building import Building
 from liftshield.sim.config import PATTERNS, BuildingConfig
 from liftshield.sim.evaluate import drain_building, run_episode
-from liftshield.sim.metrics import passenger_waits
+from liftshield.sim.metrics import passenger_rides, passenger_waits
 
 POLICIES = [*ADVERSARIES, "random"]
+
+
+LONG_RIDE_S = ShieldConfig().ride_guard_s  # a ride this long: rule 3 drives the car to its rider (carried away)
 
 
 def _factory(name: str, config: BuildingConfig):
@@ -70,18 +73,21 @@ def one(job: tuple) -> tuple[str, str, int, int, float]:
 def compare(job: tuple) -> tuple:
     """One episode of a policy unshielded and shielded: the censored eval metrics (avg wait,
     served) and the drained worst wait of each, plus the shield's interventions (also by rule)
-    and fallback steps."""
+    and fallback steps, and the drained rides of LONG_RIDE_S or more (riders carried away)."""
     name, pattern, seed, overrides, shape, drain, rate_scale = job
     config = shape_config(shape, rate_scale)
     make = _factory(name, config)
     off, _b = run_episode(config, pattern, seed, make())
     shielded = ShieldedDispatcher(make(), config, ShieldConfig(**overrides))
     on, _b = run_episode(config, pattern, seed, shielded)
-    w_off, _b = drained_episode(config, pattern, seed, make(), drain)
-    w_on, _b = drained_episode(config, pattern, seed, ShieldedDispatcher(make(), config, ShieldConfig(**overrides)), drain)
+    w_off, b_off = drained_episode(config, pattern, seed, make(), drain)
+    w_on, b_on = drained_episode(config, pattern, seed, ShieldedDispatcher(make(), config, ShieldConfig(**overrides)), drain)
+    r_off, r_on = passenger_rides(b_off), passenger_rides(b_on)
     return (pattern, seed, off.avg_wait_s, on.avg_wait_s, off.served, on.served, on.interventions,
             on.fallback_steps, max(w_off, default=0.0), max(w_on, default=0.0),
-            sum(w > 120 for w in w_off), sum(w > 120 for w in w_on), dict(shielded.by_rule))
+            sum(w > 120 for w in w_off), sum(w > 120 for w in w_on), dict(shielded.by_rule),
+            int((r_off >= LONG_RIDE_S).sum()), int((r_on >= LONG_RIDE_S).sum()),
+            float(r_off.max(initial=0.0)), float(r_on.max(initial=0.0)))
 
 
 def _paired_se(diffs: list[float]) -> float:
@@ -119,6 +125,8 @@ def main_compare(a, overrides, patterns) -> int:
         rules = sorted({k for r in rows for k in r[12]})
         print(f"{'':13s} interv/ep by rule: " + ", ".join(
             f"{k} {sum(r[12].get(k, 0) for r in rows) / n:.1f}" for k in rules))
+        print(f"{'':13s} rides of {LONG_RIDE_S:.0f} s or more {sum(r[13] for r in rows)} -> {sum(r[14] for r in rows)}"
+              f"  (longest {max(r[15] for r in rows):.0f} -> {max(r[16] for r in rows):.0f} s)")
     return 0
 
 

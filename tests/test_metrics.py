@@ -116,3 +116,25 @@ def test_the_shield_keeps_deciding_during_the_drain():
     assert p.board >= CFG.episode_steps and p.alight > p.board  # boarded and delivered in the drain
     assert m.max_wait_s < 120 and m.violations == 0 and m.interventions > 0 and m.censored == 0
     assert m.drain_steps == p.alight + 1 - CFG.episode_steps and m.undelivered == 0
+
+
+def test_a_ride_runs_from_boarding_to_alighting_and_counts_a_rider_still_aboard():
+    """`passenger_rides`: each boarded passenger's ride (the sweep's carried-away count reads it);
+    one still aboard at the end counts with the ride so far, one never boarded not at all."""
+    from liftshield.sim.metrics import passenger_rides, passenger_waits
+
+    from liftshield.sim.building import Building
+
+    b = Building(CFG, "evening_rush")
+    state = b.reset(3)
+    for _ in range(90):  # stopped mid-episode: some wait, some ride, some have arrived
+        b.step(nearest_car_targets(state))
+        state = b.state()
+    rides, boarded = passenger_rides(b), [p for p in b.passengers if p.board >= 0]
+    assert len(rides) == len(boarded) < len(b.passengers)
+    assert (rides > 0).all()
+    aboard = [i for i, p in enumerate(boarded) if p.alight < 0 and p.left < 0]
+    assert aboard and all(rides[i] == (b.t - boarded[i].board) * CFG.step_s for i in aboard)
+    done = next(i for i, p in enumerate(boarded) if p.alight >= 0)
+    assert rides[done] == (boarded[done].alight - boarded[done].board) * CFG.step_s
+    assert len(passenger_waits(b)) == len(b.passengers)

@@ -51,6 +51,14 @@ def passenger_waits(building: Building) -> np.ndarray:
                      for p in building.passengers], dtype=float)
 
 
+def passenger_rides(building: Building) -> np.ndarray:
+    """Ride of every passenger who boarded, in seconds: to their alighting, or to being put out
+    (evacuated), or still aboard to now."""
+    now, step_s = building.t, building.config.step_s
+    return np.array([((p.alight if p.alight >= 0 else p.left if p.left >= 0 else now) - p.board) * step_s
+                     for p in building.passengers if p.board >= 0], dtype=float)
+
+
 def episode_metrics(building: Building, interventions: int = 0, fallback_steps: int = 0,
                     drain_steps: int = 0, plain_steps: int = 0) -> EpisodeMetrics:
     """The figures of the run so far; `drain_steps` of its last steps were a drain (so the
