@@ -48,9 +48,9 @@ class ShieldConfig(BaseModel):
     # turns them round between floors, every car held in place (seen: 80 s, a 158 s wait).
     verdict_margin_s: float = Field(4.0, ge=0)
     # ... nor, once flipped, for this many steps of fallback mode (`_drives_help` only): the two
-    # predictions differ by less than the window's error (over 30 s seen), so a margin alone still
-    # let the verdict flip every few steps, a car with a lobby rider turned ten times in 80 s
-    # (docs/shield.md, "Session 29"). 0: the margin alone (the default, as measured to session 28).
+    # predictions jump by 40-90 s from one step to the next, so a margin alone let the verdict flip
+    # every few steps and a car with a lobby rider turn ten times in 80 s (docs/shield.md,
+    # "Session 29"). 0: the margin alone, the default (the option was worse on fresh seeds).
     verdict_dwell_steps: int = Field(0, ge=0)
     # A policy caught (switched out) within the last suspicion_steps is checked harder: its
     # proposal held longer, a larger margin. Trust lost is not regained at once.
