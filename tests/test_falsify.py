@@ -387,6 +387,21 @@ def test_refresh_names_a_fixed_case_that_breaks_again_and_leaves_it(tmp_path, mo
     assert dst.read_text() == src.read_text()
 
 
+def test_refresh_of_a_case_still_open_keeps_its_fallback_alone_figures(tmp_path, monkeypatch):
+    """An open case that still breaks gets today's figures in `found`, and keeps what the search
+    recorded of nearest-car alone on its arrivals (`fallback_alone`: no shield change moves it)."""
+    from liftshield.falsify import refresh as refresh_mod
+    src = next(p for p in KEPT if load_case(p).status == "open" and "fallback_alone" in load_case(p).found)
+    dst = tmp_path / src.name
+    dst.write_text(src.read_text())
+    broken = Outcome(130.0, 40.0, 50.0, 1, 0, False, 100, 10, True, "floor 1 up", (120.0, 212.0, 90.0))
+    monkeypatch.setattr(refresh_mod, "run_case", lambda case: broken)
+    assert refresh_mod.refresh(tmp_path, "test")[0].startswith(f"{src.name}: still open")
+    found = load_case(dst).found
+    assert found["max_wait_s"] == 130.0
+    assert found["fallback_alone"] == load_case(src).found["fallback_alone"]
+
+
 def test_refresh_check_sets_an_option_on_every_case(tmp_path, monkeypatch):
     """`refresh --check --set KEY=VALUE` replays each case with the override on top of its own
     `shield` (how an option's kept-case figures in docs/shield.md are rerun); a bad value is a

@@ -45,7 +45,10 @@ def refresh(directory: Path, label: str, fixed: bool = False) -> list[str]:
             lines.append(f"{path.name}: fixed (worst wait {out.max_wait_s:.0f} s)")
         else:
             before = case.found.get("max_wait_s")
+            alone = case.found.get("fallback_alone")  # the heuristic alone: no shield change moves it
             case.found = out.figures()
+            if alone is not None:
+                case.found["fallback_alone"] = alone
             lines.append(f"{path.name}: still open: {'; '.join(out.broken())} (found with {before} s)")
             case.note = (case.note.split(" | replayed against")[0]
                          + f" | replayed against {label}: {'; '.join(out.broken())}")
