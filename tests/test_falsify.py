@@ -78,11 +78,17 @@ def test_open_case_replays_its_figures(path, replayed):
     assert now == found
 
 
+# Cases found by a comparison sweep on a seed judged once as fresh (a baseline policy on the sweep's
+# own arrivals), not by the search: their seeds lie in the sweeps' ranges by construction.
+SWEEP_FINDS = {("baseline", 55638)}  # shielded ETD, evening, session 28's fresh 55600..55799
+
+
 def test_every_case_file_is_complete():
     for p in [*KEPT, *sorted((CASES / "teeth").glob("*.json"))]:
         case = load_case(p)
         assert case.found and case.note, f"{p.name}: a kept case says what it found and why it is kept"
-        assert case.seed >= 10_000_000, f"{p.name}: seed {case.seed} inside the tuning/evaluation ranges"
+        assert case.seed >= 10_000_000 or (case.family, case.seed) in SWEEP_FINDS, \
+            f"{p.name}: seed {case.seed} inside the tuning/evaluation ranges"
 
 
 def test_search_short_budget_replays_its_counterexamples(tmp_path):
