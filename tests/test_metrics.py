@@ -121,9 +121,8 @@ def test_the_shield_keeps_deciding_during_the_drain():
 def test_a_ride_runs_from_boarding_to_alighting_and_counts_a_rider_still_aboard():
     """`passenger_rides`: each boarded passenger's ride (the sweep's carried-away count reads it);
     one still aboard at the end counts with the ride so far, one never boarded not at all."""
-    from liftshield.sim.metrics import passenger_rides, passenger_waits
-
     from liftshield.sim.building import Building
+    from liftshield.sim.metrics import passenger_rides, passenger_waits
 
     b = Building(CFG, "evening_rush")
     state = b.reset(3)

@@ -451,9 +451,9 @@ def test_the_option_holds_a_flipped_verdict_for_its_dwell(monkeypatch):
                 return SimpleNamespace(worst_wait_s=driven if keep == {"drives": 1} else alone)
             monkeypatch.setattr(shield, "_from_now", from_now)
             out.append(not shield._drives_help(SimpleNamespace(step=step), {"drives": 1}, {}))
-        return out  # True: nearest-car alone (a plain step)
+        return out  # True: the fallback plan alone (a plain step)
 
-    # plain first, the drives predicted far better on the next two steps, plain again after
+    # plain first, the drives predicted far better on the next three steps, plain again after
     script = [(90, 60), (60, 90), (60, 90), (60, 90), (90, 60), (90, 60), (90, 60), (90, 60)]
     assert verdicts(0, script) == [True, False, False, False, True, True, True, True]
     assert verdicts(3, script) == [True, True, True, False, False, False, True, True]
