@@ -390,12 +390,13 @@ def test_in_fallback_mode_nearest_car_runs_alone_where_the_drives_do_not_help(mo
     """Session 20 (docs/shield.md): the falsifier's fresh find 638001625, a white-box policy under
     lobby bursts, the shield in fallback mode throughout. Nearest-car alone keeps the promise on
     these arrivals; with the shield's drives of committed cars kept every step the oldest lobby
-    passenger waited 124 s. Where the window predicts nearest-car alone no worse, it runs alone."""
+    passenger waited 124 s. Where the window predicts nearest-car alone no worse, it runs alone.
+    Shown `before_stacking`: with `stack_before_away` this case holds either way (92 s)."""
     from liftshield.falsify.case import load_case
     from liftshield.falsify.judge import run_case
     from tests.test_falsify import CASES
 
-    case = load_case(CASES / "20x5-white_box-bursts-638001625.json")
+    case = before_stacking(load_case(CASES / "20x5-white_box-bursts-638001625.json"))
     kept = run_case(case)
     assert kept.ok, kept.where
     monkeypatch.setattr(Shield, "_drives_help", lambda self, *a: True)
@@ -403,14 +404,23 @@ def test_in_fallback_mode_nearest_car_runs_alone_where_the_drives_do_not_help(mo
     assert not always.ok and always.max_wait_s > 120, always.max_wait_s
 
 
-def on_nearest_plan(case):
-    """The case with nearest-car as fallback mode's plan (`fallback_plan="nearest"`). The rules of
-    sessions 21-23 for plain steps were traced and repaired there; under session 24's ETD plan
-    (the default at 20 x 5) their cases hold with or without them, so their teeth are shown on
-    the plan they were built for."""
+def before_stacking(case):
+    """The case without `stack_before_away` (session 30). With it, the cases the rules of
+    sessions 20-25 were traced on hold whether those rules run or not, so their teeth are shown
+    on the shield they were built for (docs/shield.md, "Session 30")."""
     from dataclasses import replace
 
-    return replace(case, shield={**case.shield, "fallback_plan": "nearest"})
+    return replace(case, shield={**case.shield, "stack_before_away": False})
+
+
+def on_nearest_plan(case):
+    """The case with nearest-car as fallback mode's plan (`fallback_plan="nearest"`), before
+    `stack_before_away`. The rules of sessions 21-23 for plain steps were traced and repaired
+    there; under session 24's ETD plan (the default at 20 x 5) their cases hold with or without
+    them, so their teeth are shown on the plan they were built for."""
+    from dataclasses import replace
+
+    return replace(before_stacking(case), shield={**before_stacking(case).shield, "fallback_plan": "nearest"})
 
 
 def test_in_fallback_mode_the_verdict_between_the_plans_does_not_flip_each_step():
@@ -498,7 +508,7 @@ def test_a_late_call_is_picked_up_by_a_car_running_its_way_to_its_stack(monkeypa
     from liftshield.falsify.judge import run_case
     from tests.test_falsify import CASES
 
-    case = load_case(CASES / "20x5-fixed-second_entrance-640002296.json")
+    case = before_stacking(load_case(CASES / "20x5-fixed-second_entrance-640002296.json"))
     held = run_case(case)
     assert held.ok, held.where
     pickup_on = Shield._pickup_on
@@ -574,7 +584,7 @@ def test_at_20x5_fallback_mode_runs_etds_plan_around_the_drives():
     from liftshield.falsify.judge import run_case
     from tests.test_falsify import CASES
 
-    case = load_case(CASES / "20x5-abandon_before_guard-pattern-646000190.json")
+    case = before_stacking(load_case(CASES / "20x5-abandon_before_guard-pattern-646000190.json"))
     held = run_case(case)
     assert held.ok, held.where
     nearest = run_case(on_nearest_plan(case))
@@ -592,7 +602,7 @@ def test_at_20x5_the_window_predicts_with_the_plan_that_runs():
     from liftshield.falsify.judge import run_case
     from tests.test_falsify import CASES
 
-    case = load_case(CASES / "20x5-fixed-pattern-647001038.json")
+    case = before_stacking(load_case(CASES / "20x5-fixed-pattern-647001038.json"))
     held = run_case(case)
     assert held.ok, held.where
     nearest = run_case(replace(case, shield={**case.shield, "window_plan": "nearest"}))
@@ -612,7 +622,7 @@ def test_the_better_of_two_plans_is_an_option_that_repairs_a_find_etd_alone_does
     from liftshield.falsify.scenarios import standard_config
     from tests.test_falsify import CASES
 
-    case = load_case(CASES / "20x5-baseline-pattern-648002092.json")
+    case = before_stacking(load_case(CASES / "20x5-baseline-pattern-648002092.json"))
     assert not run_case(case).ok
     best = run_case(replace(case, shield={**case.shield, "fallback_plan": "best"}))
     assert best.ok, best.where
@@ -660,3 +670,49 @@ def test_the_fallback_plan_is_nearest_car_where_calls_do_not_stack():
     assert Shield(standard_config(50, 10))._etd is None
     assert Shield(standard_config(20, 5), ShieldConfig(fallback_plan="nearest"))._etd is None
     assert Shield(standard_config(20, 5))._etd is not None
+
+
+# -- session 30: a young call stacked on a committed car's sweep before riders are carried away --
+
+def _commit_beside_a_sweep(stack_first: bool) -> int:
+    """Car 0, empty at floor 5 going up, boards a down call at 19 (committed first, the oldest);
+    car 1 at 10 carries three riders down to floors 0-2. A down call at 16, 2 s old: car 1 is the
+    only free car, in time, but turned up it carries its riders away; car 0's sweep down from 19
+    boards 16 in time too. -> the car the call at 16 is committed to."""
+    waiting = [(T - 2, 19, DOWN, 0), (T - 1, 16, DOWN, 0)]
+    shield, state = snapshot_shield([(5, UP, []), (10, DOWN, [0, 1, 2])], waiting, CONFIG, strict=False,
+                                    settings=ShieldConfig(stack_before_away=stack_first))
+    shield.filter(state, [17, 0])
+    assert shield.calls[(19, DOWN)].car == 0
+    return shield.calls[(16, DOWN)].car
+
+
+def test_a_young_call_goes_on_a_sweep_before_a_car_that_carries_riders_away():
+    """`stack_before_away` (docs/shield.md, "Session 30"): traced on ETD's evening rush, a car going
+    down with six riders for the lobby was turned up eight floors for a down call 2 s old and
+    they rode 162 s. With the rule the call is stacked on the sweep of the car committed above
+    it; without it, it goes to the car with the riders."""
+    assert _commit_beside_a_sweep(True) == 0
+    assert _commit_beside_a_sweep(False) == 1
+
+
+def _held_call_after_steps(stack_first: bool) -> tuple[int, int]:
+    """Car 0 at 12 going up with a rider for 19 holds a down call at 16 (in time, boarding it on
+    the way back); car 1 at 13 going down with riders for 0 and 1 would board it sooner, turned up.
+    The controller keeps both on their ways; three steps. -> (car holding it, car 1's target)."""
+    tpf = CONFIG.ticks_per_floor
+    b = Building.from_snapshot(CONFIG, T, [(12 * tpf, UP, 0, False, [19]), (13 * tpf, DOWN, 0, False, [0, 1])],
+                               [(T - 1, 16, DOWN, 0)])
+    shield = Shield(CONFIG, ShieldConfig(stack_before_away=stack_first))
+    for _ in range(3):
+        d = shield.filter(b.state(), [19, 0])
+        b.step(d.targets)
+    return shield.calls[(16, DOWN)].car, d.targets[1]
+
+
+def test_a_call_held_in_time_is_not_moved_to_a_car_that_carries_riders_away():
+    """The other half of `stack_before_away`: car 1's ETA is 26 s better, but its riders would ride
+    three floors up and back while car 0 is in time; the call stays on car 0 and car 1 goes on
+    down. The rule off: moved to car 1, turned up to 16."""
+    assert _held_call_after_steps(True) == (0, 0)
+    assert _held_call_after_steps(False) == (1, 16)

@@ -52,6 +52,12 @@ class ShieldConfig(BaseModel):
     # every few steps and a car with a lobby rider turn ten times in 80 s (docs/shield.md,
     # "Session 29"). 0: the margin alone, the default (the option was worse on fresh seeds).
     verdict_dwell_steps: int = Field(0, ge=0)
+    # Where every call is committed on arrival (20 x 5): a call whose best free car in time would
+    # carry its riders away from their floors goes on the sweep of a committed car that boards it
+    # in time, if there is one (`_stack_on`); and a call held in time is not moved to a car that
+    # carries riders away. Seen: a car going down with six riders for the lobby turned up eight
+    # floors for a down call 2 s old, and they rode 162 s (docs/shield.md, "Session 30").
+    stack_before_away: bool = True
     # A policy caught (switched out) within the last suspicion_steps is checked harder: its
     # proposal held longer, a larger margin. Trust lost is not regained at once.
     suspicion_steps: int = Field(150, ge=0)

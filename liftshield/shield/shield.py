@@ -275,7 +275,10 @@ class Shield(DecisionModule):
                 free = [i for i in range(n) if i not in busy]
                 if free:
                     e2, j = min((self._eta(state, i, f, d), i) for i in free)
-                    if e2 + REASSIGN_GAIN_STEPS <= e:
+                    # Not to a car that carries its riders away while the one holding it is in
+                    # time (`stack_before_away`): a faster ETA is not worth their ride out and back.
+                    if e2 + REASSIGN_GAIN_STEPS <= e and not (
+                            s.stack_before_away and not late and _carries_away(state.cars[j], f)):
                         busy.add(j)
                         k.reason = f"moved from car {k.car} (ETA {e * step_s:.0f} s) to car {j} " \
                                    f"(ETA {e2 * step_s:.0f} s); " + k.reason.split("; ")[-1]
@@ -333,13 +336,7 @@ class Shield(DecisionModule):
                         # a car to free up (seen: a down call at 5 left 38 s uncommitted while a
                         # car committed to floor 1 passed it going down).
                         new = Commitment(f, d, -1, self._oldest_arrival(state, f, d), state.time_s, "")
-                        j, how = self._stack_on(state, new, base, busy=out), "sent there"
-                        if j is None:
-                            j, how = self._stack_on(state, new, None, busy=out), "on its way"
-                        if j is None:
-                            j, how = self._pickup_on(state, new, busy=out), "on its way to its stack"
-                            if j is not None:
-                                self._pickups[(f, d)] = j
+                        j, how = self._stack_for(state, new, base, out, pickup=True)
                         if j is not None:
                             new.car = j
                             new.reason = f"call {f} {way} waited {w:.0f} s, car {j} ({how}) boards it on its sweep"
@@ -403,6 +400,17 @@ class Shield(DecisionModule):
                               if (e_i := self._eta(state, i, f, d)) * step_s <= slack]
                 if timely:
                     _cost, e, best = min(timely)
+                    if s.stack_before_away and _carries_away(state.cars[best], f):
+                        # Its riders would ride out to the call and back: a committed car whose
+                        # sweep boards the call in time takes it instead, as where no car is free.
+                        new = Commitment(f, d, -1, self._oldest_arrival(state, f, d), state.time_s, "")
+                        j, how = self._stack_for(state, new, base, out, pickup=False)
+                        if j is not None:
+                            new.car = j
+                            new.reason = (f"call {f} {way} waited {w:.0f} s, car {j} ({how}) boards it on "
+                                          f"its sweep (car {best} would carry its riders away)")
+                            self.calls[(f, d)] = new
+                            continue
                 else:
                     if at_call and not sent:  # a car that would carry its riders away comes last
                         pool = [i for i in free if not _carries_away(state.cars[i], f)] or free
@@ -1043,6 +1051,21 @@ class Shield(DecisionModule):
             return self._eta(state, k.car, k.floor, k.direction)
         order = self._sweep_order(mine)
         return self._sweep_etas(state, k.car, order)[order.index(k)]
+
+    def _stack_for(self, state: BuildingState, k: Commitment, base: list[int], out, pickup: bool) -> tuple[int | None, str]:
+        """A committed car to take call k on its sweep, and how: one the controller sends through
+        it (`_stack_on` with `base`), else one whose own sweep boards it in time, else (`pickup`)
+        one that picks it up on its way to its stack (`_pickup_on`). (None, "") if none."""
+        j = self._stack_on(state, k, base, busy=out)
+        if j is not None:
+            return j, "sent there"
+        j = self._stack_on(state, k, None, busy=out)
+        if j is not None:
+            return j, "on its way"
+        if pickup and (j := self._pickup_on(state, k, busy=out)) is not None:
+            self._pickups[(k.floor, k.direction)] = j
+            return j, "on its way to its stack"
+        return None, ""
 
     def _stack_on(self, state: BuildingState, k: Commitment, base: list[int] | None, busy) -> int | None:
         """A car holding calls of k's way only, that the controller's target sends through all of
