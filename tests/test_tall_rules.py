@@ -406,7 +406,7 @@ def test_in_fallback_mode_nearest_car_runs_alone_where_the_drives_do_not_help(mo
 
 def before_stacking(case):
     """The case without `stack_before_away` (session 30). With it, the cases the rules of
-    sessions 20-25 were traced on hold whether those rules run or not, so their teeth are shown
+    sessions 20-28 were traced on hold whether those rules run or not, so their teeth are shown
     on the shield they were built for (docs/shield.md, "Session 30")."""
     from dataclasses import replace
 

@@ -54,12 +54,14 @@ MEASURED_ENVELOPES: dict[tuple[int, int], dict[str, float]] = {
 }
 # Shapes measured where the bound did NOT hold for every adversary: why, in one line.
 NOT_HELD: dict[tuple[int, int], str] = {
-    (20, 5): "measured at the default rates: not held, the falsifier's search found 5 of 2,500 fresh"
-             " episodes over 120 s against this shield (648,000,000.., worst 144 s, at the evening rush,"
-             " where nearest-car alone keeps all 5; session 25: the backup window predicts with ETD's plan,"
-             " which fallback mode runs), and 13 of the 175 kept falsifier cases break it (122-184 s; one is"
-             " ETD itself at the evening rush, seed 55638: 184 s where ETD alone keeps 134 s and nearest-car"
-             " alone 150 s, session 29);"
+    (20, 5): "measured at the default rates: not held, a fixed panel of the falsifier's families found 2 of"
+             " 1,000 fresh episodes over 120 s against this shield (653,000,000.., worst 134 s, where"
+             " nearest-car alone breaks both; session 30: a young call goes on a committed car's sweep before a"
+             " car that carries riders away; on the same 1,000 the shield before it breaks only the 130 s one"
+             " and keeps the other at 72 s), and 8 of the 177 kept falsifier cases break it (122-144 s); before that rule"
+             " the search found 5 of 2,500 fresh episodes over 120 s (648,000,000.., worst 144 s, session 25),"
+             " and shielded ETD at the evening rush (seed 55638) waited 184 s where ETD alone keeps 134 s and"
+             " nearest-car alone 150 s (session 29; 86 s since session 30);"
              " nor below them: session 26's search at 0.8 x the rates found 1 of 960 fresh episodes over 120 s"
              " (650,000,000.., 132 s, white box under bursts, where nearest-car alone keeps 76 s);"
              " the option fallback_plan=\"best\" (not the default): 1 of 2,400 (651,000,000.., 126 s; session 27),"
