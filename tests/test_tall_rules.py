@@ -420,7 +420,8 @@ def on_nearest_plan(case):
     them, so their teeth are shown on the plan they were built for."""
     from dataclasses import replace
 
-    return replace(before_stacking(case), shield={**before_stacking(case).shield, "fallback_plan": "nearest"})
+    case = before_stacking(case)
+    return replace(case, shield={**case.shield, "fallback_plan": "nearest"})
 
 
 def test_in_fallback_mode_the_verdict_between_the_plans_does_not_flip_each_step():
